@@ -1,0 +1,1 @@
+"""GraspSplats application layer: engine, web UI and command line."""

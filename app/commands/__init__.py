@@ -1,0 +1,1 @@
+"""One module per ``graspsplats`` sub-command (see ``app.cli``)."""

@@ -1,0 +1,1 @@
+"""GraspSplats grasp layer."""

@@ -1,0 +1,76 @@
+"""Small pure functions over poses and pinhole cameras (numpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def backproject(
+    depth: np.ndarray,  # [H, W] [m], 0 = invalid
+    K: np.ndarray,  # [3, 3]
+    T_world_cam: np.ndarray | None = None,  # [4, 4]
+    stride: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lift valid depth pixels to 3-D.
+
+    Returns ``(p, uv)``: points ``[M, 3]`` (world frame when ``T_world_cam`` is given, else
+    camera frame) and their integer pixel coordinates ``[M, 2]`` (u = column, v = row).
+    """
+    h, w = depth.shape
+    v, u = np.mgrid[0:h:stride, 0:w:stride]
+    z = depth[v, u]
+    ok = np.isfinite(z) & (z > 0)
+    u, v, z = u[ok], v[ok], z[ok].astype(np.float64)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    p = np.stack([x, y, z], axis=1)
+    if T_world_cam is not None:
+        p = p @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    return p, np.stack([u, v], axis=1)
+
+
+def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
+    """True when ``T`` is a finite 4x4 homogeneous rigid transform."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return (
+        np.allclose(R.T @ R, np.eye(3), atol=atol)
+        and abs(np.linalg.det(R) - 1.0) < atol
+        and np.allclose(T[3], [0, 0, 0, 1], atol=atol)
+    )
+
+
+def look_at(
+    eye: np.ndarray,  # [3]
+    target: np.ndarray,  # [3]
+    up: np.ndarray = np.array([0.0, 0.0, 1.0]),  # [3]
+) -> np.ndarray:
+    """``T_world_cam`` [4, 4] of an OpenCV camera at ``eye`` looking at ``target``."""
+    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:  # looking along up: pick any perpendicular
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] from unit quaternions [..., 4] (w, x, y, z)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )

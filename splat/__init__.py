@@ -1,0 +1,1 @@
+"""GraspSplats splat layer."""

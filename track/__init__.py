@@ -1,0 +1,1 @@
+"""GraspSplats track layer."""
