@@ -1,0 +1,121 @@
+"""The franky backend of :class:`robot_io.robot.Robot`: a real FR3, or franky-sim on loopback.
+
+Nothing here knows whether the other end is hardware or the simulator; that is the point.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_io.geometry import is_rigid
+from robot_io.robot import RobotState
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """How GraspSplats talks to the arm."""
+
+    hostname: str = "127.0.0.1"  # FR3 control box address, or franky-sim's loopback address
+    relative_dynamics_factor: float = 0.15  # scales franky's max velocity/acceleration/jerk (0, 1]
+    gripper_speed_mps: float = 0.05  # finger speed for open/grasp [m/s]
+    grasp_force_n: float = 40.0  # default grasp force [N]
+    grasp_epsilon_m: float = 0.04  # width tolerance for a grasp to count as successful [m]
+    realtime: str = "auto"  # "enforce" | "ignore" | "auto" (ignore on loopback, enforce otherwise)
+
+
+def _realtime_config(cfg: RobotConfig):
+    import franky
+
+    mode = cfg.realtime
+    if mode == "auto":
+        try:
+            loopback = ipaddress.ip_address(cfg.hostname).is_loopback
+        except ValueError:
+            loopback = cfg.hostname == "localhost"
+        mode = "ignore" if loopback else "enforce"
+    if mode not in ("enforce", "ignore"):
+        raise ValueError(f"RobotConfig.realtime must be 'enforce', 'ignore' or 'auto', not {mode!r}")
+    return franky.RealtimeConfig.Enforce if mode == "enforce" else franky.RealtimeConfig.Ignore
+
+
+class FrankyRobot:
+    """An FR3 with a Franka Hand, driven through franky."""
+
+    def __init__(self, config: RobotConfig = RobotConfig()):
+        import franky
+
+        if not 0 < config.relative_dynamics_factor <= 1:
+            raise ValueError(
+                f"relative_dynamics_factor must be in (0, 1], got {config.relative_dynamics_factor}"
+            )
+        self.config = config
+        self._franky = franky
+        try:
+            self._robot = franky.Robot(config.hostname, realtime_config=_realtime_config(config))
+            self._gripper = franky.Gripper(config.hostname)
+        except Exception as e:  # franky raises its own types; say where we tried to connect
+            raise RuntimeError(f"cannot connect to an FR3 at {config.hostname}: {e}") from e
+        self._robot.relative_dynamics_factor = config.relative_dynamics_factor
+
+    def state(self) -> RobotState:
+        cs = self._robot.current_cartesian_state
+        return RobotState(
+            q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
+            T_base_ee=np.asarray(cs.pose.end_effector_pose.matrix, dtype=np.float64),
+            gripper_width_m=float(self._gripper.width),
+        )
+
+    def _affine(self, T_base_ee: np.ndarray):
+        T = np.asarray(T_base_ee, dtype=np.float64)
+        if not is_rigid(T, atol=1e-6):
+            raise ValueError(f"T_base_ee is not a rigid 4x4 transform:\n{T}")
+        return self._franky.Affine(T)
+
+    def move(self, T_base_ee: np.ndarray, *, asynchronous: bool = False) -> None:
+        """Move the end effector to ``T_base_ee`` [4, 4] in a straight line."""
+        motion = self._franky.CartesianMotion(self._affine(T_base_ee))
+        self._run(motion, asynchronous)
+
+    def move_waypoints(self, T_base_ee: Sequence[np.ndarray], *, asynchronous: bool = False) -> None:
+        """Move through a sequence of end-effector poses [K, 4, 4]."""
+        f = self._franky
+        wps = [f.CartesianWaypoint(f.RobotPose(self._affine(T))) for T in T_base_ee]
+        self._run(f.CartesianWaypointMotion(wps), asynchronous)
+
+    def move_joints(self, q: np.ndarray, *, asynchronous: bool = False) -> None:
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q must be 7 finite joint angles [rad], got {q}")
+        self._run(self._franky.JointMotion(q.tolist()), asynchronous)
+
+    def _run(self, motion, asynchronous: bool) -> None:
+        try:
+            self._robot.move(motion, asynchronous=asynchronous)
+        except Exception as e:
+            # A reflex leaves the robot in an error state; clear it so the next command works.
+            self._robot.recover_from_errors()
+            raise RuntimeError(f"motion failed on {self.config.hostname}: {e}") from e
+
+    def join(self) -> None:
+        """Wait for an asynchronous motion to finish."""
+        self._robot.join_motion()
+
+    def is_moving(self) -> bool:
+        return bool(self._robot.is_in_control)
+
+    def grasp(self, width_m: float, force_n: float | None = None) -> bool:
+        cfg = self.config
+        return bool(self._gripper.grasp(width_m, cfg.gripper_speed_mps,
+                                        cfg.grasp_force_n if force_n is None else force_n,
+                                        epsilon_outer=cfg.grasp_epsilon_m,
+                                        epsilon_inner=cfg.grasp_epsilon_m))
+
+    def open(self, width_m: float = 0.08) -> None:
+        self._gripper.move(width_m, self.config.gripper_speed_mps)
+
+    def stop(self) -> None:
+        self._robot.stop()

@@ -1,0 +1,26 @@
+"""Simulated RGB-D cameras behind the :class:`robot_io.camera.Camera` protocol."""
+
+from __future__ import annotations
+
+from robot_io.camera import CameraBase
+from robot_io.frame import Frame
+from robot_io.sim.world import SimWorld
+
+
+class SimCamera(CameraBase):
+    """One MuJoCo camera of a running :class:`SimWorld`; frames carry their exact pose."""
+
+    def __init__(self, world: SimWorld, name: str, *, labels: bool = True):
+        if name not in world.camera_names:
+            raise ValueError(f"unknown simulated camera {name!r}; cameras: {list(world.camera_names)}")
+        self.world = world
+        self.name = name
+        self.labels = labels
+
+    def read(self) -> Frame:
+        return self.world.render(self.name, labels=self.labels)
+
+
+def sim_cameras(world: SimWorld) -> dict[str, SimCamera]:
+    """Every camera of ``world`` by name: the wrist camera and the fixed ones."""
+    return {n: SimCamera(world, n) for n in world.camera_names}

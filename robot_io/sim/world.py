@@ -1,0 +1,478 @@
+"""The simulated FR3 tabletop: franky-sim's MuJoCo FR3, a table, library objects, cameras.
+
+The arm runs in franky-sim's real-time loop on a background thread and speaks the libfranka
+protocol on a loopback address, so the same franky code that drives a real FR3 drives it.
+Rendering reads a copy of the physics state taken under a lock, so renders never see a
+half-stepped world and always carry the exact camera pose they were rendered from.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+import os
+import threading
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot_io.frame import Frame, Labels
+from robot_io.geometry import look_at
+from robot_io.sim.objects import GEOM_SEP, OBJECT_TYPES, parse_geom_name, sizes_of
+from robot_io.sim.spec import SceneSpec
+
+ROBOT_PREFIX = "robot0_"
+HAND_BODY = ROBOT_PREFIX + "hand"
+WRIST_CAMERA = "wrist"
+
+# libfranka's end-effector frame for the Franka Hand: 0.1034 m along the hand's z axis
+# (between the fingertips). The hand body of franky-sim's MJCF already carries the -45°.
+HAND_TO_EE_M = 0.1034
+
+
+@dataclass(frozen=True)
+class FixedCameraSpec:
+    name: str
+    eye_m: tuple[float, float, float]  # camera centre in the world [m]
+    target_m: tuple[float, float, float]  # point it looks at [m]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How the simulated world is built and run."""
+
+    width: int = 640  # image width of every simulated camera [px] (RealSense D435-like)
+    height: int = 480  # image height [px]
+    fovy_deg: float = 42.5  # vertical field of view [deg]; fy ≈ 615 px at 480 rows, like a D435
+    wrist_offset_m: tuple[float, float, float] = (0.065, 0.0, 0.04)  # camera in the hand frame [m]
+    fixed_cameras: tuple[FixedCameraSpec, ...] = (
+        FixedCameraSpec("left", (1.05, 0.55, 0.55), (0.5, 0.0, 0.02)),
+        FixedCameraSpec("right", (1.05, -0.55, 0.55), (0.5, 0.0, 0.02)),
+    )
+    realtime: float = 1.0  # speed of the control loop vs wall clock (1 = real time, 0 = flat out)
+    settle_s: float = 0.4  # simulated seconds to let objects come to rest after start [s]
+    hostname: str = "127.0.0.1"  # loopback address the simulated FR3 serves on (next free if busy)
+    shadows: bool = False  # shadows cost most of a CPU render
+    offsamples: int = 0  # multisample anti-aliasing; 0 keeps CPU rendering fast
+    floor_drop_m: float = 0.75  # the floor is this far below the table top [m]
+    depth_noise_m: float = 0.0  # std-dev of Gaussian depth noise added to renders [m]
+
+
+@dataclass
+class _Tables:
+    geom_object: np.ndarray  # [ngeom] int32 object id per geom
+    geom_part: np.ndarray  # [ngeom] int32 part id per geom
+    object_names: tuple[str, ...]
+    part_names: tuple[str, ...]
+    body_of: dict[str, int] = field(default_factory=dict)  # object name -> root body id
+
+
+def _require_gl() -> None:
+    # MuJoCo picks its GL backend from MUJOCO_GL at import; headless machines need EGL/OSMesa.
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+def _fmt(v) -> str:
+    return " ".join(f"{float(x):.6g}" for x in v)
+
+
+class SimWorld:
+    """A running (after :meth:`start`) simulated tabletop with an FR3 on franky-sim."""
+
+    def __init__(self, spec: SceneSpec, config: SimConfig = SimConfig()):
+        self.spec = spec
+        self.config = config
+        self._lock = threading.RLock()
+        self._sim = None
+        self._server = None
+        self._robot = None
+        self._tables: _Tables | None = None
+        self._render_data = None
+        self._renderers = threading.local()
+        self._started = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> SimWorld:
+        if self._started:
+            return self
+        _require_gl()
+        import franky_sim
+        import mujoco
+        from franky_sim.mujoco_simulator import MujocoSimulator
+
+        lock = self._lock
+
+        class _LockedSimulator(MujocoSimulator):
+            def _step(self) -> None:
+                with lock:
+                    mujoco.mj_step(self._mj_model, self._mj_data)
+
+        sim = _LockedSimulator()
+        sim.init()
+        self._robot = sim.add_robot(position=(0.0, 0.0, self.spec.table.height_m))
+        self._build_mjcf(sim)
+        # Fall back to the next free loopback address when another simulator holds this one.
+        candidates = itertools.chain(
+            [self.config.hostname],
+            (h for h in franky_sim.LocalHostnames() if h != self.config.hostname),
+        )
+        server = franky_sim.SimulationServer(sim, hostname_candidates=candidates)
+        server.init()
+        self._sim, self._server = sim, server
+        model = sim.model
+        model.vis.quality.offsamples = self.config.offsamples
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.config.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.config.height)
+        self._tables = self._label_tables(model)
+        self._render_data = mujoco.MjData(model)
+        # Let objects settle before the control loop (and anyone watching) starts; the arm is
+        # held where franky-sim put it, as its controller is not running yet.
+        robot = self._robot
+        arm = [*robot._qpos_addrs, *robot._finger_qpos_addrs]
+        arm_v = [*robot._dof_addrs, *robot._finger_dof_addrs]
+        with self._lock:
+            d = sim.data
+            q_arm = d.qpos[arm].copy()
+            for _ in range(int(self.config.settle_s / model.opt.timestep)):
+                mujoco.mj_step(model, d)
+                d.qpos[arm] = q_arm
+                d.qvel[arm_v] = 0.0
+            mujoco.mj_forward(model, d)
+        server.run_async(realtime=self.config.realtime if self.config.realtime > 0 else False)
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        if not self._started:
+            return
+        self._started = False
+        try:
+            self._server.cleanup()
+        finally:
+            self._sim.cleanup()
+
+    def __enter__(self) -> SimWorld:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ scene building
+    def _build_mjcf(self, sim) -> None:
+        cfg, spec = self.config, self.spec
+        root, world = sim.scene, sim.worldbody
+        for geom in list(world.findall("geom")):
+            if geom.get("name") == "ground":
+                world.remove(geom)
+        quality = root.find("visual/quality")
+        if quality is not None:
+            quality.set("offsamples", str(cfg.offsamples))
+            if not cfg.shadows:
+                quality.set("shadowsize", "0")
+        if not cfg.shadows:
+            for light in world.iter("light"):
+                light.set("castshadow", "false")
+        visual = root.find("visual")
+        ET.SubElement(visual, "global", offwidth=str(cfg.width), offheight=str(cfg.height))
+        ET.SubElement(visual, "map", znear="0.005", zfar="20")
+        asset = root.find("asset")
+        # A speckled texture gives point trackers something to hold on to.
+        ET.SubElement(asset, "texture", name="gs_speckle", type="2d", builtin="flat",
+                      mark="random", random="0.15", rgb1="1 1 1", rgb2="1 1 1",
+                      markrgb="0.72 0.72 0.72",
+                      width="256", height="256")
+        ET.SubElement(asset, "texture", name="gs_wood", type="2d", builtin="flat", mark="random",
+                      random="0.3", rgb1=_fmt(spec.table.color), rgb2=_fmt(spec.table.color),
+                      markrgb=_fmt(np.array(spec.table.color) * 0.7), width="512", height="512")
+        ET.SubElement(asset, "material", name="gs_table", texture="gs_wood", texrepeat="6 6",
+                      texuniform="true")
+        ET.SubElement(asset, "material", name="gs_floor", rgba="0.35 0.37 0.4 1")
+        t = spec.table
+        top = t.height_m
+        ET.SubElement(world, "geom", name=f"table{GEOM_SEP}top{GEOM_SEP}0", type="box",
+                      material="gs_table", size=_fmt((t.size_xy_m[0] / 2, t.size_xy_m[1] / 2, 0.02)),
+                      pos=_fmt((t.center_xy_m[0], t.center_xy_m[1], top - 0.02)), friction="1 0.01 0.001")
+        ET.SubElement(world, "geom", name="floor", type="plane", material="gs_floor",
+                      size="5 5 0.1", pos=_fmt((0, 0, top - cfg.floor_drop_m)))
+        for obj in spec.objects:
+            kind = OBJECT_TYPES[obj.type]
+            sizes = sizes_of(obj.type, obj.size)
+            for part in kind.parts:
+                rgb = kind.colors[part] if obj.color is None or part != kind.parts[0] else obj.color
+                if obj.color is not None and kind.colors[part] == kind.colors[kind.parts[0]]:
+                    rgb = obj.color
+                ET.SubElement(asset, "material", name=f"gs_{obj.name}_{part}", texture="gs_speckle",
+                              texrepeat="3 3", texuniform="true", rgba=_fmt((*rgb, 1.0)),
+                              specular="0.2", shininess="0.2")
+            yaw = math.radians(obj.yaw_deg)
+            body = ET.SubElement(world, "body", name=obj.name,
+                                 pos=_fmt((obj.xy_m[0], obj.xy_m[1], top + (0.001 if kind.free else 0))),
+                                 quat=_fmt((math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))))
+            if kind.free:
+                ET.SubElement(body, "freejoint", name=f"{obj.name}{GEOM_SEP}free")
+            kind.build(body, obj.name, sizes, lambda part, o=obj.name: f"gs_{o}_{part}")
+            for g in body.iter("geom"):
+                g.set("friction", "1.2 0.02 0.002")
+                g.set("condim", "4")
+        # Wrist camera: MuJoCo cameras look along their -z with +y up; rotating 180° about x
+        # makes the OpenCV camera axes coincide with the hand's axes (z towards the fingers).
+        hand = next(b for b in world.iter("body") if b.get("name") == HAND_BODY)
+        ET.SubElement(hand, "camera", name=WRIST_CAMERA, pos=_fmt(cfg.wrist_offset_m),
+                      quat="0 1 0 0", fovy=f"{cfg.fovy_deg:.6g}")
+        for cam in cfg.fixed_cameras:
+            T = look_at(np.array(cam.eye_m), np.array(cam.target_m))
+            # MuJoCo's xyaxes are the camera's x (right) and y (up) = -OpenCV y.
+            ET.SubElement(world, "camera", name=cam.name, pos=_fmt(cam.eye_m),
+                          xyaxes=_fmt((*T[:3, 0], *(-T[:3, 1]))), fovy=f"{cfg.fovy_deg:.6g}")
+
+    def _label_tables(self, model) -> _Tables:
+        import mujoco
+
+        object_names = ["background", "table", "robot", *(o.name for o in self.spec.objects)]
+        part_names = ["background", "table/top", "robot/arm"]
+        for o in self.spec.objects:
+            part_names += [f"{o.name}/{p}" for p in OBJECT_TYPES[o.type].parts]
+        obj_id = {n: i for i, n in enumerate(object_names)}
+        part_id = {n: i for i, n in enumerate(part_names)}
+        robot_root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, ROBOT_PREFIX + "base")
+        geom_object = np.zeros(model.ngeom, np.int32)
+        geom_part = np.zeros(model.ngeom, np.int32)
+        for g in range(model.ngeom):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+            parsed = parse_geom_name(name)
+            if parsed is not None:
+                geom_object[g] = obj_id[parsed[0]]
+                geom_part[g] = part_id[f"{parsed[0]}/{parsed[1]}"]
+            elif model.body_rootid[model.geom_bodyid[g]] == robot_root:
+                geom_object[g], geom_part[g] = obj_id["robot"], part_id["robot/arm"]
+        body_of = {o.name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o.name)
+                   for o in self.spec.objects}
+        return _Tables(geom_object, geom_part, tuple(object_names), tuple(part_names), body_of)
+
+    # ------------------------------------------------------------------ accessors
+    def _require_started(self) -> None:
+        if not self._started:
+            raise RuntimeError("the simulated world is not running; call start() first")
+
+    @property
+    def hostname(self) -> str:
+        """Where franky connects to the simulated FR3 (and its gripper)."""
+        self._require_started()
+        return self._robot.hostname
+
+    @property
+    def model(self):
+        return self._sim.model
+
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """[4, 4] pose of the robot base: the robot stands at the origin on the table top."""
+        T = np.eye(4)
+        T[2, 3] = self.spec.table.height_m
+        return T
+
+    @property
+    def T_ee_wrist(self) -> np.ndarray:
+        """[4, 4] wrist camera (OpenCV axes) in libfranka's EE frame: the hand-eye calibration."""
+        T = np.eye(4)
+        T[:3, 3] = np.asarray(self.config.wrist_offset_m) - np.array([0.0, 0.0, HAND_TO_EE_M])
+        return T
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return (WRIST_CAMERA, *(c.name for c in self.config.fixed_cameras))
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.spec.objects)
+
+    @property
+    def label_names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """``(object_names, part_names)`` that the label ids of every render index."""
+        self._require_started()
+        return self._tables.object_names, self._tables.part_names
+
+    @property
+    def sim_time_s(self) -> float:
+        return float(self._sim.data.time)
+
+    def intrinsics(self) -> np.ndarray:
+        """K [3, 3] shared by all simulated cameras (square pixels, centred principal point)."""
+        cfg = self.config
+        f = 0.5 * cfg.height / math.tan(math.radians(cfg.fovy_deg) / 2)
+        # Pixel centres sit at integer coordinates (OpenCV), so the centre is at (W-1)/2.
+        return np.array([[f, 0, (cfg.width - 1) / 2], [0, f, (cfg.height - 1) / 2], [0, 0, 1]])
+
+    def joint_positions(self) -> np.ndarray:
+        """Arm joint angles q [7] and finger positions [2] straight from the physics [rad, m]."""
+        self._require_started()
+        with self._lock:
+            q = [self._sim.data.qpos[a] for a in self._robot._qpos_addrs]
+            f = [self._sim.data.qpos[a] for a in self._robot._finger_qpos_addrs]
+        return np.array(q + f)
+
+    def body_pose(self, body_id: int) -> np.ndarray:
+        with self._lock:
+            d = self._sim.data
+            T = np.eye(4)
+            T[:3, :3] = d.xmat[body_id].reshape(3, 3)
+            T[:3, 3] = d.xpos[body_id]
+        return T
+
+    def object_pose(self, name: str) -> np.ndarray:
+        """``T_world_obj`` [4, 4]: the object's local frame (origin on the table under it)."""
+        self._require_started()
+        if name not in self._tables.body_of:
+            raise KeyError(f"no object named {name!r}; objects: {list(self._tables.body_of)}")
+        return self.body_pose(self._tables.body_of[name])
+
+    def hand_pose(self) -> np.ndarray:
+        """``T_world_hand`` [4, 4] from the physics (ground truth)."""
+        import mujoco
+
+        return self.body_pose(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, HAND_BODY))
+
+    def ee_pose(self) -> np.ndarray:
+        """``T_world_ee`` [4, 4]: libfranka's EE frame (between the fingertips), ground truth."""
+        T = self.hand_pose()
+        T[:3, 3] += T[:3, 2] * HAND_TO_EE_M
+        return T
+
+    # ------------------------------------------------------------------ editing
+    def set_object_pose(self, name: str, T_world_obj: np.ndarray) -> None:
+        """Teleport a free object to ``T_world_obj`` [4, 4] (its velocity is zeroed)."""
+        import mujoco
+        from scipy.spatial.transform import Rotation
+
+        self._require_started()
+        spec = self.spec.object(name)
+        if not OBJECT_TYPES[spec.type].free:
+            raise ValueError(f"{name!r} ({spec.type}) is fixed to the table; it cannot be moved")
+        jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}free")
+        qadr, vadr = self.model.jnt_qposadr[jid], self.model.jnt_dofadr[jid]
+        xyzw = Rotation.from_matrix(np.asarray(T_world_obj)[:3, :3]).as_quat()
+        with self._lock:
+            d = self._sim.data
+            d.qpos[qadr : qadr + 3] = T_world_obj[:3, 3]
+            d.qpos[qadr + 3 : qadr + 7] = [xyzw[3], xyzw[0], xyzw[1], xyzw[2]]
+            d.qvel[vadr : vadr + 6] = 0.0
+            mujoco.mj_forward(self.model, d)
+
+    def perturb(self, name: str, T: np.ndarray) -> np.ndarray:
+        """Push object ``name`` by ``T`` [4, 4] as an outside hand would; returns the new pose.
+
+        ``T`` is expressed in world axes about the object's own origin: the new pose is
+        ``R = R_T R_old``, ``p = p_old + t_T`` (so a pure rotation turns it in place).
+        """
+        T = np.asarray(T, dtype=np.float64)
+        old = self.object_pose(name)
+        new = np.eye(4)
+        new[:3, :3] = T[:3, :3] @ old[:3, :3]
+        new[:3, 3] = old[:3, 3] + T[:3, 3]
+        self.set_object_pose(name, new)
+        return new
+
+    def set_drawer(self, name: str, opening_m: float) -> None:
+        """Open the drawer of cabinet ``name`` to ``opening_m`` [m] (0 = closed)."""
+        import mujoco
+
+        self._require_started()
+        jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}slide")
+        if jid < 0:
+            raise ValueError(f"{name!r} has no drawer")
+        lo, hi = self.model.jnt_range[jid]
+        with self._lock:
+            self._sim.data.qpos[self.model.jnt_qposadr[jid]] = float(np.clip(opening_m, lo, hi))
+            self._sim.data.qvel[self.model.jnt_dofadr[jid]] = 0.0
+            mujoco.mj_forward(self.model, self._sim.data)
+
+    def drawer_opening(self, name: str) -> float:
+        import mujoco
+
+        jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}slide")
+        with self._lock:
+            return float(self._sim.data.qpos[self.model.jnt_qposadr[jid]])
+
+    def wait_sim(self, seconds: float, timeout_s: float | None = None) -> None:
+        """Block until ``seconds`` of simulated time have passed (wall-clock bound ``timeout_s``)."""
+        t_end = self.sim_time_s + seconds
+        deadline = time.monotonic() + (timeout_s if timeout_s is not None else 10 * seconds + 5)
+        while self.sim_time_s < t_end:
+            if time.monotonic() > deadline:
+                raise TimeoutError("the simulation loop is not advancing")
+            time.sleep(0.002)
+
+    # ------------------------------------------------------------------ rendering
+    def _renderer(self):
+        import mujoco
+
+        r = getattr(self._renderers, "r", None)
+        if r is None:
+            r = mujoco.Renderer(self.model, self.config.height, self.config.width)
+            self._renderers.r = r
+        return r
+
+    def render(self, camera: str, *, labels: bool = True, rng: np.random.Generator | None = None) -> Frame:
+        """Render ``camera`` now: RGB, metric depth, per-pixel labels and the exact pose."""
+        import mujoco
+
+        self._require_started()
+        if camera not in self.camera_names:
+            raise ValueError(f"unknown camera {camera!r}; cameras: {list(self.camera_names)}")
+        m, rd = self.model, self._render_data
+        with self._lock:
+            d = self._sim.data
+            rd.qpos[:] = d.qpos
+            rd.time = d.time
+        mujoco.mj_kinematics(m, rd)
+        mujoco.mj_camlight(m, rd)
+        cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        T = np.eye(4)
+        # MuJoCo camera axes (x right, y up, looking down -z) -> OpenCV (x right, y down, z fwd).
+        T[:3, :3] = rd.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+        T[:3, 3] = rd.cam_xpos[cid]
+        r = self._renderer()
+        r.update_scene(rd, camera=cid)
+        rgb = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(rd, camera=cid)
+        depth = r.render().astype(np.float32)
+        r.disable_depth_rendering()
+        depth[~np.isfinite(depth) | (depth > m.vis.map.zfar * m.stat.extent * 0.99)] = 0.0
+        if self.config.depth_noise_m > 0:
+            rng = rng or np.random.default_rng()
+            depth = np.where(depth > 0, depth + rng.normal(0, self.config.depth_noise_m, depth.shape),
+                             0).astype(np.float32)
+        lab = None
+        if labels:
+            r.enable_segmentation_rendering()
+            r.update_scene(rd, camera=cid)
+            seg = r.render()
+            r.disable_segmentation_rendering()
+            gid = seg[..., 0]
+            is_geom = (gid >= 0) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+            gid = np.where(is_geom, gid, 0)
+            t = self._tables
+            lab = Labels(
+                object_ids=np.where(is_geom, t.geom_object[gid], 0).astype(np.int32),
+                part_ids=np.where(is_geom, t.geom_part[gid], 0).astype(np.int32),
+                object_names=t.object_names,
+                part_names=t.part_names,
+            )
+        return Frame(rgb=rgb, depth=depth, K=self.intrinsics(), T_world_cam=T, stamp=float(rd.time),
+                     camera=camera, labels=lab)
+
+    def spec_json(self) -> dict:
+        """The scene spec plus the ground truth a benchmark needs (as JSON-ready values)."""
+        data = copy.deepcopy(self.spec.to_json())
+        if self._started:
+            data["ground_truth"] = {
+                "T_world_obj": {n: self.object_pose(n).tolist() for n in self.object_names},
+                "T_world_base": self.T_world_base.tolist(),
+                "T_ee_wrist": self.T_ee_wrist.tolist(),
+            }
+        return data
