@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.terminal import progress_bar
 from robot_io.dataset import check_destination, save_dataset
 from robot_io.importers import load_any
 
@@ -45,18 +46,13 @@ def _add_selection(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _progress(stage: str, done: int, total: int) -> None:
-    end = "\n" if done >= total else ""
-    print(f"\r{stage}: {done}/{total}", end=end, file=sys.stderr, flush=True)
-
-
 def _load(args: argparse.Namespace, path: Path):
     return load_any(
         path,
         stride=args.stride,
         max_frames=args.max_frames,
         depth_trunc_m=args.depth_trunc,
-        progress=_progress,
+        progress=progress_bar,
     )
 
 
@@ -72,7 +68,7 @@ def _import(args: argparse.Namespace) -> int:
         meta=meta,
         overwrite=args.overwrite,
         color_format=args.color_format,
-        progress=_progress,
+        progress=progress_bar,
     )
     print(f"wrote {len(d)} frames to {out}")
     return 0

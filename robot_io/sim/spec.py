@@ -165,6 +165,9 @@ _WORKSPACE_X_M = (0.35, 0.68)
 _WORKSPACE_Y_M = (-0.32, 0.32)
 
 
+_DEFAULT_NAMES = {"toy_block": "block", "cabinet": "drawer"}
+
+
 def random_spec(
     seed: int,
     *,
@@ -174,27 +177,30 @@ def random_spec(
 ) -> SceneSpec:
     """A random, non-overlapping arrangement of ``types`` (one each), reproducible from ``seed``."""
     rng = np.random.default_rng(seed)
-    placed: list[tuple[float, float, float]] = []  # (x, y, radius)
-    objects: list[ObjectSpec] = []
-    if with_cabinet:
-        # The cabinet stands at the side, its drawer facing the robot, so the drawer handle
-        # stays reachable and it does not hide the other objects from the wrist camera.
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        cab = ObjectSpec("cabinet", "drawer", xy_m=(0.62, 0.42 * side), yaw_deg=180.0)
-        placed.append((*cab.xy_m, footprint_radius_m(cab.type, cab.size) + clearance_m))
-        objects.append(cab)
-    for kind in types:
-        r = footprint_radius_m(kind, {})
-        for _ in range(500):
-            x = rng.uniform(*_WORKSPACE_X_M)
-            y = rng.uniform(*_WORKSPACE_Y_M)
-            if all(math.hypot(x - px, y - py) > r + pr + clearance_m for px, py, pr in placed):
+    for _ in range(200):  # greedy placement can paint itself into a corner: start again
+        objects: list[ObjectSpec] = []
+        placed: list[tuple[float, float, float]] = []  # (x, y, radius)
+        if with_cabinet:
+            # The cabinet stands at the side, its drawer facing the robot, so the handle stays
+            # reachable and the cabinet does not hide the other objects from the wrist camera.
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            cab = ObjectSpec("cabinet", "drawer", xy_m=(0.62, 0.42 * side), yaw_deg=180.0)
+            placed.append((*cab.xy_m, footprint_radius_m(cab.type, cab.size)))
+            objects.append(cab)
+        # Largest first: they are the hardest to fit.
+        for kind in sorted(types, key=lambda k: -footprint_radius_m(k, {})):
+            r = footprint_radius_m(kind, {})
+            for _ in range(100):
+                x, y = rng.uniform(*_WORKSPACE_X_M), rng.uniform(*_WORKSPACE_Y_M)
+                if all(math.hypot(x - px, y - py) > r + pr + clearance_m for px, py, pr in placed):
+                    break
+            else:
                 break
+            placed.append((x, y, r))
+            objects.append(ObjectSpec(kind, _DEFAULT_NAMES.get(kind, kind), xy_m=(x, y),
+                                      yaw_deg=float(rng.uniform(-180, 180))))
         else:
-            raise SpecError(f"seed {seed}: could not place {kind!r} without overlap")
-        placed.append((x, y, r))
-        objects.append(
-            ObjectSpec(kind, kind.split("_")[-1] if kind == "toy_block" else kind, xy_m=(x, y),
-                       yaw_deg=float(rng.uniform(-180, 180)))
-        )
-    return SceneSpec(objects=tuple(objects), name=f"random-{seed}")
+            order = {k: i for i, k in enumerate(("cabinet", *types))}
+            objects.sort(key=lambda o: order[o.type])
+            return SceneSpec(objects=tuple(objects), name=f"random-{seed}")
+    raise SpecError(f"seed {seed}: could not place {list(types)} without overlap; use fewer objects")
