@@ -38,7 +38,9 @@ def _realtime_config(cfg: RobotConfig):
             loopback = cfg.hostname == "localhost"
         mode = "ignore" if loopback else "enforce"
     if mode not in ("enforce", "ignore"):
-        raise ValueError(f"RobotConfig.realtime must be 'enforce', 'ignore' or 'auto', not {mode!r}")
+        raise ValueError(
+            f"RobotConfig.realtime must be 'enforce', 'ignore' or 'auto', not {mode!r}"
+        )
     return franky.RealtimeConfig.Enforce if mode == "enforce" else franky.RealtimeConfig.Ignore
 
 
@@ -80,7 +82,9 @@ class FrankyRobot:
         motion = self._franky.CartesianMotion(self._affine(T_base_ee))
         self._run(motion, asynchronous)
 
-    def move_waypoints(self, T_base_ee: Sequence[np.ndarray], *, asynchronous: bool = False) -> None:
+    def move_waypoints(
+        self, T_base_ee: Sequence[np.ndarray], *, asynchronous: bool = False
+    ) -> None:
         """Move through a sequence of end-effector poses [K, 4, 4]."""
         f = self._franky
         wps = [f.CartesianWaypoint(f.RobotPose(self._affine(T))) for T in T_base_ee]
@@ -109,10 +113,15 @@ class FrankyRobot:
 
     def grasp(self, width_m: float, force_n: float | None = None) -> bool:
         cfg = self.config
-        return bool(self._gripper.grasp(width_m, cfg.gripper_speed_mps,
-                                        cfg.grasp_force_n if force_n is None else force_n,
-                                        epsilon_outer=cfg.grasp_epsilon_m,
-                                        epsilon_inner=cfg.grasp_epsilon_m))
+        return bool(
+            self._gripper.grasp(
+                width_m,
+                cfg.gripper_speed_mps,
+                cfg.grasp_force_n if force_n is None else force_n,
+                epsilon_outer=cfg.grasp_epsilon_m,
+                epsilon_inner=cfg.grasp_epsilon_m,
+            )
+        )
 
     def open(self, width_m: float = 0.08) -> None:
         self._gripper.move(width_m, self.config.gripper_speed_mps)

@@ -67,8 +67,12 @@ def scan_camera_poses(config: ScanConfig = ScanConfig()) -> np.ndarray:
     a = np.radians(np.linspace(*config.arc_deg, config.waypoints))
     wave = config.wave_m * np.cos(np.arange(config.waypoints) * math.pi)
     way = np.stack(
-        [c[0] + config.radius_xy_m[0] * np.cos(a), c[1] + config.radius_xy_m[1] * np.sin(a),
-         c[2] + config.height_m + wave], axis=1,
+        [
+            c[0] + config.radius_xy_m[0] * np.cos(a),
+            c[1] + config.radius_xy_m[1] * np.sin(a),
+            c[2] + config.height_m + wave,
+        ],
+        axis=1,
     )
     eyes = bezier_through(way, config.frames)
     # Image x along +x world when looking straight down (the FR3's neutral hand orientation),

@@ -1,4 +1,4 @@
-"""Simulated capture: `graspsplats capture --seed 0 --frames 30` time per stage, and the set loads."""
+"""Simulated capture: time per stage of a 30-frame scan of seed 0, and the set loads."""
 
 from __future__ import annotations
 
@@ -28,8 +28,9 @@ def run(args: argparse.Namespace) -> dict:
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "scan"
-            report = capture_dataset(random_spec(args.seed), out,
-                                     scan=replace(ScanConfig(), frames=frames))
+            report = capture_dataset(
+                random_spec(args.seed), out, scan=replace(ScanConfig(), frames=frames)
+            )
             t = time.perf_counter()
             ds = load_dataset(out)
             load_s = time.perf_counter() - t

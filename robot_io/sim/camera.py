@@ -12,7 +12,9 @@ class SimCamera(CameraBase):
 
     def __init__(self, world: SimWorld, name: str, *, labels: bool = True):
         if name not in world.camera_names:
-            raise ValueError(f"unknown simulated camera {name!r}; cameras: {list(world.camera_names)}")
+            raise ValueError(
+                f"unknown simulated camera {name!r}; cameras: {list(world.camera_names)}"
+            )
         self.world = world
         self.name = name
         self.labels = labels

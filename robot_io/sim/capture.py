@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_io.franky_robot import FrankyRobot, RobotConfig
 from robot_io.frame import Frame
+from robot_io.franky_robot import FrankyRobot, RobotConfig
 from robot_io.progress import ProgressFn, no_progress
 from robot_io.scan import ScanConfig, scan, scan_camera_poses
 from robot_io.sim.camera import SimCamera

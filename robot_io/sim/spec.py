@@ -101,7 +101,9 @@ def parse_spec(data: dict[str, Any], *, source: str = "spec") -> SceneSpec:
     _check_keys(t, {"center_xy_m", "size_xy_m", "height_m", "color"}, f"{source}: table")
     default = TableSpec()
     table = TableSpec(
-        center_xy_m=_vec(t.get("center_xy_m", default.center_xy_m), 2, f"{source}: table.center_xy_m"),
+        center_xy_m=_vec(
+            t.get("center_xy_m", default.center_xy_m), 2, f"{source}: table.center_xy_m"
+        ),
         size_xy_m=_vec(t.get("size_xy_m", default.size_xy_m), 2, f"{source}: table.size_xy_m"),
         height_m=_vec([t.get("height_m", default.height_m)], 1, f"{source}: table.height_m")[0],
         color=_vec(t.get("color", default.color), 3, f"{source}: table.color"),
@@ -197,10 +199,18 @@ def random_spec(
             else:
                 break
             placed.append((x, y, r))
-            objects.append(ObjectSpec(kind, _DEFAULT_NAMES.get(kind, kind), xy_m=(x, y),
-                                      yaw_deg=float(rng.uniform(-180, 180))))
+            objects.append(
+                ObjectSpec(
+                    kind,
+                    _DEFAULT_NAMES.get(kind, kind),
+                    xy_m=(x, y),
+                    yaw_deg=float(rng.uniform(-180, 180)),
+                )
+            )
         else:
             order = {k: i for i, k in enumerate(("cabinet", *types))}
             objects.sort(key=lambda o: order[o.type])
             return SceneSpec(objects=tuple(objects), name=f"random-{seed}")
-    raise SpecError(f"seed {seed}: could not place {list(types)} without overlap; use fewer objects")
+    raise SpecError(
+        f"seed {seed}: could not place {list(types)} without overlap; use fewer objects"
+    )

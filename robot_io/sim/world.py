@@ -181,23 +181,64 @@ class SimWorld:
         ET.SubElement(visual, "map", znear="0.005", zfar="20")
         asset = root.find("asset")
         # A speckled texture gives point trackers something to hold on to.
-        ET.SubElement(asset, "texture", name="gs_speckle", type="2d", builtin="flat",
-                      mark="random", random="0.15", rgb1="1 1 1", rgb2="1 1 1",
-                      markrgb="0.72 0.72 0.72",
-                      width="256", height="256")
-        ET.SubElement(asset, "texture", name="gs_wood", type="2d", builtin="flat", mark="random",
-                      random="0.3", rgb1=_fmt(spec.table.color), rgb2=_fmt(spec.table.color),
-                      markrgb=_fmt(np.array(spec.table.color) * 0.7), width="512", height="512")
-        ET.SubElement(asset, "material", name="gs_table", texture="gs_wood", texrepeat="6 6",
-                      texuniform="true")
+        ET.SubElement(
+            asset,
+            "texture",
+            name="gs_speckle",
+            type="2d",
+            builtin="flat",
+            mark="random",
+            random="0.15",
+            rgb1="1 1 1",
+            rgb2="1 1 1",
+            markrgb="0.72 0.72 0.72",
+            width="256",
+            height="256",
+        )
+        ET.SubElement(
+            asset,
+            "texture",
+            name="gs_wood",
+            type="2d",
+            builtin="flat",
+            mark="random",
+            random="0.3",
+            rgb1=_fmt(spec.table.color),
+            rgb2=_fmt(spec.table.color),
+            markrgb=_fmt(np.array(spec.table.color) * 0.7),
+            width="512",
+            height="512",
+        )
+        ET.SubElement(
+            asset,
+            "material",
+            name="gs_table",
+            texture="gs_wood",
+            texrepeat="6 6",
+            texuniform="true",
+        )
         ET.SubElement(asset, "material", name="gs_floor", rgba="0.35 0.37 0.4 1")
         t = spec.table
         top = t.height_m
-        ET.SubElement(world, "geom", name=f"table{GEOM_SEP}top{GEOM_SEP}0", type="box",
-                      material="gs_table", size=_fmt((t.size_xy_m[0] / 2, t.size_xy_m[1] / 2, 0.02)),
-                      pos=_fmt((t.center_xy_m[0], t.center_xy_m[1], top - 0.02)), friction="1 0.01 0.001")
-        ET.SubElement(world, "geom", name="floor", type="plane", material="gs_floor",
-                      size="5 5 0.1", pos=_fmt((0, 0, top - cfg.floor_drop_m)))
+        ET.SubElement(
+            world,
+            "geom",
+            name=f"table{GEOM_SEP}top{GEOM_SEP}0",
+            type="box",
+            material="gs_table",
+            size=_fmt((t.size_xy_m[0] / 2, t.size_xy_m[1] / 2, 0.02)),
+            pos=_fmt((t.center_xy_m[0], t.center_xy_m[1], top - 0.02)),
+            friction="1 0.01 0.001",
+        )
+        ET.SubElement(
+            world,
+            "geom",
+            name="floor",
+            type="plane",
+            material="gs_floor",
+            size="5 5 0.1",
+            pos=_fmt((0, 0, top - cfg.floor_drop_m)),
+        )
         for obj in spec.objects:
             kind = OBJECT_TYPES[obj.type]
             sizes = sizes_of(obj.type, obj.size)
@@ -205,13 +246,25 @@ class SimWorld:
                 rgb = kind.colors[part] if obj.color is None or part != kind.parts[0] else obj.color
                 if obj.color is not None and kind.colors[part] == kind.colors[kind.parts[0]]:
                     rgb = obj.color
-                ET.SubElement(asset, "material", name=f"gs_{obj.name}_{part}", texture="gs_speckle",
-                              texrepeat="3 3", texuniform="true", rgba=_fmt((*rgb, 1.0)),
-                              specular="0.2", shininess="0.2")
+                ET.SubElement(
+                    asset,
+                    "material",
+                    name=f"gs_{obj.name}_{part}",
+                    texture="gs_speckle",
+                    texrepeat="3 3",
+                    texuniform="true",
+                    rgba=_fmt((*rgb, 1.0)),
+                    specular="0.2",
+                    shininess="0.2",
+                )
             yaw = math.radians(obj.yaw_deg)
-            body = ET.SubElement(world, "body", name=obj.name,
-                                 pos=_fmt((obj.xy_m[0], obj.xy_m[1], top + (0.001 if kind.free else 0))),
-                                 quat=_fmt((math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))))
+            body = ET.SubElement(
+                world,
+                "body",
+                name=obj.name,
+                pos=_fmt((obj.xy_m[0], obj.xy_m[1], top + (0.001 if kind.free else 0))),
+                quat=_fmt((math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))),
+            )
             if kind.free:
                 ET.SubElement(body, "freejoint", name=f"{obj.name}{GEOM_SEP}free")
             kind.build(body, obj.name, sizes, lambda part, o=obj.name: f"gs_{o}_{part}")
@@ -221,13 +274,25 @@ class SimWorld:
         # Wrist camera: MuJoCo cameras look along their -z with +y up; rotating 180° about x
         # makes the OpenCV camera axes coincide with the hand's axes (z towards the fingers).
         hand = next(b for b in world.iter("body") if b.get("name") == HAND_BODY)
-        ET.SubElement(hand, "camera", name=WRIST_CAMERA, pos=_fmt(cfg.wrist_offset_m),
-                      quat="0 1 0 0", fovy=f"{cfg.fovy_deg:.6g}")
+        ET.SubElement(
+            hand,
+            "camera",
+            name=WRIST_CAMERA,
+            pos=_fmt(cfg.wrist_offset_m),
+            quat="0 1 0 0",
+            fovy=f"{cfg.fovy_deg:.6g}",
+        )
         for cam in cfg.fixed_cameras:
             T = look_at(np.array(cam.eye_m), np.array(cam.target_m))
             # MuJoCo's xyaxes are the camera's x (right) and y (up) = -OpenCV y.
-            ET.SubElement(world, "camera", name=cam.name, pos=_fmt(cam.eye_m),
-                          xyaxes=_fmt((*T[:3, 0], *(-T[:3, 1]))), fovy=f"{cfg.fovy_deg:.6g}")
+            ET.SubElement(
+                world,
+                "camera",
+                name=cam.name,
+                pos=_fmt(cam.eye_m),
+                xyaxes=_fmt((*T[:3, 0], *(-T[:3, 1]))),
+                fovy=f"{cfg.fovy_deg:.6g}",
+            )
 
     def _label_tables(self, model) -> _Tables:
         import mujoco
@@ -249,8 +314,10 @@ class SimWorld:
                 geom_part[g] = part_id[f"{parsed[0]}/{parsed[1]}"]
             elif model.body_rootid[model.geom_bodyid[g]] == robot_root:
                 geom_object[g], geom_part[g] = obj_id["robot"], part_id["robot/arm"]
-        body_of = {o.name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o.name)
-                   for o in self.spec.objects}
+        body_of = {
+            o.name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o.name)
+            for o in self.spec.objects
+        }
         return _Tables(geom_object, geom_part, tuple(object_names), tuple(part_names), body_of)
 
     # ------------------------------------------------------------------ accessors
@@ -398,7 +465,7 @@ class SimWorld:
             return float(self._sim.data.qpos[self.model.jnt_qposadr[jid]])
 
     def wait_sim(self, seconds: float, timeout_s: float | None = None) -> None:
-        """Block until ``seconds`` of simulated time have passed (wall-clock bound ``timeout_s``)."""
+        """Block until ``seconds`` of simulated time have passed, within ``timeout_s`` wall time."""
         t_end = self.sim_time_s + seconds
         deadline = time.monotonic() + (timeout_s if timeout_s is not None else 10 * seconds + 5)
         while self.sim_time_s < t_end:
@@ -416,7 +483,9 @@ class SimWorld:
             self._renderers.r = r
         return r
 
-    def render(self, camera: str, *, labels: bool = True, rng: np.random.Generator | None = None) -> Frame:
+    def render(
+        self, camera: str, *, labels: bool = True, rng: np.random.Generator | None = None
+    ) -> Frame:
         """Render ``camera`` now: RGB, metric depth, per-pixel labels and the exact pose."""
         import mujoco
 
@@ -445,8 +514,9 @@ class SimWorld:
         depth[~np.isfinite(depth) | (depth > m.vis.map.zfar * m.stat.extent * 0.99)] = 0.0
         if self.config.depth_noise_m > 0:
             rng = rng or np.random.default_rng()
-            depth = np.where(depth > 0, depth + rng.normal(0, self.config.depth_noise_m, depth.shape),
-                             0).astype(np.float32)
+            depth = np.where(
+                depth > 0, depth + rng.normal(0, self.config.depth_noise_m, depth.shape), 0
+            ).astype(np.float32)
         lab = None
         if labels:
             r.enable_segmentation_rendering()
@@ -463,8 +533,15 @@ class SimWorld:
                 object_names=t.object_names,
                 part_names=t.part_names,
             )
-        return Frame(rgb=rgb, depth=depth, K=self.intrinsics(), T_world_cam=T, stamp=float(rd.time),
-                     camera=camera, labels=lab)
+        return Frame(
+            rgb=rgb,
+            depth=depth,
+            K=self.intrinsics(),
+            T_world_cam=T,
+            stamp=float(rd.time),
+            camera=camera,
+            labels=lab,
+        )
 
     def spec_json(self) -> dict:
         """The scene spec plus the ground truth a benchmark needs (as JSON-ready values)."""

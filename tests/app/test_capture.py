@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -20,7 +21,10 @@ def test_capture_writes_a_dataset_that_loads(tmp_path, capsys):
     assert cams == ["left", "right", "wrist", "wrist", "wrist", "wrist"]
     wrist = [f for f in ds.frames if f.camera == "wrist"]
     # The arm really moved between captures.
-    steps = [np.linalg.norm(a.T_world_cam[:3, 3] - b.T_world_cam[:3, 3]) for a, b in zip(wrist, wrist[1:])]
+    steps = [
+        np.linalg.norm(a.T_world_cam[:3, 3] - b.T_world_cam[:3, 3])
+        for a, b in itertools.pairwise(wrist)
+    ]
     assert min(steps) > 0.02
     for f in ds.frames:
         assert f.labels is not None and (f.depth > 0).mean() > 0.9

@@ -16,8 +16,15 @@ from robot_io.sim.spec import SpecError, load_spec, parse_spec, random_spec
 def _good() -> dict:
     return {
         "name": "one-mug",
-        "objects": [{"type": "mug", "name": "cup", "xy_m": [0.5, 0.1], "yaw_deg": 30,
-                     "size": {"radius_m": 0.05}}],
+        "objects": [
+            {
+                "type": "mug",
+                "name": "cup",
+                "xy_m": [0.5, 0.1],
+                "yaw_deg": 30,
+                "size": {"radius_m": 0.05},
+            }
+        ],
     }
 
 
@@ -54,7 +61,7 @@ def test_bad_specs_name_the_field(edit, words):
 def test_bad_json_names_the_file(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text("{not json")
-    with pytest.raises(SpecError, match="broken.json"):
+    with pytest.raises(SpecError, match=r"broken\.json"):
         load_spec(path)
     with pytest.raises(SpecError, match="not found"):
         load_spec(tmp_path / "absent.json")

@@ -118,7 +118,9 @@ def test_franky_moves_the_simulated_arm_to_a_target(world):
     T_world_ee = world.ee_pose()  # ground truth from the physics, not franky's estimate
     err = np.linalg.norm(T_world_ee[:3, 3] - (world.T_world_base @ target)[:3, 3])
     assert err < 0.005, err
-    rot_err = np.degrees(np.arccos(np.clip((np.trace(T_world_ee[:3, :3].T @ target[:3, :3]) - 1) / 2, -1, 1)))
+    rot_err = np.degrees(
+        np.arccos(np.clip((np.trace(T_world_ee[:3, :3].T @ target[:3, :3]) - 1) / 2, -1, 1))
+    )
     assert rot_err < 1.0
     robot.move_joints(start.q)
     world.wait_sim(0.2)
