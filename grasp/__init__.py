@@ -1,1 +1,23 @@
-"""GraspSplats grasp layer."""
+"""GraspSplats grasp layer: antipodal parallel-jaw grasps directly on Gaussians.
+
+Grasp frame convention (see ``grasp.gripper``): z = approach (palm -> fingertips), y = closing
+axis, origin = TCP between the pads; for the Franka Hand ``T_flange_grasp`` is
+``Trans(0, 0, 0.1034) · Rz(-π/4)`` and ``T_grasp_ee = I`` for franky's TCP.
+"""
+
+from grasp.config import GraspConfig
+from grasp.gripper import FRANKA_HAND, UMI_GRIPPER, GripperConfig, T_flange_grasp, gripper_boxes
+from grasp.sampler import propose_grasps
+from grasp.types import Grasp, GraspResult
+
+__all__ = [
+    "FRANKA_HAND",
+    "UMI_GRIPPER",
+    "Grasp",
+    "GraspConfig",
+    "GraspResult",
+    "GripperConfig",
+    "T_flange_grasp",
+    "gripper_boxes",
+    "propose_grasps",
+]

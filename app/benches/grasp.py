@@ -1,0 +1,296 @@
+"""grasp sampling: time vs points, Gaussian vs open3d normals, real clouds (GPD mug, GraspNet)
+
+Prints a table and returns the figures; pictures go to ``bench-results/grasp_*.png``.
+Real data is read from ``<repo>/../shared/data`` (``GRASPSPLATS_SHARED_DATA`` overrides);
+rows whose data is absent are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from dataclasses import replace
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from grasp import GraspConfig, propose_grasps
+from grasp.cloud import read_cloud, segment_plane
+from grasp.draw import render_grasps
+from grasp.normals import normals_from_centres
+from grasp.sampler import table_distances
+from grasp.synthetic import HANDLE, synthetic_mug
+
+REPO = Path(__file__).resolve().parents[2]
+# PAPER.md: GPD 2.0 (the released code's detector) on the mug crop, this kind of machine.
+GPD_MUG_WALL_S = 6.35
+GPD_MUG_GEOMETRIC_S = 0.49
+MUG_CROP = (-0.012, -0.011, 0.692, 0.157, 0.146, 0.824)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs per row (median)")
+    p.add_argument(
+        "--images",
+        type=Path,
+        default=Path("bench-results"),
+        help="folder for the PNGs (default %(default)s)",
+    )
+
+
+def shared_data() -> Path:
+    env = os.environ.get("GRASPSPLATS_SHARED_DATA")
+    return Path(env) if env else REPO.parent / "shared" / "data"
+
+
+def _timed(fn, repeats: int):
+    fn()  # warm caches (KD-tree code paths, open3d import)
+    runs, cpu, out = [], [], None
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn()
+        runs.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    # CPU time too: on a shared 2-core machine the wall clock includes others' load.
+    return out, statistics.median(runs), statistics.median(cpu)
+
+
+def _independent_antipodal(grasps, pts: np.ndarray, friction_deg: float = 20.0) -> float:
+    """Fraction of grasps whose contacts are antipodal by normals estimated afresh from the
+    raw cloud (not the sampler's voxelised normals)."""
+    if not grasps:
+        return float("nan")
+    tree = cKDTree(pts)
+    idx = np.unique(
+        np.concatenate(
+            [np.concatenate(tree.query_ball_point(g.contacts, 0.01)) for g in grasps]
+        ).astype(np.int64)
+    )
+    local_n = normals_from_centres(pts[idx], 0.01)
+    lookup = cKDTree(pts[idx])
+    ok = 0
+    for g in grasps:
+        d = g.contacts[0] - g.contacts[1]
+        d = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else g.closing_axis
+        cos = []
+        for c in g.contacts:
+            nb = lookup.query_ball_point(c, 0.003) or [lookup.query(c)[1]]
+            n = local_n[nb]
+            n = n * np.sign(n @ d)[:, None]
+            m = n.mean(0)
+            cos.append(abs(m @ d) / max(np.linalg.norm(m), 1e-12))
+        ok += min(cos) >= np.cos(np.radians(friction_deg))
+    return ok / len(grasps)
+
+
+def _row(name, result, timing, pts, part, table, cfg, png: Path | None, up):
+    seconds, cpu_s = timing
+    top = result.grasps[:10]
+    row = {
+        "case": name,
+        "points": len(pts),
+        "part_points": int(part.sum()),
+        "grasps": len(result.grasps),
+        "median_s": round(seconds, 4),
+        "median_cpu_s": round(cpu_s, 4),
+        "stages_s": {k: round(v, 4) for k, v in result.timings.items()},
+        "counts": result.counts,
+        "reason": result.reason,
+    }
+    if top:
+        row["top10_antipodal"] = round(_independent_antipodal(top, pts), 3)
+    if table is not None and result.grasps:
+        T = np.stack([g.T_world_grasp for g in result.grasps])
+        row["min_table_distance_m"] = round(float(table_distances(T, table, cfg).min()), 4)
+    if png is not None:
+        render_grasps(
+            png,
+            pts,
+            result.grasps,
+            part_mask=part,
+            config=cfg.gripper,
+            up=up,
+            title=f"{name}: {len(result.grasps)} grasps",
+        )
+        row["image"] = str(png)
+    return row
+
+
+def _synthetic_rows(sizes, repeats):
+    rows = []
+    for n in sizes:
+        sc = synthetic_mug(n, seed=0, noise_m=0.0005)
+        part = sc.labels == HANDLE
+        cfg = GraspConfig()
+        table = np.array([0.0, 0.0, 1.0, 0.0])
+        cams = np.array([[0.4, 0.0, 0.4], [-0.3, 0.3, 0.4], [0.0, -0.4, 0.5]])
+        for normals in ("gaussians", "open3d"):
+            shape = (
+                {"quats": sc.quats, "log_scales": sc.log_scales} if normals == "gaussians" else {}
+            )
+            fn = partial(
+                propose_grasps,
+                sc.points,
+                part,
+                camera_positions=cams,
+                table_plane=table,
+                config=cfg,
+                **shape,
+            )
+            res, *sec = _timed(fn, repeats)
+            row = _row(
+                f"synthetic mug handle {n // 1000}k ({normals} normals)",
+                res,
+                sec,
+                sc.points,
+                part,
+                table,
+                cfg,
+                None,
+                (0, 0, 1),
+            )
+            handle = cKDTree(sc.points[part])
+            if res.grasps:
+                d = np.concatenate([handle.query(g.contacts)[0] for g in res.grasps[:10]])
+                row["top10_contacts_on_handle"] = round(float(np.mean(d < 0.005)), 3)
+            rows.append(row)
+    return rows
+
+
+def _gpd_mug_row(repeats, images: Path):
+    path = shared_data() / "gpd_table_mug" / "table_mug.pcd"
+    if not path.is_file():
+        return None
+    pts = read_cloud(path)
+    plane, _ = segment_plane(pts, towards=np.zeros(3))
+    height = pts @ plane[:3] + plane[3]
+    c = np.array(MUG_CROP)
+    part = np.all((pts >= c[:3]) & (pts <= c[3:]), 1) & (height > 0.005) & (height < 0.25)
+    cfg = GraspConfig(up=tuple(plane[:3]))
+
+    def fn():
+        return propose_grasps(
+            pts, part, camera_positions=np.zeros((1, 3)), table_plane=plane, config=cfg
+        )
+
+    res, *sec = _timed(fn, repeats)
+    row = _row(
+        "GPD table_mug crop (open3d normals)",
+        res,
+        sec,
+        pts,
+        part,
+        plane,
+        cfg,
+        images / "grasp_gpd_mug.png",
+        plane[:3],
+    )
+    row["vs_gpd_wall"] = f"{GPD_MUG_WALL_S / sec[0]:.1f}x faster than GPD's {GPD_MUG_WALL_S} s"
+    row["vs_gpd_geometric"] = (
+        f"{GPD_MUG_GEOMETRIC_S / sec[0]:.1f}x vs GPD's geometric part {GPD_MUG_GEOMETRIC_S} s"
+    )
+    return row
+
+
+def _graspnet_row(repeats, images: Path):
+    root = shared_data() / "graspnet_example"
+    if not (root / "depth.png").is_file():
+        return None
+    import cv2
+    from scipy.io import loadmat
+
+    from robot_io.geometry import backproject
+
+    meta = loadmat(str(root / "meta.mat"))
+    K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
+    factor = float(np.asarray(meta["factor_depth"]).ravel()[0])
+    depth = cv2.imread(str(root / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / factor
+    mask = cv2.imread(str(root / "workspace_mask.png"), cv2.IMREAD_UNCHANGED)
+    depth[depth > 1.5] = 0
+    pts, uv = backproject(depth, K, stride=2)
+    in_ws = mask[uv[:, 1], uv[:, 0]] > 0
+    plane, _ = segment_plane(pts[in_ws], towards=np.zeros(3))
+    height = pts @ plane[:3] + plane[3]
+    part = in_ws & (height > 0.01)
+    cfg = replace(GraspConfig(up=tuple(plane[:3])), num_samples=500)
+
+    def fn():
+        return propose_grasps(
+            pts, part, camera_positions=np.zeros((1, 3)), table_plane=plane, config=cfg
+        )
+
+    res, *sec = _timed(fn, repeats)
+    return _row(
+        "GraspNet frame, all objects (open3d normals, 500 samples)",
+        res,
+        sec,
+        pts,
+        part,
+        plane,
+        cfg,
+        images / "grasp_graspnet.png",
+        plane[:3],
+    )
+
+
+def run(args: argparse.Namespace) -> dict:
+    quick = bool(getattr(args, "quick", False))
+    repeats = args.repeats or (2 if quick else 5)
+    sizes = (2000, 20000) if quick else (2000, 5000, 20000, 50000)
+    images = Path(args.images)
+    rows = _synthetic_rows(sizes, repeats)
+    skipped = []
+    for name, fn in (("gpd_table_mug", _gpd_mug_row), ("graspnet_example", _graspnet_row)):
+        row = fn(repeats, images)
+        if row is None:
+            skipped.append(f"{name}: data absent under {shared_data()}")
+        else:
+            rows.append(row)
+    _print_table(rows, skipped, repeats)
+    return {
+        "repeats": repeats,
+        "config": {
+            "num_samples": GraspConfig().num_samples,
+            "orientations": GraspConfig().num_orientations,
+            "placements": GraspConfig().num_placements,
+        },
+        "target_s": 0.1,
+        "gpd_reference_s": {
+            "mug_crop_wall": GPD_MUG_WALL_S,
+            "mug_crop_geometric": GPD_MUG_GEOMETRIC_S,
+        },
+        "rows": rows,
+        "skipped": skipped,
+    }
+
+
+def _print_table(rows, skipped, repeats) -> None:
+    head = (
+        f"{'case':<58} {'points':>7} {'part':>6} {'grasps':>6} {'ms':>7} "
+        f"{'cpu_ms':>7} {'antip@10':>8} {'table_mm':>8}"
+    )
+    print(
+        f"grasp sampling, median of {repeats} (ms = wall of one propose_grasps call, "
+        f"cpu_ms = its process CPU time; target 100 ms)"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        tab = r.get("min_table_distance_m")
+        anti = r.get("top10_antipodal")
+        print(
+            f"{r['case']:<58} {r['points']:>7} {r['part_points']:>6} {r['grasps']:>6} "
+            f"{r['median_s'] * 1000:>7.1f} {r['median_cpu_s'] * 1000:>7.1f} "
+            f"{'-' if anti is None else f'{anti:.2f}':>8} "
+            f"{'-' if tab is None else f'{tab * 1000:.1f}':>8}"
+        )
+    for r in rows:
+        if "vs_gpd_wall" in r:
+            print(f"{r['case']}: {r['vs_gpd_wall']}; {r['vs_gpd_geometric']}")
+    for s in skipped:
+        print(f"skipped {s}")

@@ -1,0 +1,681 @@
+"""Antipodal grasp proposals directly on Gaussian centres (GPG-style), vectorised.
+
+Pipeline (PAPER.md §7): workspace = the part's box grown by the largest Gaussian axis and
+the hand's reach; sample points of the part; local frame from ``M(p) = Σ n nᵀ``; a grid of
+hands over (rotation φ about the curvature axis, offset along the closing axis); each hand
+starts with its fingertips ``init_bite_m`` past the point and is pushed along its approach
+until a finger or the palm would touch any scene point (the largest advance is found
+analytically); keep hands that collide with nothing, stay above the table, hold at least
+``min_points`` part points between the pads and whose two contacts are antipodal within the
+friction cone; score, rank, suppress near-duplicates.
+
+Grasp frame: see ``grasp.gripper`` (z approach, y closing axis, origin = TCP between pads).
+
+Two implementations share every stage but the two heavy ones (hand push + collision, and the
+closing-region statistics): ``FastHands`` here (numpy over all (point, sample, orientation,
+placement) pairs at once) and ``grasp.reference.LoopHands`` (plain loops), which a test holds
+this one against.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from grasp.config import GraspConfig
+from grasp.frames import (
+    canonical_frames,
+    hand_axes,
+    normal_covariances,
+    orientation_angles,
+    placement_offsets,
+)
+from grasp.gripper import BOX_NAMES, box_bounds, box_corners, closing_region, gripper_boxes
+from grasp.normals import compute_normals, orient_normals
+from grasp.types import Grasp, GraspResult
+
+
+@dataclass
+class Problem:
+    """Everything the hand evaluators need, in the workspace (collision) cloud's indices."""
+
+    points: np.ndarray  # [M, 3] workspace scene points (collision cloud)
+    normals: np.ndarray  # [M, 3] their oriented unit normals
+    is_part: np.ndarray  # [M] bool
+    samples: np.ndarray  # [S] indices into points (sampled part points)
+    basis: np.ndarray  # [S, 3, 3] rows a, e1 = -normal, e2
+    phis: np.ndarray  # [O]
+    deltas: np.ndarray  # [P] closing-axis offsets of the hand centre
+    allowed: np.ndarray  # [S, O] bool: approach direction acceptable
+    box_lo: np.ndarray  # [B, 3] gripper boxes (grown by the margin), grasp frame
+    box_hi: np.ndarray  # [B, 3]
+    region_lo: np.ndarray  # [3] closing region between the pads
+    region_hi: np.ndarray  # [3]
+    t0: float  # start position of the TCP along the approach, from the sample
+    max_advance: float
+    palm_points: np.ndarray  # [Mp, 3] coarser voxel cloud the palm box is tested against
+    box_tier: np.ndarray  # [B] 0: box tested against ``points``, 1: against ``palm_points``
+    contact_tol: float
+
+
+@dataclass
+class HandStats:
+    """Closing-region statistics of the collision-free hands (arrays over H hands)."""
+
+    n_part: np.ndarray  # [H] part points between the pads
+    n_all: np.ndarray  # [H] scene points between the pads
+    y_min: np.ndarray  # [H] extreme closing-axis coordinates (hand frame)
+    y_max: np.ndarray  # [H]
+    c_left: np.ndarray  # [H, 3] mean world position of the +y contact points
+    c_right: np.ndarray  # [H, 3]
+    n_left: np.ndarray  # [H, 3] sum of contact normals, each flipped to face +y of the hand
+    n_right: np.ndarray  # [H, 3]
+
+
+def _as_points(name: str, a, n: int | None = None) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must be [N, 3], got shape {a.shape}")
+    if n is not None and len(a) != n:
+        raise ValueError(f"{name} holds {len(a)} rows but means holds {n}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} holds NaN or infinite values")
+    return a
+
+
+def _part_indices(part_mask, n: int) -> np.ndarray:
+    m = np.asarray(part_mask)
+    if m.dtype == bool:
+        if m.shape != (n,):
+            raise ValueError(f"part_mask must be a [{n}] bool mask or indices, got {m.shape}")
+        return np.flatnonzero(m)
+    if m.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if m.ndim != 1 or not np.issubdtype(m.dtype, np.integer):
+        raise ValueError(f"part_mask must be a [{n}] bool mask or 1-D integer indices")
+    if m.min() < 0 or m.max() >= n:
+        raise ValueError(f"part_mask indices must lie in [0, {n})")
+    return np.unique(m.astype(np.int64))
+
+
+def hand_reach(
+    lo: np.ndarray,  # [B, 3]
+    hi: np.ndarray,  # [B, 3]
+    delta_max: float,
+    t0: float,
+    adv: float,
+    axes: tuple[int, ...] = (0, 1, 2),
+) -> float:
+    """Largest distance (over ``axes``) from the sample to any box corner of any hand."""
+    corners = np.concatenate([box_corners((l + h) / 2, (h - l) / 2) for l, h in zip(lo, hi)])
+    best = 0.0
+    for dy in (-delta_max, delta_max):
+        for dz in (t0, t0 + adv):
+            c = (corners + np.array([0.0, dy, dz]))[:, list(axes)]
+            best = max(best, float(np.linalg.norm(c, axis=1).max()))
+    return best
+
+
+def voxelise(
+    points: np.ndarray,  # [M, 3]
+    normals: np.ndarray | None,  # [M, 3]
+    is_part: np.ndarray,  # [M] bool
+    voxel_m: float,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Merge points per voxel: mean position, mean (renormalised) normal, majority part."""
+    if voxel_m <= 0 or len(points) == 0:
+        return points, normals, is_part
+    key = np.floor(points / voxel_m).astype(np.int64)
+    key -= key.min(0)
+    span = key.max(0) + 1
+    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+    _, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        return (
+            np.stack([np.bincount(inv, a[:, k], len(cnt)) for k in range(a.shape[1])], 1)
+            / (cnt[:, None])
+        )
+
+    pts = mean(points)
+    part = mean(is_part[:, None].astype(np.float64))[:, 0] >= 0.5
+    nrm = None
+    if normals is not None:
+        n = mean(normals)
+        nrm = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return pts, nrm, part
+
+
+def prepare(
+    means: np.ndarray,
+    part_mask: np.ndarray,
+    *,
+    normals: np.ndarray | None,
+    quats: np.ndarray | None,
+    log_scales: np.ndarray | None,
+    camera_positions: np.ndarray | None,
+    config: GraspConfig,
+    rng: np.random.Generator,
+    timings: dict[str, float],
+    frames_fn=None,
+) -> tuple[Problem | None, dict[str, int], str | None]:
+    """Validate the input, build the workspace cloud, sample points and local frames."""
+    t = time.perf_counter()
+    means = _as_points("means", means)
+    n = len(means)
+    idx = _part_indices(part_mask, n)
+    counts = {"part_points": len(idx)}
+    if normals is not None:
+        normals = _as_points("normals", normals, n)
+    if (quats is None) != (log_scales is None):
+        raise ValueError("quats and log_scales go together (both or neither)")
+    if quats is not None:
+        quats = np.asarray(quats, dtype=np.float64)
+        log_scales = np.asarray(log_scales, dtype=np.float64)
+        if quats.shape != (n, 4) or not np.all(np.isfinite(quats)):
+            raise ValueError(f"quats must be finite [{n}, 4] (wxyz), got {quats.shape}")
+        if log_scales.shape != (n, 3) or not np.all(np.isfinite(log_scales)):
+            raise ValueError(f"log_scales must be finite [{n}, 3], got {log_scales.shape}")
+    if camera_positions is not None:
+        camera_positions = _as_points("camera_positions", np.reshape(camera_positions, (-1, 3)))
+    if len(idx) == 0:
+        return None, counts, "no points in the part (empty selection)"
+
+    g = config.gripper
+    lo, hi = box_bounds(g, margin_m=config.collision_margin_m)
+    r_lo, r_hi = closing_region(g)
+    deltas = placement_offsets(config.num_placements, g.max_opening_m)
+    t0 = config.init_bite_m - g.tcp_to_tip_m
+    # The palm is big and sits behind the fingers: a coarser cloud is enough for it, with
+    # the palm grown by half a coarse voxel's diagonal to stay (nearly) conservative.
+    palm = np.array([n == "palm" for n in BOX_NAMES])
+    grow_palm = np.sqrt(3.0) / 2.0 * max(config.palm_voxel_m, 0.0)
+    lo[palm] -= grow_palm
+    hi[palm] += grow_palm
+    reach = hand_reach(lo, hi, float(np.abs(deltas).max()), t0, config.max_advance_m)
+
+    part_pts = means[idx]
+    pad = 0.0
+    if log_scales is not None:
+        pad = config.gaussian_extent_sigmas * float(np.exp(log_scales[idx].max()))
+    grow = reach + pad
+    box_min, box_max = part_pts.min(0) - grow, part_pts.max(0) + grow
+    ws = np.flatnonzero(np.all((means >= box_min) & (means <= box_max), axis=1))
+    pts = means[ws]
+    is_part = np.zeros(n, dtype=bool)
+    is_part[idx] = True
+    is_part = is_part[ws]
+    timings["workspace"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    up = np.asarray(config.up, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    if normals is not None or quats is not None:
+        # Per-Gaussian normals first, then averaged per voxel (after orienting, so that
+        # opposite signs do not cancel).
+        if normals is not None:
+            nrm = orient_normals(pts, normals[ws], camera_positions, up)
+        else:
+            nrm = compute_normals(pts, quats[ws], log_scales[ws], camera_positions, up=up)
+        pts, nrm, is_part = voxelise(pts, nrm, is_part, config.voxel_m)
+    else:
+        pts, _, is_part = voxelise(pts, None, is_part, config.voxel_m)
+        nrm = compute_normals(
+            pts, None, None, camera_positions, radius_m=config.frame_radius_m, up=up
+        )
+    palm_pts = voxelise(pts, None, is_part, config.palm_voxel_m)[0]
+    timings["normals"] = time.perf_counter() - t
+    if not is_part.any():
+        return None, counts, "no points in the part after voxelising"
+
+    t = time.perf_counter()
+    part_local = np.flatnonzero(is_part)
+    k = min(config.num_samples, len(part_local))
+    samples = np.sort(rng.choice(part_local, size=k, replace=False))
+    counts["sampled"] = k
+    if frames_fn is None:
+        M = normal_covariances(
+            pts[part_local], nrm[part_local], pts[samples], config.frame_radius_m
+        )
+    else:
+        M = frames_fn(pts[part_local], nrm[part_local], pts[samples], config.frame_radius_m)
+    basis = canonical_frames(M, nrm[samples])
+    phis = orientation_angles(config.num_orientations)
+    R = hand_axes(basis, phis)
+    if config.max_approach_angle_deg is None:
+        allowed = np.ones((k, len(phis)), dtype=bool)
+    else:
+        cos_max = np.cos(np.deg2rad(config.max_approach_angle_deg))
+        allowed = (R[..., 2] @ -up) >= cos_max
+    counts["hands"] = k * len(phis) * len(deltas)
+    counts["approach_ok"] = int(allowed.sum()) * len(deltas)
+    timings["frames"] = time.perf_counter() - t
+    problem = Problem(
+        points=pts,
+        normals=nrm,
+        is_part=is_part,
+        samples=samples,
+        basis=basis,
+        phis=phis,
+        deltas=deltas,
+        allowed=allowed,
+        box_lo=lo,
+        box_hi=hi,
+        region_lo=r_lo,
+        region_hi=r_hi,
+        t0=t0,
+        max_advance=config.max_advance_m,
+        palm_points=palm_pts,
+        box_tier=np.array([1 if n == "palm" else 0 for n in BOX_NAMES]),
+        contact_tol=config.contact_tolerance_m,
+    )
+    if not allowed.any():
+        return (
+            problem,
+            counts,
+            f"no sampled frame allows an approach within {config.max_approach_angle_deg}° of down",
+        )
+    return problem, counts, None
+
+
+def _tier_bounds(pb: Problem, tier: int) -> tuple[float, float]:
+    """x half-width of the slab and (y, z) reach that hold every box of a tier's cloud."""
+    sel = pb.box_tier == tier
+    lo, hi = pb.box_lo[sel], pb.box_hi[sel]
+    if tier == 0:  # the closing region is evaluated on the fine cloud too
+        lo = np.vstack([lo, pb.region_lo])
+        hi = np.vstack([hi, pb.region_hi])
+    if len(lo) == 0:
+        return -1.0, 0.0
+    x_max = max(float(np.abs(lo[:, 0]).max()), float(np.abs(hi[:, 0]).max()))
+    reach = hand_reach(lo, hi, float(np.abs(pb.deltas).max()), pb.t0, pb.max_advance, (1, 2))
+    return x_max, reach
+
+
+class _Entries:
+    """(point, sample, allowed orientation) triples that may touch a box, in hand axes."""
+
+    def __init__(
+        self,
+        pb: Problem,
+        cloud: np.ndarray,
+        x_max: float,
+        reach_yz: float,
+        chunk_elems: int = 2_000_000,
+    ) -> None:
+        # Pairs (point, sample) within the boxes' x slab (x is the same for every
+        # orientation) and the reach in the (y, z) plane; one matrix product per chunk.
+        active = np.flatnonzero(pb.allowed.any(1)) if x_max >= 0 else np.zeros(0, np.int64)
+        centres = pb.points[pb.samples]
+        if len(active) > 1:  # compact chunks: each culls the cloud to its own neighbourhood
+            c = centres[active] - centres[active].mean(0)
+            axis = np.linalg.svd(c, full_matrices=False)[2][0]
+            active = active[np.argsort(c @ axis, kind="stable")]
+        reach = float(np.hypot(x_max, reach_yz))
+        step = max(1, min(64, chunk_elems // max(len(cloud), 1)))
+        es, ei, cs = [], [], []
+        for k in range(0, len(active), step):
+            ss = active[k : k + step]
+            lo, hi = centres[ss].min(0) - reach, centres[ss].max(0) + reach
+            near = np.flatnonzero(np.all((cloud >= lo) & (cloud <= hi), axis=1))
+            W = pb.basis[ss].reshape(-1, 3)  # [3 Sc, 3]
+            off = np.einsum("sk,sjk->sj", centres[ss], pb.basis[ss]).reshape(-1)
+            C = (cloud[near] @ W.T - off).reshape(len(near), len(ss), 3)
+            ok = (np.abs(C[..., 0]) <= x_max) & (C[..., 1] ** 2 + C[..., 2] ** 2 <= reach_yz**2)
+            i, s = np.nonzero(ok)
+            es.append(ss[s])
+            ei.append(near[i])
+            cs.append(C[i, s])
+        e_s = np.concatenate(es) if es else np.zeros(0, np.int64)
+        e_i = np.concatenate(ei) if ei else np.zeros(0, np.int64)
+        c = np.concatenate(cs) if cs else np.zeros((0, 3))
+        e, o = np.nonzero(pb.allowed[e_s])
+        cos, sin = np.cos(pb.phis)[o], np.sin(pb.phis)[o]
+        self.s, self.i, self.o = e_s[e], e_i[e], o
+        self.vx = c[e, 0]
+        self.vz = c[e, 1] * cos + c[e, 2] * sin
+        self.vy = c[e, 1] * sin - c[e, 2] * cos
+
+
+class FastHands:
+    """Vectorised hand evaluation over all (neighbour point, sample, orientation) pairs."""
+
+    def __init__(self, problem: Problem) -> None:
+        pb = problem
+        self.pb = pb
+        self.tiers = [
+            _Entries(pb, cloud, *_tier_bounds(pb, t))
+            for t, cloud in enumerate((pb.points, pb.palm_points))
+        ]
+        self.step = float(pb.deltas[1] - pb.deltas[0]) if len(pb.deltas) > 1 else 1.0
+
+    def _placements(
+        self, en: _Entries, sel: np.ndarray, y_lo: float, y_hi: float, strict: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(entry, placement) pairs with ``y_lo <= vy - delta <= y_hi`` (< when strict).
+
+        The placement grid is regular, so each entry's placements form a range; it is
+        widened by one and then tested exactly, so the result is the plain comparison's.
+        """
+        pb = self.pb
+        P = len(pb.deltas)
+        vy = en.vy[sel]
+        j_lo = np.clip(np.floor((vy - y_hi - pb.deltas[0]) / self.step) - 1, 0, P).astype(np.int64)
+        j_hi = np.clip(np.ceil((vy - y_lo - pb.deltas[0]) / self.step) + 1, -1, P - 1)
+        n = np.maximum(j_hi.astype(np.int64) - j_lo + 1, 0)
+        f = np.repeat(np.arange(len(sel)), n)
+        j = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + j_lo[f]
+        rel = vy[f] - pb.deltas[j]
+        ok = (rel > y_lo) & (rel < y_hi) if strict else (rel >= y_lo) & (rel <= y_hi)
+        return sel[f[ok]], j[ok]
+
+    def advance(self) -> np.ndarray:  # [S, O, P], NaN where the hand collides or is not asked
+        pb = self.pb
+        S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
+        best = np.full(S * O * P, np.inf)
+        hit = np.zeros(S * O * P, dtype=bool)
+        for lo, hi, tier in zip(pb.box_lo, pb.box_hi, pb.box_tier):
+            en = self.tiers[tier]
+            sel = np.flatnonzero(
+                (en.vx >= lo[0])
+                & (en.vx <= hi[0])
+                & (en.vz >= pb.t0 + lo[2])
+                & (en.vz <= pb.t0 + hi[2] + pb.max_advance)
+            )
+            f, j = self._placements(en, sel, lo[1], hi[1], strict=False)
+            key = (en.s[f] * O + en.o[f]) * P + j
+            m = np.full(S * O * P, np.inf)
+            np.minimum.at(m, key, en.vz[f])
+            hit |= m <= pb.t0 + hi[2]
+            best = np.minimum(best, m - (pb.t0 + hi[2]))
+        adv = np.minimum(best, pb.max_advance)
+        adv[hit] = np.nan
+        adv = adv.reshape(S, O, P)
+        adv[~pb.allowed] = np.nan
+        return adv
+
+    def closing_stats(
+        self,
+        hands: np.ndarray,  # [H, 3] (sample, orientation, placement)
+        adv: np.ndarray,  # [H]
+    ) -> HandStats:
+        pb = self.pb
+        S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
+        H = len(hands)
+        lut = np.full(S * O * P, -1, dtype=np.int64)
+        lut[(hands[:, 0] * O + hands[:, 1]) * P + hands[:, 2]] = np.arange(H)
+        hand_adv = np.full(S * O * P, np.nan)
+        hand_adv[lut >= 0] = adv[lut[lut >= 0]]
+        rlo, rhi = pb.region_lo, pb.region_hi
+        en = self.tiers[0]
+        sel = np.flatnonzero(
+            (en.vx >= rlo[0])
+            & (en.vx <= rhi[0])
+            & (en.vz >= pb.t0 + rlo[2])
+            & (en.vz <= pb.t0 + rhi[2] + pb.max_advance)
+        )
+        f, j = self._placements(en, sel, rlo[1], rhi[1], strict=True)
+        key = (en.s[f] * O + en.o[f]) * P + j
+        h = lut[key]
+        ok = h >= 0
+        f, j, h, key = f[ok], j[ok], h[ok], key[ok]
+        zrel = en.vz[f] - pb.t0 - hand_adv[key]
+        ok = (zrel >= rlo[2]) & (zrel <= rhi[2])
+        f, j, h = f[ok], j[ok], h[ok]
+        y = en.vy[f] - pb.deltas[j]
+        pi = en.i[f]
+        n_part = np.bincount(h, weights=pb.is_part[pi], minlength=H).astype(np.int64)
+        n_all = np.bincount(h, minlength=H).astype(np.int64)
+        y_min = np.full(H, np.inf)
+        y_max = np.full(H, -np.inf)
+        np.minimum.at(y_min, h, y)
+        np.maximum.at(y_max, h, y)
+        # Each contact normal is flipped to face the hand's +y, so sign-ambiguous normals
+        # (one-sided views, Gaussians) average instead of cancelling.
+        yw = self._y_world(hands)[h]  # [F, 3]
+        nrm = pb.normals[pi]
+        sgn = np.where(np.einsum("fk,fk->f", nrm, yw) < 0, -1.0, 1.0)
+        nrm = nrm * sgn[:, None]
+        pos = pb.points[pi]
+        stats = []
+        for side in (y >= y_max[h] - pb.contact_tol, y <= y_min[h] + pb.contact_tol):
+            hs = h[side]
+            cnt = np.maximum(np.bincount(hs, minlength=H), 1)[:, None]
+            c = np.stack([np.bincount(hs, pos[side, k], H) for k in range(3)], 1) / cnt
+            nn = np.stack([np.bincount(hs, nrm[side, k], H) for k in range(3)], 1)
+            stats.append((c, nn))
+        (c_left, n_left), (c_right, n_right) = stats
+        return HandStats(n_part, n_all, y_min, y_max, c_left, c_right, n_left, n_right)
+
+    def _y_world(self, hands: np.ndarray) -> np.ndarray:  # [H, 3]
+        b = self.pb.basis[hands[:, 0]]
+        phi = self.pb.phis[hands[:, 1]][:, None]
+        return np.sin(phi) * b[:, 1] - np.cos(phi) * b[:, 2]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def hand_poses(problem: Problem, hands: np.ndarray, adv: np.ndarray) -> np.ndarray:
+    """``T_world_grasp`` [H, 4, 4] of hands (sample, orientation, placement) after the push."""
+    pb = problem
+    R = hand_axes(pb.basis[hands[:, 0]], pb.phis)[np.arange(len(hands)), hands[:, 1]]
+    origin = (
+        pb.points[pb.samples[hands[:, 0]]]
+        + pb.deltas[hands[:, 2]][:, None] * R[:, :, 1]
+        + (pb.t0 + adv)[:, None] * R[:, :, 2]
+    )
+    T = np.tile(np.eye(4), (len(hands), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = origin
+    return T
+
+
+def table_distances(
+    T_world_grasp: np.ndarray,  # [H, 4, 4]
+    table_plane: np.ndarray,  # [4] (n, d), n unit and pointing up: n·p + d = height
+    config: GraspConfig,
+) -> np.ndarray:  # [H] lowest signed height of any gripper box corner above the plane
+    """Signed height of each hand's lowest box corner over the table plane."""
+    corners = np.concatenate([box_corners(c, h) for c, h in gripper_boxes(config.gripper)])
+    pw = np.einsum("hij,cj->hci", T_world_grasp[:, :3, :3], corners) + T_world_grasp[:, None, :3, 3]
+    n = np.asarray(table_plane[:3], dtype=np.float64)
+    return (pw @ n + table_plane[3]).min(1) if len(pw) else np.zeros(0)
+
+
+def _nms(T: np.ndarray, order: np.ndarray, config: GraspConfig) -> list[int]:
+    """Greedy suppression of grasps near an already kept, better one (180° about z alike)."""
+    cos_max = np.cos(np.deg2rad(config.nms_angle_deg))
+    keep: list[int] = []
+    alive = order.copy()
+    flip = np.diag([-1.0, -1.0, 1.0])
+    while len(alive) and len(keep) < config.max_grasps:
+        i = alive[0]
+        keep.append(int(i))
+        rest = alive[1:]
+        near = np.linalg.norm(T[rest, :3, 3] - T[i, :3, 3], axis=1) < config.nms_distance_m
+        Ri = T[i, :3, :3]
+        tr = np.einsum("ij,hij->h", Ri, T[rest, :3, :3])
+        tr_f = np.einsum("ij,hij->h", Ri @ flip, T[rest, :3, :3])
+        cos_angle = (np.maximum(tr, tr_f) - 1.0) / 2.0
+        alive = rest[~(near & (cos_angle > cos_max))]
+    return keep
+
+
+def evaluate(
+    problem: Problem,
+    counts: dict[str, int],
+    timings: dict[str, float],
+    config: GraspConfig,
+    evaluator_cls,
+    table_plane: np.ndarray | None,
+) -> GraspResult:
+    """The shared back half: push + collision, filters, closing region, antipodal, rank."""
+    pb = problem
+    t = time.perf_counter()
+    ev = evaluator_cls(pb)
+    adv = ev.advance()
+    hands = np.argwhere(np.isfinite(adv))
+    hadv = adv[hands[:, 0], hands[:, 1], hands[:, 2]]
+    counts["collision_free"] = len(hands)
+    timings["collision"] = time.perf_counter() - t
+    if len(hands) == 0:
+        return GraspResult([], "every hand collides with the scene", timings, counts)
+
+    t = time.perf_counter()
+    T = hand_poses(pb, hands, hadv)
+    keep = np.ones(len(hands), dtype=bool)
+    if config.workspace_min is not None:
+        c = T[:, :3, 3]
+        keep &= np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+    if table_plane is not None:
+        keep &= table_distances(T, table_plane, config) >= config.table_clearance_m
+    hands, hadv, T = hands[keep], hadv[keep], T[keep]
+    counts["above_table"] = len(hands)
+    if len(hands) == 0:
+        return GraspResult(
+            [],
+            "every collision-free hand leaves the workspace or goes below the table",
+            timings,
+            counts,
+        )
+
+    st = ev.closing_stats(hands, hadv)
+    empty = st.n_all == 0
+    st.y_min[empty], st.y_max[empty] = 0.0, 0.0
+    timings["closing_region"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    enough = st.n_part >= config.min_points
+    counts["enough_points"] = int(enough.sum())
+    yw = T[:, :3, 1]
+    d = st.c_left - st.c_right
+    short = np.linalg.norm(d, axis=1) < 1e-6
+    d[short] = yw[short]
+    d = _unit(d)
+    cos_l = np.abs(np.einsum("hk,hk->h", _unit(st.n_left), d))
+    cos_r = np.abs(np.einsum("hk,hk->h", _unit(st.n_right), d))
+    cos_f = np.cos(np.deg2rad(config.friction_deg))
+    worst = np.minimum(cos_l, cos_r)
+    antipodal = enough & (worst >= cos_f)
+    counts["antipodal"] = int(antipodal.sum())
+    if not enough.any():
+        timings["score"] = time.perf_counter() - t
+        return GraspResult(
+            [],
+            f"no collision-free hand holds {config.min_points} part points between the pads",
+            timings,
+            counts,
+        )
+    if not antipodal.any():
+        timings["score"] = time.perf_counter() - t
+        return GraspResult(
+            [],
+            f"no grasp is antipodal within the {config.friction_deg}° friction cone",
+            timings,
+            counts,
+        )
+    g = config.gripper
+    s_anti = np.clip((worst - cos_f) / (1.0 - cos_f), 0.0, 1.0)
+    s_sup = np.minimum(1.0, st.n_part / (4.0 * config.min_points))
+    y_mid = (st.y_max + st.y_min) / 2.0
+    s_cy = 1.0 - np.clip(np.abs(y_mid) / (g.max_opening_m / 2.0), 0.0, 1.0)
+    zc = np.einsum("hk,hk->h", (st.c_left + st.c_right) / 2.0 - T[:, :3, 3], T[:, :3, 2])
+    pad_mid = g.tcp_to_tip_m - g.pad_height_m / 2.0
+    s_cz = 1.0 - np.clip(np.abs(zc - pad_mid) / (g.pad_height_m / 2.0), 0.0, 1.0)
+    down = -np.asarray(config.up, dtype=np.float64) / np.linalg.norm(config.up)
+    s_vert = np.clip(T[:, :3, 2] @ down, 0.0, 1.0)
+    w = np.array(
+        [
+            config.weight_antipodal,
+            config.weight_support,
+            config.weight_centring,
+            config.weight_vertical,
+        ]
+    )
+    parts = np.stack([s_anti, s_sup, (s_cy + s_cz) / 2.0, s_vert], axis=1)
+    score = parts @ w / max(w.sum(), 1e-12)
+
+    cand = np.flatnonzero(antipodal)
+    # Stable sort on a rounded score: equal scores keep hand order, so both implementations
+    # (whose sums may differ in the last bits) rank alike.
+    order = cand[np.argsort(-np.round(score[cand], 12), kind="stable")]
+    kept = _nms(T, order, config)
+    width = np.minimum(st.y_max - st.y_min, g.max_opening_m)
+    grasps = [
+        Grasp(
+            T_world_grasp=T[i],
+            width_m=float(width[i]),
+            score=float(score[i]),
+            contacts=np.stack([st.c_left[i], st.c_right[i]]),
+            antipodal=True,
+            n_part_points=int(st.n_part[i]),
+        )
+        for i in kept
+    ]
+    counts["returned"] = len(grasps)
+    timings["score"] = time.perf_counter() - t
+    return GraspResult(grasps, None, timings, counts)
+
+
+def propose_grasps(
+    means: np.ndarray,  # [N, 3] all scene Gaussians (world), used for collision
+    part_mask: np.ndarray,  # [N] bool, or indices of the asked part's Gaussians
+    *,
+    normals: np.ndarray | None = None,  # [N, 3]; None -> computed
+    quats: np.ndarray | None = None,  # [N, 4] wxyz: normals from each Gaussian's shortest axis
+    log_scales: np.ndarray | None = None,  # [N, 3]: also pads the workspace
+    camera_positions: np.ndarray | None = None,  # [C, 3] orient normals towards them
+    table_plane: np.ndarray | None = None,  # [4] (n, d), n up: no box may go below n·p + d = 0
+    config: GraspConfig = GraspConfig(),
+    rng: np.random.Generator | None = None,
+    _evaluator=FastHands,
+    _frames_fn=None,
+) -> GraspResult:
+    """Antipodal parallel-jaw grasps on a part; never raises on empty input or results.
+
+    Returns grasps sorted by score (best first); an empty list comes with ``reason``.
+    ``timings`` holds seconds per stage (and ``total``), ``counts`` the survivors per stage
+    (``grasp.types.STAGES``). Bad input (shapes, NaN) raises ``ValueError`` naming it.
+    """
+    t_all = time.perf_counter()
+    timings: dict[str, float] = {}
+    rng = np.random.default_rng(config.seed) if rng is None else rng
+    if table_plane is not None:
+        table_plane = np.asarray(table_plane, dtype=np.float64).reshape(-1)
+        if table_plane.shape != (4,) or not np.all(np.isfinite(table_plane)):
+            raise ValueError("table_plane must be 4 finite numbers (a, b, c, d)")
+        table_plane = table_plane / np.linalg.norm(table_plane[:3])
+    problem, counts, reason = prepare(
+        means,
+        part_mask,
+        normals=normals,
+        quats=quats,
+        log_scales=log_scales,
+        camera_positions=camera_positions,
+        config=config,
+        rng=rng,
+        timings=timings,
+        frames_fn=_frames_fn,
+    )
+    if reason is None:
+        result = evaluate(problem, counts, timings, config, _evaluator, table_plane)
+    else:
+        result = GraspResult([], reason, timings, counts)
+    for k in (
+        "sampled",
+        "hands",
+        "approach_ok",
+        "collision_free",
+        "above_table",
+        "enough_points",
+        "antipodal",
+        "returned",
+    ):
+        counts.setdefault(k, 0)
+    timings["total"] = time.perf_counter() - t_all
+    return result

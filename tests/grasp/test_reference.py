@@ -1,0 +1,74 @@
+"""The vectorised sampler against the loop reference: same hands, same scores."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from grasp.config import GraspConfig
+from grasp.frames import normal_covariances
+from grasp.reference import LoopHands, normal_covariances_loop, propose_grasps_reference
+from grasp.sampler import FastHands, prepare, propose_grasps
+from grasp.synthetic import synthetic_mug
+
+CFG = GraspConfig(
+    num_samples=8,
+    num_orientations=4,
+    num_placements=5,
+    min_points=2,
+    max_approach_angle_deg=None,
+    voxel_m=0.0,
+)
+
+
+def _scene():
+    sc = synthetic_mug(700, body_radius_m=0.025, handle_radius_m=0.025, seed=3)
+    return sc, sc.labels > 0
+
+
+def test_covariances_match_loops():
+    sc, part = _scene()
+    c = sc.points[part][:20]
+    fast = normal_covariances(sc.points[part], sc.normals[part], c, 0.01)
+    slow = normal_covariances_loop(sc.points[part], sc.normals[part], c, 0.01)
+    np.testing.assert_allclose(fast, slow, atol=1e-12)
+
+
+def test_hand_push_and_closing_region_match_loops():
+    sc, part = _scene()
+    pb, _, reason = prepare(
+        sc.points,
+        part,
+        normals=sc.normals,
+        quats=None,
+        log_scales=None,
+        camera_positions=None,
+        config=CFG,
+        rng=np.random.default_rng(0),
+        timings={},
+    )
+    assert reason is None
+    fast, slow = FastHands(pb), LoopHands(pb)
+    a_fast, a_slow = fast.advance(), slow.advance()
+    np.testing.assert_array_equal(np.isnan(a_fast), np.isnan(a_slow))
+    np.testing.assert_allclose(a_fast[~np.isnan(a_fast)], a_slow[~np.isnan(a_slow)], atol=1e-12)
+    hands = np.argwhere(np.isfinite(a_fast))
+    assert len(hands) > 10  # the test means something
+    adv = a_fast[tuple(hands.T)]
+    sf, ss = fast.closing_stats(hands, adv), slow.closing_stats(hands, adv)
+    for name in ("n_part", "n_all"):
+        np.testing.assert_array_equal(getattr(sf, name), getattr(ss, name))
+    for name in ("y_min", "y_max", "c_left", "c_right", "n_left", "n_right"):
+        np.testing.assert_allclose(getattr(sf, name), getattr(ss, name), atol=1e-9)
+
+
+def test_full_pipeline_same_grasps_and_scores():
+    sc, part = _scene()
+    a = propose_grasps(sc.points, part, normals=sc.normals, config=CFG)
+    b = propose_grasps_reference(sc.points, part, normals=sc.normals, config=CFG)
+    assert a.counts == b.counts
+    assert a.grasps, a.reason
+    assert len(a.grasps) == len(b.grasps)
+    for ga, gb in zip(a.grasps, b.grasps, strict=True):
+        np.testing.assert_allclose(ga.T_world_grasp, gb.T_world_grasp, atol=1e-9)
+        assert abs(ga.score - gb.score) < 1e-9
+        assert abs(ga.width_m - gb.width_m) < 1e-9
