@@ -1,0 +1,282 @@
+"""Differentiable Gaussian rasteriser: colour, expected depth, N-D features and alpha.
+
+One entry point, :func:`rasterize`, with interchangeable backends:
+
+- ``"torch"``: pure PyTorch, any device, the default without CUDA. EWA projection by
+  autograd, then per-pixel binning and front-to-back compositing with a hand-written
+  backward (``pairs.py``, ``composite.py``).
+- ``"gsplat"``: gsplat's CUDA kernels (imported lazily; needs CUDA tensors).
+- ``"reference"``: brute force over every pixel and Gaussian, for tests on tiny images.
+
+All three follow gsplat 1.5's semantics (pixel centres at +0.5, eps2d low-pass, alpha
+threshold, alpha clamp, exclusive transmittance stop), so they agree to rounding.
+
+Depth is gsplat's "ED": the *expected* camera-space z, ``sum_i w_i z_i / sum_i w_i`` with
+``w_i`` the compositing weights, i.e. normalised by the accumulated alpha (and 0 where
+nothing was hit). Multiply by ``alpha`` to get the un-normalised ("D") depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from splat.raster.composite import composite
+from splat.raster.config import RasterConfig
+from splat.raster.gsplat_backend import gsplat_unavailable_reason, render_gsplat
+from splat.raster.pairs import build_pairs
+from splat.raster.project import (
+    Projected,
+    covariance_from_quat_scale,
+    invert_se3,
+    project_gaussians,
+    quat_to_rotmat,
+)
+from splat.raster.reference import composite_reference
+
+BACKENDS = ("auto", "torch", "gsplat", "reference")
+
+
+@dataclass(frozen=True)
+class RenderOutput:
+    """One rendered view."""
+
+    rgb: Tensor  # [H, W, 3] composited colour over ``background`` (black if none)
+    depth: Tensor  # [H, W] expected z in metres, normalised by alpha; 0 where alpha == 0
+    features: Tensor | None  # [H, W, D] composited features over 0, None if none given
+    alpha: Tensor  # [H, W] accumulated opacity, 1 - final transmittance
+    radii: Tensor  # [N, 2] int32 screen half-extent (x, y) in pixels; 0 = not drawn
+    backend: str  # the backend that actually rendered ("torch", "gsplat", "reference")
+
+
+def rasterize(
+    means: Tensor,  # [N, 3] world
+    quats: Tensor,  # [N, 4] wxyz, any norm
+    log_scales: Tensor,  # [N, 3]
+    opacities: Tensor,  # [N] in [0, 1] (apply the sigmoid first)
+    colors: Tensor,  # [N, 3]
+    K: Tensor,  # [3, 3] pinhole, OpenCV (x right, y down, z forward)
+    T_cam_world: Tensor,  # [4, 4] world -> camera (a viewmat)
+    width: int,
+    height: int,
+    *,
+    features: Tensor | None = None,  # [N, D]
+    backend: str = "auto",
+    near: float | None = None,
+    far: float | None = None,
+    background: Tensor | None = None,  # [3]
+    config: RasterConfig | None = None,
+) -> RenderOutput:
+    """Render Gaussians into one pinhole camera; differentiable in every Gaussian input.
+
+    ``near``/``far`` (metres) override ``config.near``/``config.far`` when given.
+    ``backend="auto"`` picks gsplat for CUDA tensors when it imports, else torch.
+    Raises ValueError naming the argument on bad shapes, non-finite values or sizes.
+    """
+    config = config if config is not None else RasterConfig()
+    if near is not None or far is not None:
+        config = RasterConfig(
+            **{
+                **config.__dict__,
+                "near": config.near if near is None else near,
+                "far": config.far if far is None else far,
+            }
+        )
+    K, T_cam_world, background = _check_inputs(
+        means,
+        quats,
+        log_scales,
+        opacities,
+        colors,
+        K,
+        T_cam_world,
+        width,
+        height,
+        features,
+        background,
+    )
+    backend = _choose_backend(backend, means.device)
+    D = 0 if features is None else features.shape[1]
+    channels = colors if features is None else torch.cat([colors, features], dim=-1)
+
+    if backend == "gsplat":
+        bg = None
+        if background is not None:
+            bg = torch.cat([background, background.new_zeros(D)])
+        out, depth, alpha, radii = render_gsplat(
+            means,
+            quats,
+            log_scales,
+            opacities,
+            channels,
+            K,
+            T_cam_world,
+            width,
+            height,
+            config,
+            bg,
+        )
+        return RenderOutput(
+            rgb=out[..., :3],
+            depth=depth,
+            features=out[..., 3:] if features is not None else None,
+            alpha=alpha,
+            radii=radii,
+            backend=backend,
+        )
+
+    proj = project_gaussians(
+        means, quats, log_scales, opacities, K, T_cam_world, width, height, config
+    )
+    # Depth is one more composited channel (as gsplat's RGB+ED), over a background of 0.
+    channels = torch.cat([channels[:, :3], proj.depths[:, None], channels[:, 3:]], dim=-1)
+    bg = None
+    if background is not None:
+        bg = torch.cat([background, background.new_zeros(1 + D)])
+    if backend == "reference":
+        out, alpha = composite_reference(proj, opacities, channels, width, height, config, bg)
+        out = out.reshape(-1, 4 + D)
+        alpha = alpha.reshape(-1)
+    else:
+        out, alpha = _composite_torch(proj, opacities, channels, width, height, config, bg)
+    depth = out[:, 3] / alpha.clamp(min=1e-10)
+    if (
+        out.shape[0]
+        and not out.requires_grad
+        and _any_requires_grad(means, quats, log_scales, opacities, colors, features)
+    ):
+        # Nothing visible: keep the result on the graph so callers' backward() still runs.
+        anchor = sum(t.sum() for t in (means, quats, log_scales, opacities, colors)) * 0.0
+        out = out + anchor
+    H, W = height, width
+    return RenderOutput(
+        rgb=out[:, :3].reshape(H, W, 3),
+        depth=depth.reshape(H, W),
+        features=out[:, 4:].reshape(H, W, D) if features is not None else None,
+        alpha=alpha.reshape(H, W),
+        radii=proj.radii,
+        backend=backend,
+    )
+
+
+def _composite_torch(
+    proj: Projected,
+    opacities: Tensor,  # [N]
+    channels: Tensor,  # [N, C]
+    width: int,
+    height: int,
+    config: RasterConfig,
+    background: Tensor | None,  # [C]
+) -> tuple[Tensor, Tensor]:  # [P, C], [P]
+    n_pix = width * height
+    pairs = build_pairs(proj, opacities, width, height, config)
+    if pairs.order.numel() == 0:
+        C = channels.shape[1]
+        out = channels.new_zeros(n_pix, C)
+        if background is not None:
+            out = out + background
+        return out, channels.new_zeros(n_pix)
+    order = pairs.order
+    params = torch.cat([proj.means2d, proj.conics, opacities[:, None]], dim=-1)[order]
+    return composite(params, channels[order], background, pairs, n_pix, config)
+
+
+def _any_requires_grad(*tensors: Tensor | None) -> bool:
+    return any(t is not None and t.requires_grad for t in tensors)
+
+
+def _choose_backend(backend: str, device: torch.device) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "auto":
+        return "gsplat" if gsplat_unavailable_reason(device) is None else "torch"
+    if backend == "gsplat":
+        reason = gsplat_unavailable_reason(device)
+        if reason is not None:
+            raise ValueError(f"backend='gsplat' is unavailable: {reason}; use backend='torch'")
+    return backend
+
+
+def _check_inputs(
+    means: Tensor,
+    quats: Tensor,
+    log_scales: Tensor,
+    opacities: Tensor,
+    colors: Tensor,
+    K: Tensor,
+    T_cam_world: Tensor,
+    width: int,
+    height: int,
+    features: Tensor | None,
+    background: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    for name, size in (("width", width), ("height", height)):
+        if isinstance(size, bool) or not isinstance(size, int) or size <= 0:
+            raise ValueError(f"{name} must be a positive int, got {size!r}")
+    if not isinstance(means, Tensor) or means.dim() != 2 or means.shape[1] != 3:
+        raise ValueError(f"means must be a [N, 3] tensor, got {_shape(means)}")
+    if not means.is_floating_point():
+        raise ValueError(f"means must be floating point, got {means.dtype}")
+    N = means.shape[0]
+    expected = {
+        "quats": (quats, (N, 4)),
+        "log_scales": (log_scales, (N, 3)),
+        "opacities": (opacities, (N,)),
+        "colors": (colors, (N, 3)),
+    }
+    if features is not None:
+        if not isinstance(features, Tensor) or features.dim() != 2:
+            raise ValueError(f"features must be a [N, D] tensor, got {_shape(features)}")
+        expected["features"] = (features, (N, features.shape[1]))
+    for name, (t, shape) in expected.items():
+        if not isinstance(t, Tensor) or tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {list(shape)} (N={N}), got {_shape(t)}")
+        if t.dtype != means.dtype or t.device != means.device:
+            raise ValueError(
+                f"{name} must match means' dtype and device ({means.dtype}, {means.device}), "
+                f"got ({t.dtype}, {t.device})"
+            )
+    # Cameras often carry numpy intrinsics and poses; accept any array-like there.
+    if not isinstance(K, Tensor) and hasattr(K, "shape"):
+        K = torch.as_tensor(K)
+    if not isinstance(T_cam_world, Tensor) and hasattr(T_cam_world, "shape"):
+        T_cam_world = torch.as_tensor(T_cam_world)
+    if not isinstance(K, Tensor) or tuple(K.shape) != (3, 3):
+        raise ValueError(f"K must be a [3, 3] intrinsics matrix, got {_shape(K)}")
+    if not isinstance(T_cam_world, Tensor) or tuple(T_cam_world.shape) != (4, 4):
+        raise ValueError(f"T_cam_world must be a [4, 4] transform, got {_shape(T_cam_world)}")
+    K = K.to(means)
+    T_cam_world = T_cam_world.to(means)
+    if background is not None:
+        if not isinstance(background, Tensor) or tuple(background.shape) != (3,):
+            raise ValueError(f"background must be a [3] tensor, got {_shape(background)}")
+        background = background.to(means)
+    named = {"means": means, "K": K, "T_cam_world": T_cam_world, "background": background}
+    named.update({name: t for name, (t, _) in expected.items()})
+    for name, t in named.items():
+        if t is not None and t.numel() and not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name} contains non-finite values (nan or inf)")
+    if N and not bool(((opacities >= 0) & (opacities <= 1)).all()):
+        raise ValueError("opacities must lie in [0, 1]; apply torch.sigmoid to logits first")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
+    return K, T_cam_world, background
+
+
+def _shape(t: object) -> str:
+    return f"shape {list(t.shape)}" if isinstance(t, Tensor) else type(t).__name__
+
+
+__all__ = [
+    "BACKENDS",
+    "Projected",
+    "RasterConfig",
+    "RenderOutput",
+    "covariance_from_quat_scale",
+    "invert_se3",
+    "project_gaussians",
+    "quat_to_rotmat",
+    "rasterize",
+]
