@@ -1,0 +1,117 @@
+"""Scene build: time and held-out quality on real 7-Scenes and an optional data set.
+
+Rows: the shared 7-Scenes "redkitchen" sequence (every 4th of its 150 frames, or every 10th
+with --quick) and, with --dataset, any data set ``load_any`` reads (e.g. a simulated scan).
+The 7-Scenes row says "absent" when ``../shared/data`` (or ``$GRASPSPLATS_SHARED_DATA``)
+is missing. Figures are medians over --repeats builds (seeds 0, 1, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+from pathlib import Path
+from typing import Any
+
+SEVEN_SCENES = "7scenes_redkitchen_a"
+
+
+def shared_data_root() -> Path:
+    """``$GRASPSPLATS_SHARED_DATA``, else ``<repo>/../shared/data``."""
+    env = os.environ.get("GRASPSPLATS_SHARED_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="fewer frames and iterations")
+    p.add_argument("--dataset", type=Path, default=None, help="also build this data set")
+    p.add_argument("--repeats", type=int, default=1, help="builds per row (median quoted)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--iterations", type=int, default=None, help="override the iterations")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+
+
+def _row(name: str, frames, config, args) -> dict[str, Any]:
+    from splat.build import build_scene
+
+    runs = []
+    for seed in range(args.repeats):
+        r = build_scene(frames, config, device=args.device, seed=seed).report
+        runs.append(r)
+    med = statistics.median
+
+    def m(f):
+        vals = [f(r) for r in runs if f(r) is not None]
+        return med(vals) if vals else None
+
+    return {
+        "name": name,
+        "status": "ok",
+        "frames": len(frames),
+        "train_size": runs[0]["train_size"],
+        "gaussians": int(m(lambda r: r["gaussians"])),
+        "iterations": runs[0]["iterations"],
+        "backend": runs[0]["backend"],
+        "init_s": m(lambda r: r["seconds"]["init"]),
+        "optimise_s": m(lambda r: r["seconds"]["optimise"]),
+        "total_s": m(lambda r: r["seconds"]["total"]),
+        "heldout_views": runs[0]["heldout"]["views"],
+        "psnr_db": m(lambda r: r["heldout"]["psnr"]),
+        "depth_median_abs_mm": (m(lambda r: r["heldout"]["depth_median_abs_m"]) or 0) * 1000,
+        "repeats": len(runs),
+        "runs": runs,
+    }
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import torch
+
+    from robot_io.importers import import_7scenes, load_any
+    from splat.build import check_device
+    from splat.config import SplatConfig
+
+    torch.set_num_threads(args.threads)
+    check_device(args.device)
+    base = SplatConfig.for_device(args.device)
+    if args.quick:
+        base = base.with_overrides(iterations=150, max_gaussians=10_000)
+    base = base.with_overrides(iterations=args.iterations)
+    rows: list[dict[str, Any]] = []
+    seven = shared_data_root() / SEVEN_SCENES
+    if seven.is_dir():
+        stride = 10 if args.quick else 4
+        ds = import_7scenes(seven, stride=stride)
+        rows.append(_row(f"7scenes redkitchen /{stride}", ds.frames, base, args))
+    else:
+        rows.append({"name": "7scenes redkitchen", "status": f"absent ({seven})"})
+    if args.dataset is not None:
+        ds = load_any(args.dataset)
+        rows.append(_row(f"dataset {args.dataset.name}", ds.frames, base, args))
+    _print_table(rows)
+    return {"device": args.device, "quick": args.quick, "rows": rows}
+
+
+def _print_table(rows: list[dict[str, Any]]) -> None:
+    cols = [
+        ("name", "{}", 26), ("frames", "{}", 6), ("train_size", "{}", 10),
+        ("gaussians", "{}", 9), ("iterations", "{}", 5), ("init_s", "{:.2f}", 6),
+        ("optimise_s", "{:.1f}", 8), ("total_s", "{:.1f}", 7), ("heldout_views", "{}", 4),
+        ("psnr_db", "{:.2f}", 7), ("depth_median_abs_mm", "{:.1f}", 8),
+    ]  # fmt: skip
+    heads = ["data", "frames", "train px", "gaussians", "iters", "init s", "optim s",
+             "total s", "held", "PSNR dB", "depth mm"]  # fmt: skip
+    print("  ".join(h.rjust(w) for h, (_, _, w) in zip(heads, cols, strict=True)))
+    for r in rows:
+        if r.get("status") != "ok":
+            print(f"{r['name']:>26}  {r['status']}")
+            continue
+        cells = []
+        for key, fmt, w in cols:
+            v = r[key]
+            if key == "train_size":
+                v = f"{v[0]}x{v[1]}"
+            cells.append((fmt.format(v) if v is not None else "-").rjust(w))
+        print("  ".join(cells))

@@ -1,0 +1,191 @@
+"""Build a scene from posed RGB-D frames: split, initialise, optimise, evaluate, write.
+
+Held-out views: with ``heldout_every = k`` the frames k-1, 2k-1, ... (every k-th, counting
+from 1) are never trained on; when a set has fewer than k frames the last one is held out.
+A one-frame set cannot hold anything out, so it is refused unless ``heldout_every = 0``
+(train on everything, no evaluation).
+
+Evaluation renders each held-out frame at the *training* resolution (area-downscaled to
+``train_max_width``) and reports the mean of the per-view PSNR over all pixels (peak 1.0)
+and the median absolute depth error over all pixels with valid sensor depth, pooled over
+the held-out views (a pixel the scene leaves empty counts with rendered depth 0).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot_io.frame import Frame
+from robot_io.progress import ProgressFn, no_progress
+from splat.config import SplatConfig
+from splat.init import initialise
+from splat.metrics import depth_abs_errors, psnr
+from splat.optimise import OptimiseResult, optimise, prepare_view, render_view
+from splat.ply import save_scene
+from splat.scene import GaussianScene
+
+REPORT_NAME = "report.json"
+
+
+def split_heldout(n: int, every: int) -> tuple[list[int], list[int]]:
+    """(train, held-out) frame indices for ``n`` frames; see the module docstring."""
+    if n == 0:
+        raise ValueError("build: the data set has no frames")
+    if every == 0:
+        return list(range(n)), []
+    if n == 1:
+        raise ValueError(
+            "build: the data set has 1 frame, so no view can be held out for evaluation; "
+            "record more frames, or pass --heldout-every 0 to train on it without evaluation"
+        )
+    held = [i for i in range(n) if i % every == every - 1] or [n - 1]
+    return [i for i in range(n) if i not in set(held)], held
+
+
+def check_device(device: str) -> torch.device:
+    """``torch.device(device)``, or ValueError when it is not usable here."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"build: unknown device {device!r}; use 'cpu' or 'cuda'") from e
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"build: device {device!r} requested but CUDA is not available "
+            f"(torch {torch.__version__}); use --device cpu"
+        )
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"build: device {device!r} is not supported; use 'cpu' or 'cuda'")
+    return dev
+
+
+@torch.no_grad()
+def evaluate(
+    scene: GaussianScene,
+    frames: Sequence[Frame],
+    indices: Sequence[int],
+    config: SplatConfig,
+) -> dict[str, Any]:
+    """Held-out quality of ``scene`` on ``frames[indices]`` (see the module docstring)."""
+    psnrs, errors = [], []
+    backend = None
+    for i in indices:
+        view = prepare_view(frames[i], config.train_max_width, scene.device)
+        out = render_view(scene.params(), view, config)
+        backend = getattr(out, "backend", backend)
+        psnrs.append(psnr(out.rgb, view.rgb))
+        errors.append(depth_abs_errors(out.depth, view.depth).cpu())
+    err = torch.cat(errors) if errors else torch.zeros(0)
+    return {
+        "views": len(indices),
+        "psnr": float(np.mean(psnrs)) if psnrs else None,
+        "depth_median_abs_m": float(err.median()) if len(err) else None,
+        "psnr_per_view": [round(p, 3) for p in psnrs],
+        "backend": backend,
+    }
+
+
+@dataclass
+class BuildResult:
+    scene: GaussianScene
+    report: dict[str, Any]
+    optimisation: OptimiseResult
+
+
+def build_scene(
+    frames: Sequence[Frame],
+    config: SplatConfig = SplatConfig(),
+    *,
+    device: str = "cpu",
+    seed: int = 0,
+    progress: ProgressFn = no_progress,
+) -> BuildResult:
+    """Initialise and optimise a scene on the training frames, evaluate the held-out ones.
+
+    Nothing is written; see :func:`write_build`. ``report`` has the keys of ``report.json``.
+    """
+    dev = check_device(device)
+    t_start = time.perf_counter()
+    train, held = split_heldout(len(frames), config.heldout_every)
+    torch.manual_seed(seed)
+    t0 = time.perf_counter()
+    scene = initialise([frames[i] for i in train], config, seed=seed, progress=progress).to(dev)
+    t_init = time.perf_counter() - t0
+    result = optimise(scene, frames, config, train_indices=train, progress=progress, seed=seed)
+    t1 = time.perf_counter()
+    quality = evaluate(scene, frames, held, config)
+    t_eval = time.perf_counter() - t1
+    backend = quality.pop("backend") or _resolve_backend(config.backend, dev)
+    report = {
+        "gaussians": len(scene),
+        "iterations": result.iterations,
+        "device": str(dev),
+        "backend": backend,
+        "seconds": {
+            "init": round(t_init, 3),
+            "features": 0.0,
+            "optimise": round(result.seconds, 3),
+            "evaluate": round(t_eval, 3),
+            "total": round(time.perf_counter() - t_start, 3),
+        },
+        "heldout": quality,
+        "frames": {"train": len(train), "heldout": held},
+        "train_size": list(_train_size(frames[train[0]], config)),
+        "final_loss": result.losses[-1] if result.losses else None,
+        "config": asdict(config),
+        "seed": seed,
+    }
+    scene.metadata["build"] = {k: report[k] for k in ("iterations", "device", "backend", "seed")}
+    return BuildResult(scene=scene, report=report, optimisation=result)
+
+
+def _train_size(frame: Frame, config: SplatConfig) -> tuple[int, int]:
+    from splat.optimise import train_size
+
+    return train_size(frame.width, frame.height, config.train_max_width)
+
+
+def _resolve_backend(backend: str, device: torch.device) -> str:
+    if backend != "auto":
+        return backend
+    return "gsplat" if device.type == "cuda" else "torch"
+
+
+def write_build(out_dir: str | os.PathLike[str], scene: GaussianScene, report: dict) -> Path:
+    """Write the scene and ``report.json`` into ``out_dir`` atomically: everything goes to
+    a hidden sibling folder first, which then replaces ``out_dir`` (an existing build
+    there is replaced; any other non-empty folder is refused)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"build: --out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / REPORT_NAME).exists():
+        raise ValueError(
+            f"build: --out {out} is a non-empty folder without a {REPORT_NAME}; refusing to "
+            "replace it. Choose a new or empty folder."
+        )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        save_scene(scene, tmp)
+        (tmp / REPORT_NAME).write_text(json.dumps(report, indent=2, default=float))
+        old = None
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+            out.rename(old)
+        tmp.rename(out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out

@@ -1,0 +1,141 @@
+"""``SplatConfig``: every knob of scene initialisation and optimisation, one default each.
+
+Defaults are the paper's / released code's where they give one (learning rates, loss
+weights, initial opacity, 3-NN scales) and otherwise chosen so that a build on a 2-core CPU
+with the pure-PyTorch rasteriser finishes in about a minute (training width, iterations,
+Gaussian budget). ``SplatConfig.for_device("cuda")`` gives the paper-sized settings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class SplatConfig:
+    """Configuration of :func:`splat.init.initialise` and :func:`splat.optimise.optimise`."""
+
+    # --- scene -------------------------------------------------------------------------
+    latent_dim: int = 16
+    """Per-Gaussian latent feature size (paper: 16; released code: 32)."""
+
+    # --- initialisation ----------------------------------------------------------------
+    init: str = "depth"
+    """``"depth"``: back-project every frame's depth (paper §3); ``"random"``: uniform in the
+    back-projected bounding box (for the ablation)."""
+    init_stride: int = 4
+    """Pixel stride when back-projecting depth (speed; the voxel grid fuses the rest)."""
+    max_gaussians: int = 20_000
+    """Budget: the voxel size is chosen so that at most this many Gaussians survive."""
+    init_voxel_size: float = 0.0
+    """Smallest voxel edge [m] used to fuse back-projected points; 0 = only the budget."""
+    depth_min: float = 0.05
+    """Depth below this [m] is ignored at initialisation."""
+    depth_max: float = 8.0
+    """Depth beyond this [m] is ignored at initialisation (far, noisy returns)."""
+    init_opacity: float = 0.1
+    """Initial opacity of every Gaussian (3DGS / released code: 0.1)."""
+    init_knn: int = 3
+    """Initial scale = mean distance to this many nearest neighbours (3DGS: 3)."""
+
+    # --- optimisation --------------------------------------------------------------------
+    iterations: int = 600
+    """Adam steps (paper/released code: 3000 on a GPU)."""
+    train_max_width: int = 96
+    """Training images are area-downscaled to at most this width [px] (released: 800)."""
+    batch_views: int = 1
+    """Views rendered per step (losses averaged)."""
+    lr_means: float = 1.6e-4
+    """Initial position learning rate, times the scene extent (3DGS: 1.6e-4)."""
+    lr_means_final: float = 1.6e-6
+    """Final position learning rate, times the scene extent; exponential decay (3DGS)."""
+    lr_colors: float = 0.01
+    """Learning rate of the colour (SH DC) coefficients (3DGS: 0.0025; 4x here because the
+    CPU schedule is 5x shorter; on 7-Scenes +0.7 dB held-out at 300 steps)."""
+    lr_latents: float = 0.0025
+    """Learning rate of the latent features (released code: 0.0025)."""
+    lr_opacity: float = 0.1
+    """Learning rate of the opacity logits (3DGS: 0.05; 2x for the short CPU schedule)."""
+    lr_scales: float = 0.01
+    """Learning rate of the log-scales (3DGS: 0.005; 2x for the short CPU schedule)."""
+    lr_quats: float = 0.001
+    """Learning rate of the quaternions (3DGS: 0.001)."""
+    lr_decoder: float = 1e-3
+    """Learning rate of the feature decoder, when a feature loss is given (released: 1e-3)."""
+    lambda_rgb: float = 0.8
+    """Weight of the L1 colour loss (released code: 0.8)."""
+    lambda_depth: float = 1.0
+    """Weight of the L1 depth loss on pixels with valid depth (released code: 1.0)."""
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Colour behind all Gaussians."""
+    near: float = 0.01
+    """Near plane [m]."""
+    far: float = 100.0
+    """Far plane [m]."""
+    backend: str = "auto"
+    """Rasteriser: ``"auto"`` (gsplat on CUDA, else PyTorch), ``"torch"``, ``"gsplat"``."""
+
+    # --- densification / pruning (off by default: it costs CPU time) ---------------------
+    densify: bool = False
+    """Clone Gaussians with large position gradients and prune transparent ones."""
+    densify_from: int = 100
+    """First iteration at which densification / pruning runs."""
+    densify_until: int = 450
+    """Last iteration at which densification / pruning runs."""
+    densify_every: int = 100
+    """Interval [iterations] between densification / pruning passes."""
+    densify_grad_threshold: float = 2e-4
+    """Mean position-gradient norm above which a Gaussian is cloned."""
+    prune_opacity: float = 0.005
+    """Gaussians with opacity below this are pruned."""
+    prune_scale: float = 0.1
+    """Gaussians larger than this fraction of the scene extent are pruned."""
+
+    # --- evaluation ----------------------------------------------------------------------
+    heldout_every: int = 8
+    """Frames k-1, 2k-1, ... (every k-th) are held out for evaluation; 0 = none."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "latent_dim": self.latent_dim >= 0,
+            "init": self.init in ("depth", "random"),
+            "init_stride": self.init_stride >= 1,
+            "max_gaussians": self.max_gaussians >= 1,
+            "init_voxel_size": self.init_voxel_size >= 0,
+            "depth_min": 0 <= self.depth_min < self.depth_max,
+            "init_opacity": 0 < self.init_opacity < 1,
+            "init_knn": self.init_knn >= 1,
+            "iterations": self.iterations >= 0,
+            "train_max_width": self.train_max_width >= 8,
+            "batch_views": self.batch_views >= 1,
+            "backend": self.backend in ("auto", "torch", "gsplat", "reference"),
+            "heldout_every": self.heldout_every >= 0 and self.heldout_every != 1,
+            "densify_every": self.densify_every >= 1,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            values = ", ".join(f"{n}={getattr(self, n)!r}" for n in bad)
+            raise ValueError(f"SplatConfig: invalid value(s): {values}")
+
+    def with_overrides(self, **kw: object) -> SplatConfig:
+        """A copy with the given fields replaced; ``None`` values are ignored (CLI helper)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(kw) - names)
+        if unknown:
+            raise ValueError(f"SplatConfig has no field(s) {unknown}")
+        return replace(self, **{k: v for k, v in kw.items() if v is not None})
+
+    @staticmethod
+    def for_device(device: str) -> SplatConfig:
+        """Defaults for ``device``: CPU-sized here, paper-sized (3DGS learning rates) on CUDA."""
+        if str(device).startswith("cuda"):
+            return SplatConfig(
+                iterations=3000,
+                train_max_width=800,
+                max_gaussians=300_000,
+                init_stride=2,
+                lr_colors=0.0025,
+                lr_opacity=0.05,
+                lr_scales=0.005,
+            )
+        return SplatConfig()
