@@ -41,6 +41,7 @@ def screenshot(
     height: int = 800,
     chromium: str | None = None,
     timeout_s: float = 30.0,
+    hide_notifications: bool = True,
 ) -> Path:
     """Load ``url`` in headless Chromium, wait ``wait_s`` for WebGL to draw, save a PNG."""
     from playwright.sync_api import sync_playwright
@@ -56,6 +57,9 @@ def screenshot(
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(url, timeout=timeout_s * 1000, wait_until="load")
             page.wait_for_selector("canvas", timeout=timeout_s * 1000)
+            if hide_notifications:
+                # viser warns about software WebGL in a toast that would cover the scene.
+                page.add_style_tag(content='[class*="Notification"] { display: none !important; }')
             time.sleep(wait_s)
             page.screenshot(path=str(out))
         finally:

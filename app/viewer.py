@@ -1,0 +1,511 @@
+"""The viser scene: robot, table, camera frusta, scanned point cloud, status panel.
+
+Factories take a viser server and data first, keyword-only options after, and return the
+handles they create, so the demo and, later, the operator app compose the same pieces.
+Node names form one scene tree: ``/world/robot``, ``/world/table``,
+``/world/cameras/<camera>/<i>``, ``/world/cloud``.
+
+Nothing here prints. Slow work (a scan) runs on one worker thread owned by
+:class:`ScanViewer`; UI callbacks only enqueue a request and return.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from robot_io.frame import Frame
+from robot_io.geometry import backproject
+from robot_io.progress import ProgressFn
+
+# Where a new browser tab looks from: the workspace in front of the robot, seen from the
+# right-front so both the arm and the objects on the table are in view.
+DEFAULT_CAMERA_POSITION = (1.9, -1.25, 1.25)
+DEFAULT_CAMERA_LOOK_AT = (0.35, 0.0, 0.2)
+
+# Frustum colours per camera name; wrist frames differ from the fixed third-person cameras.
+_CAMERA_COLORS = {"wrist": (40, 110, 230)}
+_FIXED_COLOR = (235, 130, 30)
+
+
+def fr3_urdf_path() -> Path:
+    """franky-sim's FR3 URDF (meshes next to it): the same arm the simulator runs."""
+    import franky_sim
+
+    path = Path(franky_sim.__file__).parent / "assets" / "fr3.urdf"
+    if not path.is_file():
+        raise FileNotFoundError(f"franky-sim has no FR3 URDF at {path}; reinstall franky-sim")
+    return path
+
+
+def make_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
+    """A viser server on ``host:port`` with z up, its start-up banner swallowed.
+
+    viser prints a banner on start regardless of ``verbose``; library code must not print,
+    so callers print the URL themselves (:func:`server_url`).
+    """
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host=host, port=port, verbose=False)
+    server.scene.set_up_direction("+z")
+    return server
+
+
+def server_url(server: viser.ViserServer) -> str:
+    host = server.get_host()
+    host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    return f"http://{host}:{server.get_port()}"
+
+
+def set_initial_camera(
+    server: viser.ViserServer,
+    *,
+    position: Sequence[float] = DEFAULT_CAMERA_POSITION,
+    look_at: Sequence[float] = DEFAULT_CAMERA_LOOK_AT,
+    fov_deg: float = 50.0,
+) -> None:
+    """Camera pose of clients that connect from now on (the connected ones keep theirs)."""
+    cam = server.initial_camera
+    cam.position = tuple(float(v) for v in position)
+    cam.look_at = tuple(float(v) for v in look_at)
+    cam.up = (0.0, 0.0, 1.0)
+    cam.fov = math.radians(fov_deg)
+
+
+def _pose_kwargs(T: np.ndarray) -> dict:
+    T = np.asarray(T, dtype=np.float64)
+    return {"wxyz": vtf.SO3.from_matrix(T[:3, :3]).wxyz, "position": T[:3, 3].copy()}
+
+
+# ---------------------------------------------------------------------------- robot
+class RobotHandle:
+    """The FR3 drawn from its URDF under ``name``; :meth:`update` poses its joints."""
+
+    def __init__(self, base: viser.FrameHandle, urdf: viser.extras.ViserUrdf):
+        self.base = base
+        self.urdf = urdf
+        self.joint_names: tuple[str, ...] = tuple(urdf.get_actuated_joint_names())
+        self._last: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def update(self, q: np.ndarray, *, atol: float = 1e-4) -> bool:
+        """Pose the arm from q [7] or [7 + fingers] [rad, m]; False when nothing moved.
+
+        Unchanged poses are not re-sent: every update is a websocket message per joint.
+        """
+        q = np.asarray(q, dtype=np.float64).ravel()
+        n = len(self.joint_names)
+        if len(q) < n:
+            # An arm-only state (7 joints) leaves the gripper as it was drawn last.
+            prev = self._last if self._last is not None else np.zeros(n)
+            q = np.concatenate([q, prev[len(q) :]])
+        q = q[:n]
+        with self._lock:
+            if self._last is not None and np.allclose(q, self._last, atol=atol):
+                return False
+            self._last = q.copy()
+            self.urdf.update_cfg(q)
+        return True
+
+    def remove(self) -> None:
+        self.urdf.remove()
+        self.base.remove()
+
+
+def add_robot(
+    server: viser.ViserServer,
+    urdf_path: Path | None = None,
+    *,
+    name: str = "/world/robot",
+    T_world_base: np.ndarray | None = None,
+    q: np.ndarray | None = None,
+) -> RobotHandle:
+    """Draw the FR3 (franky-sim's URDF unless ``urdf_path``) with its base at ``T_world_base``."""
+    import yourdfpy
+    from viser.extras import ViserUrdf
+
+    path = Path(urdf_path) if urdf_path is not None else fr3_urdf_path()
+    urdf = yourdfpy.URDF.load(str(path), mesh_dir=str(path.parent))
+    base = server.scene.add_frame(
+        name, show_axes=False, **_pose_kwargs(np.eye(4) if T_world_base is None else T_world_base)
+    )
+    handle = RobotHandle(base, ViserUrdf(server, urdf, root_node_name=name))
+    if q is not None:
+        handle.update(q)
+    return handle
+
+
+class LiveJoints:
+    """Polls ``read_q`` on a daemon thread and poses ``robot`` at ``rate_hz``.
+
+    A failing read (the world stopping under us) ends the thread quietly; ``error`` keeps
+    the exception for whoever asks.
+    """
+
+    def __init__(
+        self, robot: RobotHandle, read_q: Callable[[], np.ndarray], *, rate_hz: float = 15.0
+    ):
+        self.robot = robot
+        self.read_q = read_q
+        self.period_s = 1.0 / rate_hz
+        self.error: BaseException | None = None
+        self.updates = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="viewer-joints", daemon=True)
+
+    def start(self) -> LiveJoints:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            try:
+                if self.robot.update(self.read_q()):
+                    self.updates += 1
+            except Exception as e:  # the source went away; nothing left to draw
+                self.error = e
+                return
+            self._stop.wait(max(0.0, self.period_s - (time.monotonic() - t0)))
+
+
+# ---------------------------------------------------------------------------- table
+def add_table(
+    server: viser.ViserServer,
+    *,
+    center_xy_m: Sequence[float] = (0.45, 0.0),
+    size_xy_m: Sequence[float] = (1.4, 1.4),
+    height_m: float = 0.0,
+    color: Sequence[float] = (0.62, 0.5, 0.38),  # RGB in [0, 1]
+    name: str = "/world/table",
+) -> viser.GridHandle:
+    """A tinted 10 cm grid the size of the table top: the ground reference."""
+    return server.scene.add_grid(
+        name,
+        width=float(size_xy_m[0]),
+        height=float(size_xy_m[1]),
+        cell_size=0.1,
+        section_size=0.5,
+        cell_color=(170, 160, 150),
+        section_color=(120, 110, 100),
+        plane_color=tuple(int(255 * c) for c in color),
+        plane_opacity=0.35,
+        # A hair below the top, so scanned table points are not hidden in the plane.
+        position=(float(center_xy_m[0]), float(center_xy_m[1]), height_m - 0.002),
+        shadow_opacity=0.0,
+    )
+
+
+# ---------------------------------------------------------------------------- cameras
+def frustum_fov_aspect(K: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """Vertical field of view [rad] and aspect (w / h) of a pinhole camera."""
+    return 2.0 * math.atan2(height / 2.0, float(K[1, 1])), width / height
+
+
+def _thumbnail(rgb: np.ndarray, max_width: int) -> np.ndarray:
+    step = max(1, math.ceil(rgb.shape[1] / max_width))
+    return np.ascontiguousarray(rgb[::step, ::step])
+
+
+def add_camera_frusta(
+    server: viser.ViserServer,
+    frames: Sequence[Frame],
+    *,
+    name: str = "/world/cameras",
+    scale: float = 0.05,
+    thumbnail_width: int | None = 128,
+) -> list[viser.CameraFrustumHandle]:
+    """One frustum per frame at ``T_world_cam``, named ``<name>/<camera>/<i>``.
+
+    viser draws frusta in the OpenCV convention (+z forward, +y down), the same as
+    ``Frame.T_world_cam``, so the pose goes in unchanged. ``thumbnail_width`` puts a small
+    copy of the image on the far plane (None: wireframe only).
+    """
+    handles = []
+    per_camera: dict[str, int] = {}
+    for f in frames:
+        i = per_camera.get(f.camera, 0)
+        per_camera[f.camera] = i + 1
+        fov, aspect = frustum_fov_aspect(f.K, f.width, f.height)
+        handles.append(
+            server.scene.add_camera_frustum(
+                f"{name}/{f.camera}/{i}",
+                fov=fov,
+                aspect=aspect,
+                scale=scale,
+                thickness=0.002,
+                color=_CAMERA_COLORS.get(f.camera, _FIXED_COLOR),
+                image=None if thumbnail_width is None else _thumbnail(f.rgb, thumbnail_width),
+                format="jpeg",
+                jpeg_quality=70,
+                cast_shadow=False,
+                receive_shadow=False,
+                **_pose_kwargs(f.T_world_cam),
+            )
+        )
+    return handles
+
+
+# ---------------------------------------------------------------------------- cloud
+def voxel_downsample(
+    points: np.ndarray,  # [N, 3]
+    colors: np.ndarray,  # [N, 3] uint8
+    voxel_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean point and colour per occupied voxel of edge ``voxel_m`` ([M, 3], [M, 3] uint8)."""
+    if len(points) == 0 or voxel_m <= 0:
+        return points, colors
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out_p = np.stack([np.bincount(inv, points[:, k]) for k in range(3)], 1) / counts[:, None]
+    out_c = np.stack([np.bincount(inv, colors[:, k]) for k in range(3)], 1) / counts[:, None]
+    return out_p, np.clip(np.rint(out_c), 0, 255).astype(np.uint8)
+
+
+def frames_point_cloud(
+    frames: Sequence[Frame],
+    *,
+    stride: int = 2,
+    voxel_m: float = 0.004,
+    max_points: int = 300_000,
+    exclude_objects: Sequence[str] = ("robot",),
+    max_depth_m: float | None = 2.5,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The coloured, back-projected cloud of all ``frames``: ``(p_world [N, 3] float32,
+    rgb [N, 3] uint8)``, voxel-averaged and then subsampled to at most ``max_points``.
+
+    Pixels whose label is one of ``exclude_objects`` are dropped (frames without labels keep
+    every pixel): the arm moves during a scan and would otherwise smear over the table.
+    """
+    pts, cols = [], []
+    for f in frames:
+        depth = f.depth
+        if f.labels is not None and exclude_objects:
+            drop = [i for i, n in enumerate(f.labels.object_names) if n in exclude_objects]
+            if drop:
+                depth = np.where(np.isin(f.labels.object_ids, drop), 0.0, depth)
+        if max_depth_m is not None:
+            depth = np.where(depth > max_depth_m, 0.0, depth)
+        p, uv = backproject(depth, f.K, f.T_world_cam, stride=stride)
+        pts.append(p)
+        cols.append(f.rgb[uv[:, 1], uv[:, 0]])
+    if not pts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    p, c = voxel_downsample(np.concatenate(pts), np.concatenate(cols), voxel_m)
+    if len(p) > max_points:
+        keep = np.random.default_rng(seed).choice(len(p), max_points, replace=False)
+        p, c = p[keep], c[keep]
+    return p.astype(np.float32), c.astype(np.uint8)
+
+
+def add_point_cloud(
+    server: viser.ViserServer,
+    points: np.ndarray,  # [N, 3] world [m]
+    colors: np.ndarray,  # [N, 3] uint8
+    *,
+    name: str = "/world/cloud",
+    point_size_m: float = 0.004,
+) -> viser.PointCloudHandle:
+    # float32: float16 positions quantise to ~1 mm near 1 m, visible on table edges.
+    return server.scene.add_point_cloud(
+        name, points, colors, point_size=point_size_m, precision="float32", point_shading="flat"
+    )
+
+
+# ---------------------------------------------------------------------------- status
+class StatusPanel:
+    """A status line and a progress bar in the GUI."""
+
+    def __init__(self, server: viser.ViserServer, *, title: str = "GraspSplats"):
+        self._title = title
+        self.text = "starting"
+        self.markdown = server.gui.add_markdown(self._md())
+        self.bar = server.gui.add_progress_bar(0.0, animated=False)
+
+    def _md(self) -> str:
+        return f"**{self._title}** · {self.text}"
+
+    def set(self, text: str, fraction: float | None = None, *, busy: bool = False) -> None:
+        self.text = text
+        self.markdown.content = self._md()
+        if fraction is not None:
+            self.bar.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
+        self.bar.animated = busy
+
+
+# ---------------------------------------------------------------------------- scan view
+ScanFn = Callable[[ProgressFn], list[Frame]]
+
+
+@dataclass
+class ScanViewerState:
+    """What the viewer currently shows (a snapshot; safe to read from any thread)."""
+
+    status: str = "starting"
+    scanning: bool = False
+    scans_done: int = 0
+    frames: int = 0
+    frusta: int = 0
+    points: int = 0
+    robot: bool = False
+    error: str | None = None
+    frusta_names: tuple[str, ...] = field(default_factory=tuple)
+
+
+class ScanViewer:
+    """Robot + table + scan results in a viser scene, with a "Scan" button.
+
+    ``scan`` is called on the viewer's one worker thread with a progress callback and
+    returns the frames to show; the button and :meth:`request_scan` only enqueue it.
+    ``read_q`` (optional) feeds the live robot pose.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        scan: ScanFn,
+        *,
+        read_q: Callable[[], np.ndarray] | None = None,
+        T_world_base: np.ndarray | None = None,
+        table: dict | None = None,  # keyword arguments of add_table
+        urdf_path: Path | None = None,
+        joint_rate_hz: float = 15.0,
+        cloud_options: dict | None = None,  # keyword arguments of frames_point_cloud
+        on_event: Callable[[str, ScanViewerState], None] | None = None,
+    ):
+        self.server = server
+        self._scan = scan
+        self._cloud_options = cloud_options or {}
+        self._on_event = on_event or (lambda kind, state: None)
+        self._lock = threading.Lock()
+        self._state = ScanViewerState()
+        self._requests: queue.Queue[str | None] = queue.Queue()
+        self.frames: list[Frame] = []
+        self.frusta: list[viser.CameraFrustumHandle] = []
+        self.cloud: viser.PointCloudHandle | None = None
+        self._idle = threading.Event()
+        self._idle.set()
+
+        set_initial_camera(server)
+        self.status = StatusPanel(server)
+        self.scan_button = server.gui.add_button("Scan", icon=viser.Icon.CAMERA)
+        self.scan_button.on_click(lambda _: self.request_scan())
+        self.table = add_table(server, **(table or {}))
+        q0 = read_q() if read_q is not None else None
+        self.robot = add_robot(server, urdf_path, T_world_base=T_world_base, q=q0)
+        self.joints = LiveJoints(self.robot, read_q, rate_hz=joint_rate_hz) if read_q else None
+        self._update(robot=True, status="idle")
+        self.status.set("idle")
+        self._worker = threading.Thread(target=self._work, name="viewer-worker", daemon=True)
+
+    # -- lifecycle
+    def start(self) -> ScanViewer:
+        if self.joints is not None:
+            self.joints.start()
+        self._worker.start()
+        return self
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the joint thread and the worker (a scan in flight is abandoned, not joined
+        for longer than ``timeout_s``: stopping its world is what ends it)."""
+        if self.joints is not None:
+            self.joints.stop()
+        self._requests.put(None)
+        if self._worker.is_alive():
+            self._worker.join(timeout_s)
+
+    # -- intent
+    def request_scan(self) -> None:
+        """Queue a scan; ignored while one is queued or running."""
+        with self._lock:
+            if self._state.scanning:
+                return
+            self._state.scanning = True
+        self._idle.clear()
+        self.scan_button.disabled = True
+        self._requests.put("scan")
+
+    # -- observation
+    @property
+    def state(self) -> ScanViewerState:
+        with self._lock:
+            return ScanViewerState(**vars(self._state))
+
+    def wait_idle(self, timeout_s: float | None = None) -> bool:
+        """Block until no scan is queued or running; False on timeout."""
+        return self._idle.wait(timeout_s)
+
+    # -- worker
+    def _update(self, **changes) -> ScanViewerState:
+        with self._lock:
+            for k, v in changes.items():
+                setattr(self._state, k, v)
+            s = ScanViewerState(**vars(self._state))
+        return s
+
+    def _progress(self, stage: str, done: int, total: int) -> None:
+        text = f"{stage}ning {done}/{total}" if stage == "scan" else f"{stage} {done}/{total}"
+        with self._lock:
+            self._state.status = text
+        self.status.set(text, done / max(total, 1), busy=True)
+        self._on_event("progress", self.state)
+
+    def _work(self) -> None:
+        while True:
+            req = self._requests.get()
+            if req is None:
+                return
+            try:
+                self._run_scan()
+            except Exception as e:
+                error = f"{type(e).__name__}: {e}"
+                self._update(scanning=False, error=error, status=f"scan failed: {error}")
+                self.status.set(f"scan failed: {error}", 0.0)
+                self._on_event("error", self.state)
+            finally:
+                self.scan_button.disabled = False
+                self._idle.set()
+
+    def _run_scan(self) -> None:
+        self._update(error=None)
+        self.status.set("scanning", 0.0, busy=True)
+        frames = self._scan(self._progress)
+        self.status.set(f"back-projecting {len(frames)} frames", 1.0, busy=True)
+        points, colors = frames_point_cloud(frames, **self._cloud_options)
+        # Replace, don't append: a rescan may have fewer frames than the last one.
+        for h in self.frusta:
+            h.remove()
+        self.frusta = add_camera_frusta(self.server, frames)
+        self.cloud = add_point_cloud(self.server, points, colors)
+        self.frames = list(frames)
+        text = f"ready: {len(points):,} points from {len(frames)} frames"
+        with self._lock:
+            self._state.scanning = False
+            self._state.scans_done += 1
+            self._state.frames = len(frames)
+            self._state.frusta = len(self.frusta)
+            self._state.frusta_names = tuple(h.name for h in self.frusta)
+            self._state.points = len(points)
+            self._state.status = text
+        self.status.set(text, 1.0, busy=False)
+        self._on_event("ready", self.state)
