@@ -88,6 +88,33 @@ def test_objects_are_where_the_physics_says(world):
         assert np.all(hi - lo > 1.6 * half[:2])
 
 
+def test_mug_points_lie_on_the_true_mug(world):
+    s = sizes_of("mug", {})
+    r, h, w = s["radius_m"], s["height_m"], s["wall_m"]
+    T = world.object_pose("mug")
+    for cam in ("left", "right"):
+        f = world.render(cam)
+        pp, uv = backproject(f.depth, f.K, f.T_world_cam)
+        part = f.labels.part_ids[uv[:, 1], uv[:, 0]]
+        body = pp[part == f.labels.part_names.index("mug/body")]
+        assert len(body) > 200, cam
+        q = (body - T[:3, 3]) @ T[:3, :3]
+        rho = np.hypot(q[:, 0], q[:, 1])
+        # Distance to the nearest surface of the (18-sided) cup: outer wall, inner wall, rim,
+        # inside bottom.
+        d = np.min(
+            np.stack(
+                [np.abs(rho - r), np.abs(rho - (r - w)), np.abs(q[:, 2] - h), np.abs(q[:, 2] - w)]
+            ),
+            axis=0,
+        )
+        assert np.percentile(d, 99) < 0.003, (cam, np.percentile(d, 99))
+        handle = pp[part == f.labels.part_names.index("mug/handle")]
+        hq = (handle - T[:3, 3]) @ T[:3, :3]
+        # The handle sticks out along the mug's local +x.
+        assert len(hq) > 20 and np.all(hq[:, 0] > r - w - 0.003)
+
+
 def test_labels_match_objects_and_parts(world):
     f = world.render("left")
     lab = f.labels
