@@ -34,7 +34,7 @@ from grasp.frames import (
 )
 from grasp.gripper import BOX_NAMES, box_bounds, box_corners, closing_region, gripper_boxes
 from grasp.normals import compute_normals, orient_normals
-from grasp.types import Grasp, GraspResult
+from grasp.types import STAGES, Grasp, GraspResult
 
 
 @dataclass
@@ -666,16 +666,7 @@ def propose_grasps(
         result = evaluate(problem, counts, timings, config, _evaluator, table_plane)
     else:
         result = GraspResult([], reason, timings, counts)
-    for k in (
-        "sampled",
-        "hands",
-        "approach_ok",
-        "collision_free",
-        "above_table",
-        "enough_points",
-        "antipodal",
-        "returned",
-    ):
+    for k in STAGES:
         counts.setdefault(k, 0)
     timings["total"] = time.perf_counter() - t_all
     return result
