@@ -8,10 +8,12 @@ half-stepped world and always carry the exact camera pose they were rendered fro
 
 from __future__ import annotations
 
+import concurrent.futures
 import copy
 import itertools
 import math
 import os
+import queue
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -80,6 +82,48 @@ def _fmt(v) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
 
 
+class _RenderWorker:
+    """One thread that owns the offscreen GL context.
+
+    EGL contexts are bound to the thread that made them current, and MuJoCo's renderer must
+    be freed there too; funnelling every render through one thread keeps both true whichever
+    thread (CLI, UI worker, tracker) asks for a frame.
+    """
+
+    def __init__(self, model, height: int, width: int):
+        self._queue: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(
+            target=self._run, args=(model, height, width), name="sim-render", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, model, height: int, width: int) -> None:
+        import mujoco
+
+        renderer = None
+        try:
+            while (item := self._queue.get()) is not None:
+                fn, future = item
+                try:
+                    if renderer is None:
+                        renderer = mujoco.Renderer(model, height, width)
+                    future.set_result(fn(renderer))
+                except BaseException as e:
+                    future.set_exception(e)
+        finally:
+            if renderer is not None:
+                renderer.close()
+
+    def call(self, fn):
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._queue.put((fn, future))
+        return future.result()
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10)
+
+
 class SimWorld:
     """A running (after :meth:`start`) simulated tabletop with an FR3 on franky-sim."""
 
@@ -92,7 +136,7 @@ class SimWorld:
         self._robot = None
         self._tables: _Tables | None = None
         self._render_data = None
-        self._renderers = threading.local()
+        self._render_worker: _RenderWorker | None = None
         self._started = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -150,6 +194,9 @@ class SimWorld:
         if not self._started:
             return
         self._started = False
+        if self._render_worker is not None:
+            self._render_worker.close()
+            self._render_worker = None
         try:
             self._server.cleanup()
         finally:
@@ -474,24 +521,26 @@ class SimWorld:
             time.sleep(0.002)
 
     # ------------------------------------------------------------------ rendering
-    def _renderer(self):
-        import mujoco
-
-        r = getattr(self._renderers, "r", None)
-        if r is None:
-            r = mujoco.Renderer(self.model, self.config.height, self.config.width)
-            self._renderers.r = r
-        return r
-
     def render(
         self, camera: str, *, labels: bool = True, rng: np.random.Generator | None = None
     ) -> Frame:
-        """Render ``camera`` now: RGB, metric depth, per-pixel labels and the exact pose."""
-        import mujoco
+        """Render ``camera`` now: RGB, metric depth, per-pixel labels and the exact pose.
 
+        Safe to call from any thread: every render runs on the world's one render thread.
+        """
         self._require_started()
         if camera not in self.camera_names:
             raise ValueError(f"unknown camera {camera!r}; cameras: {list(self.camera_names)}")
+        if self._render_worker is None:
+            with self._lock:
+                if self._render_worker is None:
+                    cfg = self.config
+                    self._render_worker = _RenderWorker(self.model, cfg.height, cfg.width)
+        return self._render_worker.call(lambda r: self._render_with(r, camera, labels, rng))
+
+    def _render_with(self, r, camera: str, labels: bool, rng) -> Frame:
+        import mujoco
+
         m, rd = self.model, self._render_data
         with self._lock:
             d = self._sim.data
@@ -504,7 +553,6 @@ class SimWorld:
         # MuJoCo camera axes (x right, y up, looking down -z) -> OpenCV (x right, y down, z fwd).
         T[:3, :3] = rd.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
         T[:3, 3] = rd.cam_xpos[cid]
-        r = self._renderer()
         r.update_scene(rd, camera=cid)
         rgb = r.render().copy()
         r.enable_depth_rendering()
