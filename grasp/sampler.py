@@ -281,120 +281,165 @@ def prepare(
     return problem, counts, None
 
 
-def _tier_bounds(pb: Problem, tier: int) -> tuple[float, float]:
-    """x half-width of the slab and (y, z) reach that hold every box of a tier's cloud."""
+@dataclass(frozen=True)
+class _Swept:
+    """Axis-aligned hand-frame bounds of every box of a tier over all placements and pushes."""
+
+    lo: np.ndarray  # [3] (x, y, z) lower corner, hand axes relative to the sample
+    hi: np.ndarray  # [3]
+
+
+def _swept_bounds(pb: Problem, tier: int) -> _Swept | None:
+    """The region a tier's boxes can reach (the fine tier also holds the closing region)."""
     sel = pb.box_tier == tier
     lo, hi = pb.box_lo[sel], pb.box_hi[sel]
-    if tier == 0:  # the closing region is evaluated on the fine cloud too
+    if tier == 0:
         lo = np.vstack([lo, pb.region_lo])
         hi = np.vstack([hi, pb.region_hi])
     if len(lo) == 0:
-        return -1.0, 0.0
-    x_max = max(float(np.abs(lo[:, 0]).max()), float(np.abs(hi[:, 0]).max()))
-    reach = hand_reach(lo, hi, float(np.abs(pb.deltas).max()), pb.t0, pb.max_advance, (1, 2))
-    return x_max, reach
+        return None
+    d_lo, d_hi = float(pb.deltas.min()), float(pb.deltas.max())
+    s_lo = np.array([lo[:, 0].min(), lo[:, 1].min() + d_lo, pb.t0 + lo[:, 2].min()])
+    s_hi = np.array(
+        [hi[:, 0].max(), hi[:, 1].max() + d_hi, pb.t0 + hi[:, 2].max() + pb.max_advance]
+    )
+    return _Swept(s_lo, s_hi)
 
 
+@dataclass
 class _Entries:
-    """(point, sample, allowed orientation) triples that may touch a box, in hand axes."""
+    """(hand pair, point) entries that may touch a box of one tier, in the hand's axes.
 
-    def __init__(
-        self,
-        pb: Problem,
-        cloud: np.ndarray,
-        x_max: float,
-        reach_yz: float,
-        chunk_elems: int = 2_000_000,
-    ) -> None:
-        # Pairs (point, sample) within the boxes' x slab (x is the same for every
-        # orientation) and the reach in the (y, z) plane; one matrix product per chunk.
-        active = np.flatnonzero(pb.allowed.any(1)) if x_max >= 0 else np.zeros(0, np.int64)
-        centres = pb.points[pb.samples]
-        if len(active) > 1:  # compact chunks: each culls the cloud to its own neighbourhood
-            c = centres[active] - centres[active].mean(0)
-            axis = np.linalg.svd(c, full_matrices=False)[2][0]
-            active = active[np.argsort(c @ axis, kind="stable")]
-        reach = float(np.hypot(x_max, reach_yz))
-        step = max(1, min(64, chunk_elems // max(len(cloud), 1)))
-        es, ei, cs = [], [], []
-        for k in range(0, len(active), step):
-            ss = active[k : k + step]
-            lo, hi = centres[ss].min(0) - reach, centres[ss].max(0) + reach
-            near = np.flatnonzero(np.all((cloud >= lo) & (cloud <= hi), axis=1))
-            W = pb.basis[ss].reshape(-1, 3)  # [3 Sc, 3]
-            off = np.einsum("sk,sjk->sj", centres[ss], pb.basis[ss]).reshape(-1)
-            C = (cloud[near] @ W.T - off).reshape(len(near), len(ss), 3)
-            ok = (np.abs(C[..., 0]) <= x_max) & (C[..., 1] ** 2 + C[..., 2] ** 2 <= reach_yz**2)
-            i, s = np.nonzero(ok)
-            es.append(ss[s])
-            ei.append(near[i])
-            cs.append(C[i, s])
-        e_s = np.concatenate(es) if es else np.zeros(0, np.int64)
-        e_i = np.concatenate(ei) if ei else np.zeros(0, np.int64)
-        c = np.concatenate(cs) if cs else np.zeros((0, 3))
-        e, o = np.nonzero(pb.allowed[e_s])
-        cos, sin = np.cos(pb.phis)[o], np.sin(pb.phis)[o]
-        self.s, self.i, self.o = e_s[e], e_i[e], o
-        self.vx = c[e, 0]
-        self.vz = c[e, 1] * cos + c[e, 2] * sin
-        self.vy = c[e, 1] * sin - c[e, 2] * cos
+    A *pair* is one allowed (sample, orientation); pairs are numbered orientation-major and
+    entries are stored grouped by pair (ascending), so per-pair reductions are segment
+    reductions (``np.minimum.reduceat``) instead of scattered ``ufunc.at`` updates.
+    """
+
+    pair: np.ndarray  # [E] pair index, non-decreasing
+    i: np.ndarray  # [E] point index into the tier's cloud
+    vx: np.ndarray  # [E] hand-frame coordinates relative to the sample
+    vy: np.ndarray  # [E]
+    vz: np.ndarray  # [E]
+
+
+def _tier_entries(
+    pb: Problem,
+    cloud: np.ndarray,  # [Mq, 3]
+    swept: _Swept | None,
+    pair_s: np.ndarray,  # [A] sample of each pair (orientation-major order)
+    pair_o: np.ndarray,  # [A] orientation of each pair
+) -> _Entries:
+    empty = np.zeros(0)
+    z = np.zeros(0, np.int64)
+    if swept is None or len(pair_s) == 0 or len(cloud) == 0:
+        return _Entries(z, z, empty, empty, empty)
+    samples = np.unique(pair_s)
+    centres = pb.points[pb.samples[samples]]  # [Sa, 3]
+    a, e1, e2 = (pb.basis[samples, k] for k in range(3))  # [Sa, 3] each
+    # x (the curvature axis) is the same for every orientation of a sample: one float32
+    # product [Sa, Mq] culls the cloud to each sample's slab |x| <= x_max. Its margin
+    # covers float32 rounding (~1e-7 m at workspace scale); the survivors are recomputed
+    # in float64, so every decision below is the exact (reference) one.
+    cull_tol = 1e-5  # [m]
+    x_max = float(max(-swept.lo[0], swept.hi[0])) + cull_tol
+    off = np.einsum("sk,sk->s", a, centres).astype(np.float32)
+    x32 = a.astype(np.float32) @ cloud.astype(np.float32).T - off[:, None]
+    si, qi = np.nonzero(np.abs(x32) <= x_max)  # sample-major
+    d = cloud[qi] - centres[si]  # [Q, 3] float64
+    vx = np.einsum("qk,qk->q", d, a[si])
+    u1 = np.einsum("qk,qk->q", d, e1[si])
+    u2 = np.einsum("qk,qk->q", d, e2[si])
+    tol = 1e-9  # the exact per-box tests decide; these culls only have to keep candidates
+    # A sphere round the sample that holds the swept box in every orientation.
+    r2 = float(np.sum(np.maximum(swept.lo**2, swept.hi**2)))
+    keep = (vx >= swept.lo[0] - tol) & (vx <= swept.hi[0] + tol)
+    keep &= u1 * u1 + u2 * u2 <= r2 - vx * vx + tol
+    si, qi, vx, u1, u2 = si[keep], qi[keep], vx[keep], u1[keep], u2[keep]
+    slot = np.full(len(pb.samples), -1, np.int64)
+    slot[samples] = np.arange(len(samples))
+    pair_id = np.full((len(samples), len(pb.phis)), -1, np.int64)
+    pair_id[slot[pair_s], pair_o] = np.arange(len(pair_s))
+    out: list[tuple[np.ndarray, ...]] = []
+    for o in np.unique(pair_o):  # ascending, as the orientation-major pair numbering
+        keep = np.flatnonzero(pair_id[si, o] >= 0)
+        c, s = np.cos(pb.phis[o]), np.sin(pb.phis[o])
+        vz = c * u1[keep] + s * u2[keep]
+        vy = s * u1[keep] - c * u2[keep]
+        inb = (
+            (vy >= swept.lo[1] - tol)
+            & (vy <= swept.hi[1] + tol)
+            & (vz >= swept.lo[2] - tol)
+            & (vz <= swept.hi[2] + tol)
+        )
+        k = keep[inb]
+        out.append((pair_id[si[k], o], qi[k], vx[k], vy[inb], vz[inb]))
+    return _Entries(*(np.concatenate(col) for col in zip(*out, strict=True)))
+
+
+def _segment_min(
+    pair: np.ndarray,  # [E] non-decreasing pair index
+    values: np.ndarray,  # [E, P]
+    n_pairs: int,
+) -> np.ndarray:  # [A, P], +inf where a pair has no entry
+    out = np.full((n_pairs, values.shape[1]), np.inf)
+    if len(pair) == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+    out[pair[starts]] = np.minimum.reduceat(values, starts, axis=0)
+    return out
 
 
 class FastHands:
-    """Vectorised hand evaluation over all (neighbour point, sample, orientation) pairs."""
+    """Vectorised hand evaluation over all (allowed hand pair, nearby point) entries.
+
+    Per tier (fine cloud: fingers + closing region; coarse cloud: palm) the points are culled
+    once, per sample, to the slab and sphere the hand can sweep, then expressed in each
+    allowed orientation's axes; each box then needs one dense [entries, placements] test.
+    """
 
     def __init__(self, problem: Problem) -> None:
         pb = problem
         self.pb = pb
+        o_idx, s_idx = np.nonzero(pb.allowed.T)  # orientation-major pair numbering
+        self.pair_s, self.pair_o = s_idx, o_idx
         self.tiers = [
-            _Entries(pb, cloud, *_tier_bounds(pb, t))
+            _tier_entries(pb, cloud, _swept_bounds(pb, t), s_idx, o_idx)
             for t, cloud in enumerate((pb.points, pb.palm_points))
         ]
-        self.step = float(pb.deltas[1] - pb.deltas[0]) if len(pb.deltas) > 1 else 1.0
-
-    def _placements(
-        self, en: _Entries, sel: np.ndarray, y_lo: float, y_hi: float, strict: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(entry, placement) pairs with ``y_lo <= vy - delta <= y_hi`` (< when strict).
-
-        The placement grid is regular, so each entry's placements form a range; it is
-        widened by one and then tested exactly, so the result is the plain comparison's.
-        """
-        pb = self.pb
-        P = len(pb.deltas)
-        vy = en.vy[sel]
-        j_lo = np.clip(np.floor((vy - y_hi - pb.deltas[0]) / self.step) - 1, 0, P).astype(np.int64)
-        j_hi = np.clip(np.ceil((vy - y_lo - pb.deltas[0]) / self.step) + 1, -1, P - 1)
-        n = np.maximum(j_hi.astype(np.int64) - j_lo + 1, 0)
-        f = np.repeat(np.arange(len(sel)), n)
-        j = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + j_lo[f]
-        rel = vy[f] - pb.deltas[j]
-        ok = (rel > y_lo) & (rel < y_hi) if strict else (rel >= y_lo) & (rel <= y_hi)
-        return sel[f[ok]], j[ok]
 
     def advance(self) -> np.ndarray:  # [S, O, P], NaN where the hand collides or is not asked
         pb = self.pb
         S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
-        best = np.full(S * O * P, np.inf)
-        hit = np.zeros(S * O * P, dtype=bool)
-        for lo, hi, tier in zip(pb.box_lo, pb.box_hi, pb.box_tier):
+        A = len(self.pair_s)
+        best = np.full((A, P), np.inf)
+        hit = np.zeros((A, P), dtype=bool)
+        # Boxes of one tier with the same x and z extents (the mirrored left/right fingers)
+        # share the entry selection and the [E, P] offsets; only their y tests differ.
+        groups: dict[tuple, list[int]] = {}
+        for b, (lo, hi, tier) in enumerate(zip(pb.box_lo, pb.box_hi, pb.box_tier)):
+            groups.setdefault((int(tier), lo[0], hi[0], lo[2], hi[2]), []).append(b)
+        for (tier, x_lo, x_hi, z_lo, z_hi), boxes in groups.items():
             en = self.tiers[tier]
+            z_top = pb.t0 + z_hi
             sel = np.flatnonzero(
-                (en.vx >= lo[0])
-                & (en.vx <= hi[0])
-                & (en.vz >= pb.t0 + lo[2])
-                & (en.vz <= pb.t0 + hi[2] + pb.max_advance)
+                (en.vx >= x_lo)
+                & (en.vx <= x_hi)
+                & (en.vz >= pb.t0 + z_lo)
+                & (en.vz <= z_top + pb.max_advance)
             )
-            f, j = self._placements(en, sel, lo[1], hi[1], strict=False)
-            key = (en.s[f] * O + en.o[f]) * P + j
-            m = np.full(S * O * P, np.inf)
-            np.minimum.at(m, key, en.vz[f])
-            hit |= m <= pb.t0 + hi[2]
-            best = np.minimum(best, m - (pb.t0 + hi[2]))
-        adv = np.minimum(best, pb.max_advance)
-        adv[hit] = np.nan
-        adv = adv.reshape(S, O, P)
-        adv[~pb.allowed] = np.nan
+            rel = en.vy[sel, None] - pb.deltas[None, :]  # [E, P]
+            vz_sel = en.vz[sel, None]
+            pair = en.pair[sel]
+            for b in boxes:
+                lo, hi = pb.box_lo[b], pb.box_hi[b]
+                vz = np.where((rel >= lo[1]) & (rel <= hi[1]), vz_sel, np.inf)
+                m = _segment_min(pair, vz, A)
+                hit |= m <= z_top
+                best = np.minimum(best, m - z_top)
+        adv_pairs = np.minimum(best, pb.max_advance)
+        adv_pairs[hit] = np.nan
+        adv = np.full((S, O, P), np.nan)
+        adv[self.pair_s, self.pair_o] = adv_pairs
         return adv
 
     def closing_stats(
@@ -403,12 +448,15 @@ class FastHands:
         adv: np.ndarray,  # [H]
     ) -> HandStats:
         pb = self.pb
-        S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
+        O, P = len(pb.phis), len(pb.deltas)
         H = len(hands)
-        lut = np.full(S * O * P, -1, dtype=np.int64)
-        lut[(hands[:, 0] * O + hands[:, 1]) * P + hands[:, 2]] = np.arange(H)
-        hand_adv = np.full(S * O * P, np.nan)
-        hand_adv[lut >= 0] = adv[lut[lut >= 0]]
+        pair_of = np.full((len(pb.samples), O), -1, np.int64)
+        pair_of[self.pair_s, self.pair_o] = np.arange(len(self.pair_s))
+        hp = pair_of[hands[:, 0], hands[:, 1]]
+        hid = np.full((len(self.pair_s), P), -1, np.int64)
+        hid[hp, hands[:, 2]] = np.arange(H)
+        hand_adv = np.full((len(self.pair_s), P), np.nan)
+        hand_adv[hp, hands[:, 2]] = adv
         rlo, rhi = pb.region_lo, pb.region_hi
         en = self.tiers[0]
         sel = np.flatnonzero(
@@ -417,16 +465,15 @@ class FastHands:
             & (en.vz >= pb.t0 + rlo[2])
             & (en.vz <= pb.t0 + rhi[2] + pb.max_advance)
         )
-        f, j = self._placements(en, sel, rlo[1], rhi[1], strict=True)
-        key = (en.s[f] * O + en.o[f]) * P + j
-        h = lut[key]
-        ok = h >= 0
-        f, j, h, key = f[ok], j[ok], h[ok], key[ok]
-        zrel = en.vz[f] - pb.t0 - hand_adv[key]
-        ok = (zrel >= rlo[2]) & (zrel <= rhi[2])
-        f, j, h = f[ok], j[ok], h[ok]
-        y = en.vy[f] - pb.deltas[j]
-        pi = en.i[f]
+        sel = sel[(hid[en.pair[sel]] >= 0).any(1)]
+        pr = en.pair[sel]
+        rel = en.vy[sel, None] - pb.deltas[None, :]  # [E, P]
+        zrel = en.vz[sel, None] - pb.t0 - hand_adv[pr]  # NaN (never inside) without a hand
+        inside = (rel > rlo[1]) & (rel < rhi[1]) & (zrel >= rlo[2]) & (zrel <= rhi[2])
+        e, j = np.nonzero(inside)
+        h = hid[pr[e], j]
+        y = rel[e, j]
+        pi = en.i[sel[e]]
         n_part = np.bincount(h, weights=pb.is_part[pi], minlength=H).astype(np.int64)
         n_all = np.bincount(h, minlength=H).astype(np.int64)
         y_min = np.full(H, np.inf)

@@ -36,6 +36,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
     p.add_argument("--repeats", type=int, default=None, help="timed runs per row (median)")
     p.add_argument(
+        "--sim",
+        action="store_true",
+        help="also check on simulated scans that the top grasps close on the asked GT part",
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="scenes for --sim")
+    p.add_argument("--sim-frames", type=int, default=12, help="wrist frames per --sim capture (12)")
+    p.add_argument(
+        "--sim-dataset",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="labelled data set folder(s) to check instead of capturing (implies --sim)",
+    )
+    p.add_argument(
         "--images",
         type=Path,
         default=Path("bench-results"),
@@ -238,7 +252,65 @@ def _graspnet_row(repeats, images: Path):
     )
 
 
+def _sim_section(args) -> dict:
+    """Top-1 / top-5 close-on-part rates over simulated scans and the default parts."""
+    import tempfile
+
+    from grasp.sim_check import DEFAULT_PARTS, check_part, labelled_cloud
+    from robot_io.dataset import load_dataset
+
+    def checks_of(path: Path, name: str) -> list[dict]:
+        cloud = labelled_cloud(load_dataset(path))
+        return [{"scene": name, **check_part(cloud, part)} for part in DEFAULT_PARTS]
+
+    rows: list[dict] = []
+    if args.sim_dataset:
+        for path in args.sim_dataset:
+            rows += checks_of(path, str(path))
+    else:
+        from robot_io.scan import ScanConfig
+        from robot_io.sim.session import capture_dataset
+        from robot_io.sim.spec import random_spec
+
+        with tempfile.TemporaryDirectory(prefix="grasp_sim_") as tmp:
+            for seed in args.seeds:
+                out = Path(tmp) / f"seed{seed}"
+                capture_dataset(random_spec(seed), out, scan=ScanConfig(frames=args.sim_frames))
+                rows += checks_of(out, f"seed {seed}")
+    summary: dict[str, dict] = {}
+    for part in DEFAULT_PARTS:
+        rs = [r for r in rows if r["part"] == part and r["present"]]
+        k = [ok for r in rs for ok in r["topk_ok"]]
+        summary[part] = {
+            "scenes": len(rs),
+            "top1_ok": sum(r["top1_ok"] for r in rs),
+            "top5_grasps": len(k),
+            "top5_ok": sum(k),
+        }
+    return {"rows": rows, "summary": summary}
+
+
+def _print_sim(sim: dict) -> None:
+    print("simulated scans: top grasps closing on the asked GT part (target >= 90 %)")
+    head = f"{'part':<20} {'scenes':>6} {'top1':>9} {'top5':>11} {'median_s':>8}"
+    print(head)
+    print("-" * len(head))
+    for part, s in sim["summary"].items():
+        secs = [r["seconds"] for r in sim["rows"] if r["part"] == part and r["present"]]
+        med = f"{statistics.median(secs):.3f}" if secs else "-"
+        t1 = f"{s['top1_ok']}/{s['scenes']}"
+        t5 = f"{s['top5_ok']}/{s['top5_grasps']}"
+        print(f"{part:<20} {s['scenes']:>6} {t1:>9} {t5:>11} {med:>8}")
+    for r in sim["rows"]:
+        if r["present"] and not r["top1_ok"]:
+            print(f"miss: {r['scene']} {r['part']}: {r.get('reason') or r['top1_part_fraction']}")
+
+
 def run(args: argparse.Namespace) -> dict:
+    if getattr(args, "sim", False) or getattr(args, "sim_dataset", None):
+        sim = _sim_section(args)
+        _print_sim(sim)
+        return {"sim": sim}
     quick = bool(getattr(args, "quick", False))
     repeats = args.repeats or (2 if quick else 5)
     sizes = (2000, 20000) if quick else (2000, 5000, 20000, 50000)
