@@ -7,6 +7,12 @@ Benchmarks are sub-commands of ``graspsplats bench`` and live under ``app/benche
 
 from __future__ import annotations
 
+import os
+
+# torch's OpenMP threads otherwise spin between operations and starve the numba rasteriser's
+# threads on small CPUs; this must be set before torch is first imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import argparse
 import importlib
 import pkgutil

@@ -18,9 +18,11 @@ from scipy.spatial import cKDTree
 
 from splat.raster import rasterize
 from splat.raster.gsplat_backend import gsplat_unavailable_reason
+from splat.raster.numba_backend import numba_unavailable_reason
 
 DEFAULT_SIZES = "160x120,320x240,640x480"
 DEFAULT_GAUSSIANS = "20000,100000"
+QUICK_SIZES = "160x120,128x96,96x72"  # the target row and the optimiser's training sizes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,13 +31,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=7, help="timed runs per row (median)")
     parser.add_argument(
         "--backend",
-        default="torch,gsplat",
-        help="backends to time, comma separated (torch, gsplat)",
+        default="numba,torch,gsplat",
+        help="backends to time, comma separated (numba, torch, gsplat)",
     )
     parser.add_argument("--features", type=int, default=0, help="feature channels D (0 = none)")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument(
-        "--quick", action="store_true", help="160x120 and 20k only, 3 repeats (a smoke run)"
+        "--quick",
+        action="store_true",
+        help=f"{QUICK_SIZES} and 20k only, 3 repeats (a smoke run)",
     )
     parser.add_argument("--seed", type=int, default=0)
 
@@ -126,7 +130,7 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
         total = out.rgb.sum() + out.depth.sum() + out.alpha.sum()
         return total + out.features.sum() if out.features is not None else total
 
-    fwd, both = [], []
+    fwd, both, first = [], [], 0.0
     for i in range(repeats + 1):
         sync()
         t0 = time.perf_counter()
@@ -137,14 +141,18 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
         loss(out).backward()
         sync()
         t2 = time.perf_counter()
-        if i:  # the first run warms allocators and caches
+        if i:  # the first run warms allocators and caches (and loads/compiles numba's kernels)
             fwd.append(t1 - t0)
             both.append(t2 - t1)
+        else:
+            first = t2 - t0
         for v in params.values():
             v.grad = None
     return {
         "forward_ms": 1e3 * statistics.median(fwd),
         "forward_backward_ms": 1e3 * statistics.median(both),
+        "forward_backward_min_ms": 1e3 * min(both),
+        "first_call_ms": 1e3 * first,
         "visible": int((out.radii[:, 0] > 0).sum()),
         "mean_alpha": float(out.alpha.detach().mean()),
     }
@@ -154,12 +162,13 @@ def run(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     sizes, ns, repeats = args.sizes, args.gaussians, args.repeats
     if args.quick:
-        sizes, ns, repeats = "160x120", "20000", 3
+        sizes, ns, repeats = QUICK_SIZES, "20000", 3
     sizes = [tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(",")]
     ns = [int(n) for n in ns.split(",")]
     backends = [b.strip() for b in args.backend.split(",") if b.strip()]
     rows = []
     header = f"{'size':>9} {'N':>7} {'backend':>8} {'fwd ms':>9} {'fwd+bwd ms':>11}  notes"
+    print(f"threads {args.threads}, load average {_loadavg()}")
     print(header)
     print("-" * len(header))
     for width, height in sizes:
@@ -171,6 +180,8 @@ def run(args: argparse.Namespace) -> dict:
                 reason = gsplat_unavailable_reason(device) if backend == "gsplat" else None
                 if backend == "gsplat" and not torch.cuda.is_available():
                     reason = "unavailable (no CUDA)"
+                if backend == "numba":
+                    reason = numba_unavailable_reason()
                 if reason is not None:
                     row["unavailable"] = reason
                     print(f"{width}x{height:<5} {n:>7} {backend:>8} {'-':>9} {'-':>11}  {reason}")
@@ -180,7 +191,9 @@ def run(args: argparse.Namespace) -> dict:
                     )
                     print(
                         f"{width}x{height:<5} {n:>7} {backend:>8} {row['forward_ms']:>9.1f} "
-                        f"{row['forward_backward_ms']:>11.1f}  visible {row['visible']}, "
+                        f"{row['forward_backward_ms']:>11.1f}  "
+                        f"min {row['forward_backward_min_ms']:.1f}, "
+                        f"first call {row['first_call_ms']:.0f} ms, visible {row['visible']}, "
                         f"mean alpha {row['mean_alpha']:.2f}"
                     )
                 rows.append(row)
@@ -189,5 +202,14 @@ def run(args: argparse.Namespace) -> dict:
         "features": args.features,
         "repeats": repeats,
         "torch": torch.__version__,
+        "loadavg": _loadavg(),
         "rows": rows,
     }
+
+
+def _loadavg() -> str | None:
+    try:
+        with open("/proc/loadavg") as f:
+            return " ".join(f.read().split()[:3])
+    except OSError:
+        return None

@@ -6,9 +6,11 @@ One entry point, :func:`rasterize`, with interchangeable backends:
   autograd, then per-pixel binning and front-to-back compositing with a hand-written
   backward (``pairs.py``, ``composite.py``).
 - ``"gsplat"``: gsplat's CUDA kernels (imported lazily; needs CUDA tensors).
+- ``"numba"``: the torch backend's maths as compiled CPU kernels (``numba_backend.py``),
+  several times faster; the default on CPU when numba imports.
 - ``"reference"``: brute force over every pixel and Gaussian, for tests on tiny images.
 
-All three follow gsplat 1.5's semantics (pixel centres at +0.5, eps2d low-pass, alpha
+All of them follow gsplat 1.5's semantics (pixel centres at +0.5, eps2d low-pass, alpha
 threshold, alpha clamp, exclusive transmittance stop), so they agree to rounding.
 
 Depth is gsplat's "ED": the *expected* camera-space z, ``sum_i w_i z_i / sum_i w_i`` with
@@ -26,6 +28,7 @@ from torch import Tensor
 from splat.raster.composite import composite
 from splat.raster.config import RasterConfig
 from splat.raster.gsplat_backend import gsplat_unavailable_reason, render_gsplat
+from splat.raster.numba_backend import composite_numba, numba_unavailable_reason, project_numba
 from splat.raster.pairs import build_pairs
 from splat.raster.project import (
     Projected,
@@ -36,7 +39,7 @@ from splat.raster.project import (
 )
 from splat.raster.reference import composite_reference
 
-BACKENDS = ("auto", "torch", "gsplat", "reference")
+BACKENDS = ("auto", "torch", "numba", "gsplat", "reference")
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,7 @@ class RenderOutput:
     features: Tensor | None  # [H, W, D] composited features over 0, None if none given
     alpha: Tensor  # [H, W] accumulated opacity, 1 - final transmittance
     radii: Tensor  # [N, 2] int32 screen half-extent (x, y) in pixels; 0 = not drawn
-    backend: str  # the backend that actually rendered ("torch", "gsplat", "reference")
+    backend: str  # the backend that actually rendered ("torch", "numba", "gsplat", "reference")
 
 
 def rasterize(
@@ -72,7 +75,8 @@ def rasterize(
     """Render Gaussians into one pinhole camera; differentiable in every Gaussian input.
 
     ``near``/``far`` (metres) override ``config.near``/``config.far`` when given.
-    ``backend="auto"`` picks gsplat for CUDA tensors when it imports, else torch.
+    ``backend="auto"`` picks gsplat for CUDA tensors when it imports, numba for CPU
+    tensors when it imports, else torch.
     Raises ValueError naming the argument on bad shapes, non-finite values or sizes.
     """
     config = config if config is not None else RasterConfig()
@@ -97,7 +101,7 @@ def rasterize(
         features,
         background,
     )
-    backend = _choose_backend(backend, means.device)
+    backend = choose_backend(backend, means.device)
     D = 0 if features is None else features.shape[1]
     channels = colors if features is None else torch.cat([colors, features], dim=-1)
 
@@ -127,9 +131,13 @@ def rasterize(
             backend=backend,
         )
 
-    proj = project_gaussians(
-        means, quats, log_scales, opacities, K, T_cam_world, width, height, config
+    # The compiled projection has no camera gradients: keep autograd's when they are needed.
+    project = (
+        project_numba
+        if backend == "numba" and not (K.requires_grad or T_cam_world.requires_grad)
+        else project_gaussians
     )
+    proj = project(means, quats, log_scales, opacities, K, T_cam_world, width, height, config)
     # Depth is one more composited channel (as gsplat's RGB+ED), over a background of 0.
     channels = torch.cat([channels[:, :3], proj.depths[:, None], channels[:, 3:]], dim=-1)
     bg = None
@@ -139,6 +147,8 @@ def rasterize(
         out, alpha = composite_reference(proj, opacities, channels, width, height, config, bg)
         out = out.reshape(-1, 4 + D)
         alpha = alpha.reshape(-1)
+    elif backend == "numba":
+        out, alpha = composite_numba(proj, opacities, channels, width, height, config, bg)
     else:
         out, alpha = _composite_torch(proj, opacities, channels, width, height, config, bg)
     depth = out[:, 3] / alpha.clamp(min=1e-10)
@@ -187,11 +197,23 @@ def _any_requires_grad(*tensors: Tensor | None) -> bool:
     return any(t is not None and t.requires_grad for t in tensors)
 
 
-def _choose_backend(backend: str, device: torch.device) -> str:
+def choose_backend(backend: str = "auto", device: torch.device | str = "cpu") -> str:
+    """The backend ``rasterize`` will use for ``backend`` on ``device`` (resolves "auto")."""
+    device = torch.device(device)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "auto":
-        return "gsplat" if gsplat_unavailable_reason(device) is None else "torch"
+        if gsplat_unavailable_reason(device) is None:
+            return "gsplat"
+        if device.type == "cpu" and numba_unavailable_reason() is None:
+            return "numba"
+        return "torch"
+    if backend == "numba":
+        reason = numba_unavailable_reason()
+        if reason is None and device.type != "cpu":
+            reason = f"numba needs CPU tensors (got device {device})"
+        if reason is not None:
+            raise ValueError(f"backend='numba' is unavailable: {reason}; use backend='torch'")
     if backend == "gsplat":
         reason = gsplat_unavailable_reason(device)
         if reason is not None:
@@ -274,6 +296,7 @@ __all__ = [
     "Projected",
     "RasterConfig",
     "RenderOutput",
+    "choose_backend",
     "covariance_from_quat_scale",
     "invert_se3",
     "project_gaussians",

@@ -306,7 +306,13 @@ def test_bad_features_background_and_backend():
 def test_gsplat_without_cuda_is_a_clear_error_and_auto_falls_back():
     with pytest.raises(ValueError, match=r"gsplat.*CUDA"):
         rasterize(*_args(), backend="gsplat")
-    assert rasterize(*_args(), backend="auto").backend == "torch"
+    try:
+        import numba  # noqa: F401
+
+        expected = "numba"
+    except ImportError:
+        expected = "torch"
+    assert rasterize(*_args(), backend="auto").backend == expected
 
 
 def test_reference_refuses_big_images():
