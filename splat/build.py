@@ -109,10 +109,18 @@ def build_scene(
     device: str = "cpu",
     seed: int = 0,
     progress: ProgressFn = no_progress,
+    features: Any = None,
+    feature_config: Any = None,
+    feature_cache: Any = None,
 ) -> BuildResult:
     """Initialise and optimise a scene on the training frames, evaluate the held-out ones.
 
-    Nothing is written; see :func:`write_build`. ``report`` has the keys of ``report.json``.
+    ``features`` (a :class:`splat.features.FeatureSource`, or None) adds the distillation
+    loss of ``feature_config`` (:class:`splat.features.FeatureConfig`), with reference maps
+    from ``feature_cache`` (:class:`splat.features.FeatureCache`; memory only if None).
+    Frames with simulator labels also give every Gaussian a ground-truth label
+    (``scene.metadata["gt_labels"]``). Nothing is written; see :func:`write_build`.
+    ``report`` has the keys of ``report.json``.
     """
     dev = check_device(device)
     t_start = time.perf_counter()
@@ -121,7 +129,38 @@ def build_scene(
     t0 = time.perf_counter()
     scene = initialise([frames[i] for i in train], config, seed=seed, progress=progress).to(dev)
     t_init = time.perf_counter() - t0
-    result = optimise(scene, frames, config, train_indices=train, progress=progress, seed=seed)
+    feature_loss, t_feat, feat_report = None, 0.0, None
+    if features is not None:
+        from splat.features import FeatureConfig, features_metadata
+        from splat.features.distill import prepare_distillation
+
+        fcfg = feature_config or FeatureConfig()
+        distill = prepare_distillation(
+            scene,
+            frames,
+            train,
+            features,
+            fcfg,
+            cache=feature_cache,
+            seed=seed,
+            progress=progress,
+        )
+        feature_loss, t_feat = distill.loss, distill.seconds
+        feat_report = {
+            **features_metadata(features),
+            "config": asdict(fcfg),
+            "cache_hits": distill.cache_hits,
+            "cache_misses": distill.cache_misses,
+        }
+    result = optimise(
+        scene,
+        frames,
+        config,
+        train_indices=train,
+        progress=progress,
+        seed=seed,
+        feature_loss=feature_loss,
+    )
     t1 = time.perf_counter()
     quality = evaluate(scene, frames, held, config)
     t_eval = time.perf_counter() - t1
@@ -133,7 +172,7 @@ def build_scene(
         "backend": backend,
         "seconds": {
             "init": round(t_init, 3),
-            "features": 0.0,
+            "features": round(t_feat, 3),
             "optimise": round(result.seconds, 3),
             "evaluate": round(t_eval, 3),
             "total": round(time.perf_counter() - t_start, 3),
@@ -146,6 +185,14 @@ def build_scene(
         "seed": seed,
     }
     scene.metadata["build"] = {k: report[k] for k in ("iterations", "device", "backend", "seed")}
+    report["features"] = feat_report
+    if feat_report is not None:
+        scene.metadata["features"] = {k: v for k, v in feat_report.items() if "cache" not in k}
+    if any(f.labels is not None for f in frames):
+        from splat.query import label_gaussians
+
+        gt = label_gaussians(scene.means, [frames[i] for i in train])
+        scene.metadata["gt_labels"] = gt.to_metadata()
     return BuildResult(scene=scene, report=report, optimisation=result)
 
 
@@ -156,9 +203,9 @@ def _train_size(frame: Frame, config: SplatConfig) -> tuple[int, int]:
 
 
 def _resolve_backend(backend: str, device: torch.device) -> str:
-    if backend != "auto":
-        return backend
-    return "gsplat" if device.type == "cuda" else "torch"
+    from splat.raster import choose_backend
+
+    return choose_backend(backend, device)
 
 
 def write_build(out_dir: str | os.PathLike[str], scene: GaussianScene, report: dict) -> Path:

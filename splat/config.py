@@ -108,7 +108,7 @@ class SplatConfig:
             "iterations": self.iterations >= 0,
             "train_max_width": self.train_max_width >= 8,
             "batch_views": self.batch_views >= 1,
-            "backend": self.backend in ("auto", "torch", "gsplat", "reference"),
+            "backend": self.backend in ("auto", "torch", "numba", "gsplat", "reference"),
             "heldout_every": self.heldout_every >= 0 and self.heldout_every != 1,
             "densify_every": self.densify_every >= 1,
         }

@@ -30,6 +30,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=1, help="use every n-th frame of the set")
     p.add_argument("--max-frames", type=int, default=None, help="use at most this many frames")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument(
+        "--features",
+        choices=("auto", "sim", "maskclip", "none"),
+        default="auto",
+        help="reference features to distil: sim = sim-labels (ground-truth names embedded by "
+        "all-MiniLM-L6-v2), maskclip = MaskCLIP + SAM masks (real data, local weights), none; "
+        "auto (default) = sim when the data set has simulator labels, else none",
+    )
+    p.add_argument("--lambda-part", type=float, default=None, help="part loss weight λ")
+    p.add_argument("--clip-weights", default=None, help="CLIP weights folder (maskclip)")
+    p.add_argument("--sam-checkpoint", default=None, help="MobileSAM checkpoint (maskclip)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -77,7 +88,28 @@ def run(args: argparse.Namespace) -> int:
 
     bar = (lambda *a: None) if args.quiet else progress_bar()
     ds = load_any(args.dataset, stride=args.stride, max_frames=args.max_frames, progress=bar)
-    result = build_scene(ds.frames, config, device=args.device, seed=args.seed, progress=bar)
+    from splat.features import FeatureCache, FeatureConfig, default_cache_dir, make_feature_source
+
+    kind = args.features
+    if kind == "auto":
+        kind = "sim" if any(f.labels is not None for f in ds.frames) else "none"
+    options = {}
+    if kind == "maskclip":
+        options = {"weights": args.clip_weights, "mask_checkpoint": args.sam_checkpoint}
+    source = make_feature_source(kind, **options)
+    fcfg = FeatureConfig()
+    if args.lambda_part is not None:
+        fcfg = FeatureConfig(lambda_part=args.lambda_part)
+    result = build_scene(
+        ds.frames,
+        config,
+        device=args.device,
+        seed=args.seed,
+        progress=bar,
+        features=source,
+        feature_config=fcfg,
+        feature_cache=FeatureCache(default_cache_dir(getattr(ds, "path", None))),
+    )
     result.report["dataset"] = str(args.dataset)
     write_build(args.out, result.scene, result.report)
     r = result.report
@@ -92,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{r['gaussians']} Gaussians, {r['iterations']} iterations "
         f"in {r['seconds']['total']:.1f} s "
-        f"({r['device']}, {r['backend']}); {quality}; wrote {args.out}",
+        f"({r['device']}, {r['backend']}); features: "
+        f"{r['features']['name'] if r['features'] else 'none'}; {quality}; wrote {args.out}",
         file=sys.stderr,
     )
     return 0

@@ -43,7 +43,9 @@ def test_cli_end_to_end(dataset: Path, tmp_path: Path, capsys) -> None:
     assert {"gaussians", "iterations", "device", "backend", "seconds", "heldout"} <= set(report)
     assert set(report["seconds"]) >= {"init", "features", "optimise", "total"}
     assert report["iterations"] == 15 and report["device"] == "cpu"
-    assert report["backend"] == "torch"
+    from splat.raster import choose_backend
+
+    assert report["backend"] == choose_backend("auto", "cpu") in ("numba", "torch")
     h = report["heldout"]
     assert h["views"] == 2 and h["psnr"] > 10 and h["depth_median_abs_m"] < 0.05
     scene = load_scene(out)

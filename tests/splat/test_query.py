@@ -1,0 +1,240 @@
+"""Object / part queries, proposals, PCA colouring and the query CLI on tiny scenes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from app.cli import main
+from splat.features.distill import FeatureDecoder, decoder_kwargs
+from splat.ply import save_scene
+from splat.query import (
+    GroundTruth,
+    ProposalConfig,
+    QueryConfig,
+    QueryError,
+    SceneQuery,
+    head_cosines,
+    pca_colors,
+    propose_objects,
+    scene_ground_truth,
+    selection_iou,
+)
+from splat.scene import GaussianScene
+from tests.splat.feature_fakes import TableTextEncoder
+
+WORDS = ["mug", "pan", "table", "handle", "body", "object", "things", "head", "giraffe"]
+
+
+def blob(center, n, rng, r=0.02) -> np.ndarray:
+    return np.asarray(center) + rng.normal(0, r / 2, (n, 3))
+
+
+def passthrough_decoder(dim: int) -> FeatureDecoder:
+    """A decoder whose object and part heads both return the latent itself
+    (trunk [I; -I], ReLU, heads [I, -I]), so a test can dictate decoded features."""
+    dec = FeatureDecoder(dim, dim, hidden=2 * dim)
+    eye = torch.eye(dim)
+    with torch.no_grad():
+        dec.trunk.weight.copy_(torch.cat([eye, -eye]))
+        dec.trunk.bias.zero_()
+        for h in (dec.object_head, dec.part_head):
+            h.weight.copy_(torch.cat([eye, -eye], 1))
+            h.bias.zero_()
+    return dec
+
+
+def toy_scene(encode, dim: int, seed: int = 0):
+    """A table plane with a mug (body + handle) and a pan on it. Object latents are the
+    object words; the part head sees the same latents, so part words are added on top
+    (orthogonal words: the part head still ranks them)."""
+    rng = np.random.default_rng(seed)
+    table = np.c_[rng.uniform(-0.3, 0.3, (1500, 2)), np.zeros(1500)]
+    mug_body = blob([0.0, 0.0, 0.05], 250, rng)
+    mug_handle = blob([0.04, 0.0, 0.05], 60, rng, r=0.01)
+    pan = blob([0.2, 0.1, 0.03], 250, rng)
+    outlier = np.array([[0.25, -0.25, 0.2]])  # far from everything, labelled mug
+    pts = np.concatenate([table, mug_body, mug_handle, pan, outlier])
+    seg = np.repeat([0, 1, 2, 3, 4], [len(table), len(mug_body), len(mug_handle), len(pan), 1])
+    words = {
+        0: ("table", "table"),
+        1: ("mug", "body"),
+        2: ("mug", "handle"),
+        3: ("pan", "head"),
+        4: ("mug", "body"),
+    }
+    lat = torch.zeros(len(pts), dim)
+    for k, (o, p) in words.items():
+        lat[seg == k] = encode([o])[0] + 0.7 * encode([p])[0]
+    scene = GaussianScene(
+        torch.tensor(pts, dtype=torch.float32),
+        latents=lat,
+        opacity_logits=torch.full((len(pts),), 3.0),
+    )
+    dec = passthrough_decoder(dim)
+    scene.set_decoder(dec, **decoder_kwargs(dec))
+    return scene, seg
+
+
+@pytest.fixture()
+def toy():
+    enc = TableTextEncoder(WORDS)
+    scene, seg = toy_scene(enc.encode, enc.dim)
+    return scene, seg, enc
+
+
+def test_head_cosines_match_full_decode() -> None:
+    torch.manual_seed(0)
+    dec = FeatureDecoder(6, 10, hidden=12)
+    z = torch.randn(50, 6)
+    t = torch.nn.functional.normalize(torch.randn(3, 10), dim=-1)
+    obj, _ = dec(z)
+    want = torch.nn.functional.normalize(obj, dim=-1) @ t.T
+    assert torch.allclose(head_cosines(dec, z, t, "object", chunk=7), want, atol=1e-5)
+
+
+def test_object_and_part_query_select_the_right_gaussians(toy) -> None:
+    scene, seg, enc = toy
+    before = {k: v.clone() for k, v in scene.params().items()}
+    dec_before = {k: v.clone() for k, v in scene.decoder.state_dict().items()}
+    q = SceneQuery(scene, enc, QueryConfig(temperature=0.1))
+    mug = q.object("mug")
+    assert mug.reason is None and mug.level == "object"
+    got = set(mug.indices.tolist())
+    want = set(np.nonzero((seg == 1) | (seg == 2))[0].tolist())
+    assert len(got & want) / len(got | want) > 0.95  # DBSCAN drops the far-away outlier
+    assert int(np.nonzero(seg == 4)[0][0]) not in got
+    handle = q.part("handle", mug)
+    hset = set(handle.indices.tolist())
+    assert hset <= got  # restricted to the object
+    want_h = set(np.nonzero(seg == 2)[0].tolist())
+    assert len(hset & want_h) / len(hset | want_h) > 0.9
+    # The query never mutates the scene.
+    for k, v in scene.params().items():
+        assert torch.equal(v, before[k]), k
+    for k, v in scene.decoder.state_dict().items():
+        assert torch.equal(v, dec_before[k])
+
+
+def test_part_query_is_restricted_to_the_object(toy) -> None:
+    scene, seg, enc = toy
+    q = SceneQuery(scene, enc, QueryConfig(temperature=0.1))
+    # "head" is the pan's part: searching it inside the mug finds nothing there.
+    head = q.part("head", q.object("mug"))
+    assert head.empty and "head" in head.reason
+    head_in_pan = q.part("head", q.object("pan"))
+    assert set(head_in_pan.indices.tolist()) <= set(np.nonzero(seg == 3)[0].tolist())
+    assert len(head_in_pan) > 200
+
+
+def test_empty_results_and_bad_input_have_reasons(toy) -> None:
+    scene, _, enc = toy
+    q = SceneQuery(scene, enc)
+    nothing = q.object("giraffe")
+    assert nothing.empty and "giraffe" in nothing.reason and "τ" in nothing.reason
+    part = q.part("handle", nothing)
+    assert part.empty and "object selection is empty" in part.reason
+    with pytest.raises(QueryError, match="empty object text"):
+        q.object("   ")
+    with pytest.raises(QueryError, match="empty part text"):
+        q.part("", q.object("mug"))
+    bare = GaussianScene(scene.means.clone())
+    with pytest.raises(QueryError, match="without features"):
+        SceneQuery(bare)
+    with pytest.raises(QueryError, match="no feature decoder"):
+        SceneQuery(bare, enc)
+    wrong = scene.clone()
+    wrong.latents = wrong.latents[:, :4].clone()
+    with pytest.raises(QueryError, match="decoder/latent dimension mismatch"):
+        SceneQuery(wrong, enc)
+    with pytest.raises(QueryError, match="decoder/text dimension mismatch"):
+        SceneQuery(scene, TableTextEncoder([*WORDS, "x"]))
+
+
+def test_user_negatives_suppress(toy) -> None:
+    scene, _, enc = toy
+    q = SceneQuery(scene, enc, QueryConfig(temperature=0.1))
+    assert len(q.object("mug")) > 0
+    assert q.object("mug", negatives=["mug"]).empty  # the positive is its own negative
+
+
+def test_geometric_proposals_two_blobs_on_a_plane() -> None:
+    rng = np.random.default_rng(1)
+    table = np.c_[rng.uniform(-0.4, 0.4, (3000, 2)), np.full(3000, 0.7)]
+    a = blob([0.0, 0.0, 0.75], 300, rng, r=0.04)
+    b = blob([0.25, 0.2, 0.74], 150, rng, r=0.03)
+    pts = torch.tensor(np.concatenate([table, a, b]), dtype=torch.float32)
+    scene = GaussianScene(pts, opacity_logits=torch.full((len(pts),), 2.0))
+    before = scene.means.clone()
+    props = propose_objects(scene, ProposalConfig(min_height=0.015))
+    assert len(props) == 2 and len(props[0]) >= len(props[1])
+    ia, ib = set(range(3000, 3300)), set(range(3300, 3450))
+    for sel, want in zip(props, (ia, ib)):
+        got = set(sel.indices.tolist())
+        assert len(got & want) / len(want) > 0.7 and got <= ia | ib | set(range(3000))
+        assert len(got - want) < 0.05 * len(want)
+    assert torch.equal(scene.means, before)
+
+
+def test_pca_colors_shape_and_range() -> None:
+    f = torch.randn(500, 32)
+    c = pca_colors(f)
+    assert c.shape == (500, 3) and float(c.min()) >= 0 and float(c.max()) <= 1
+    assert float(c.std(0).min()) > 0.05
+    assert pca_colors(torch.zeros(0, 8)).shape == (0, 3)
+
+
+def test_ground_truth_round_trip_and_iou(toy) -> None:
+    scene, seg, _ = toy
+    gt = GroundTruth(
+        ("table", "mug", "pan"),
+        ("table/top", "mug/body", "mug/handle", "pan/head"),
+        np.array([0, 1, 1, 2, 1], np.int16)[seg],
+        np.array([0, 1, 2, 3, 1], np.int16)[seg],
+    )
+    scene.metadata["gt_labels"] = gt.to_metadata()
+    back = scene_ground_truth(scene)
+    assert np.array_equal(back.object_ids, gt.object_ids)
+    assert scene_ground_truth(scene.subset(torch.arange(10))) is None  # stale after a subset
+    from splat.query import Selection
+
+    sel = Selection(torch.tensor(np.nonzero(seg == 2)[0]), torch.ones(int((seg == 2).sum())))
+    assert selection_iou(sel, back.part_mask("mug/handle"), back.known) == 1.0
+
+
+@pytest.mark.slow
+def test_cli_query_json_on_a_tiny_scene(tmp_path, capsys) -> None:
+    from splat.features import _cached_minilm, features_metadata
+    from splat.features.sim_labels import SimLabelFeatures
+
+    enc = _cached_minilm()
+    scene, seg = toy_scene(enc.encode, enc.dim)
+    scene.metadata["features"] = features_metadata(SimLabelFeatures(encoder=enc))
+    gt = GroundTruth(
+        ("table", "mug", "pan"),
+        ("table/top", "mug/body", "mug/handle", "pan/head"),
+        np.array([0, 1, 1, 2, 1], np.int16)[seg],
+        np.array([0, 1, 2, 3, 1], np.int16)[seg],
+    )
+    scene.metadata["gt_labels"] = gt.to_metadata()
+    save_scene(scene, tmp_path / "s")
+    assert (
+        main(["query", str(tmp_path / "s"), "--object", "mug", "--part", "handle", "--json"]) == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["object"]["count"] > 250 and out["object"]["iou"] > 0.9
+    assert 0 < out["part"]["count"] <= out["object"]["count"] and out["part"]["iou"] > 0.8
+    assert out["object"]["seconds"] < 1.0 and "reason" not in out
+    assert main(["query", str(tmp_path / "s"), "--object", "zebra crossing", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["object"]["count"] == 0 and "zebra crossing" in out["reason"]
+    # A scene without features: a clear error, exit status 1.
+    bare = GaussianScene(scene.means.clone())
+    save_scene(bare, tmp_path / "bare")
+    assert main(["query", str(tmp_path / "bare"), "--object", "mug"]) == 1
+    assert "without features" in capsys.readouterr().err
+    assert main(["query", str(tmp_path / "bare"), "--json"]) == 0  # proposals still work
+    assert "proposals" in json.loads(capsys.readouterr().out)
