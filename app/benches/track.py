@@ -1,0 +1,416 @@
+"""Live tracking of a moved object in the simulator, and partial re-optimisation after it.
+
+Scene: the simulated tabletop (toy block, mug, screwdriver) scanned through franky (wrist
+sweep + the two fixed cameras); the scene is built with ``splat.build.build_scene`` at small
+CPU settings, and the block is selected by ground truth (each Gaussian's majority label over
+the labelled scan frames; the text query is another issue's). Motions, each applied smoothly
+(smoothstep profile) over ``--duration`` simulated seconds at ``--rate`` camera frames per
+second through ``SimWorld.perturb``:
+
+- easy: translate 10 cm;
+- medium: rotate 180° about the vertical;
+- hard: translate 10 cm and rotate 90° while passing behind the mug (partial occlusion).
+
+Tracking uses the fixed "left" camera (640x480); ``--cameras 2`` adds a row that stacks
+"left" and "right". Reported: pose error over time against ``SimWorld.object_pose``, the
+tracker's update rate (its own compute per step, not the simulator's render), lost-track
+events and the final error. Then (``--refine``, on after the easy motion) a second scan and
+held-out PSNR around the moved object for: the stale scene, the tracked scene, the tracked
+scene after partial re-optimisation, and a full rebuild from the second scan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+MOTIONS = ("easy", "medium", "hard")
+OBJECT = "block"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--motion", default="all", choices=(*MOTIONS, "all"), help="which motion")
+    p.add_argument("--quick", action="store_true", help="shorter scans and builds")
+    p.add_argument("--cameras", type=int, default=1, choices=(1, 2), help="also stack 2 cams")
+    p.add_argument("--duration", type=float, default=3.0, help="motion length [sim s]")
+    p.add_argument("--rate", type=float, default=15.0, help="camera frames per sim second")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+
+
+def scene_spec():
+    from robot_io.sim.spec import ObjectSpec, SceneSpec
+
+    return SceneSpec(
+        name="track-bench",
+        objects=(
+            ObjectSpec("toy_block", OBJECT, xy_m=(0.52, -0.08), yaw_deg=20.0),
+            ObjectSpec("mug", "mug", xy_m=(0.40, 0.18), yaw_deg=-40.0),
+            ObjectSpec("screwdriver", "screwdriver", xy_m=(0.35, -0.20), yaw_deg=60.0),
+        ),
+    )
+
+
+def label_mask(
+    means: np.ndarray,  # [N,3] world
+    frames: list,  # labelled Frames
+    name: str,
+    tolerance_m: float = 0.015,
+) -> np.ndarray:  # [N] bool
+    """Gaussians whose centre, where visible (depth within ``tolerance_m``), is labelled
+    ``name`` in most of the frames that see it (the ground-truth selection)."""
+    means = np.asarray(means, np.float64)
+    votes_in = np.zeros(len(means), np.int32)
+    votes_all = np.zeros(len(means), np.int32)
+    for f in frames:
+        lab = f.labels
+        if lab is None or name not in lab.object_names:
+            continue
+        oid = lab.object_names.index(name)
+        R, t = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
+        pc = (means - t) @ R
+        z = pc[:, 2]
+        ok = z > 1e-3
+        zs = np.where(ok, z, 1.0)
+        u = np.floor(pc[:, 0] / zs * f.K[0, 0] + f.K[0, 2] + 0.5).astype(np.int64)
+        v = np.floor(pc[:, 1] / zs * f.K[1, 1] + f.K[1, 2] + 0.5).astype(np.int64)
+        ok &= (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
+        i = np.nonzero(ok)[0]
+        d = f.depth[v[i], u[i]]
+        i = i[(d > 0) & (np.abs(d - z[i]) < tolerance_m)]
+        votes_all[i] += 1
+        votes_in[i] += lab.object_ids[v[i], u[i]] == oid
+    return (votes_all > 0) & (2 * votes_in > votes_all)
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    return T
+
+
+def motion_increments(motion: str, steps: int) -> list[np.ndarray]:
+    """``perturb`` increments [4,4] (world axes about the object origin) of a smoothstep
+    motion in ``steps`` steps."""
+    u = np.linspace(0.0, 1.0, steps + 1)
+    s = 3 * u**2 - 2 * u**3
+    ds = np.diff(s)
+    translate = {"easy": (0.0, 0.10), "medium": (0.0, 0.0), "hard": (0.0, 0.10)}[motion]
+    turn = {"easy": 0.0, "medium": 180.0, "hard": 90.0}[motion]
+    out = []
+    for d in ds:
+        T = _rot_z(turn * d)
+        T[0, 3], T[1, 3] = translate[0] * d, translate[1] * d
+        out.append(T)
+    return out
+
+
+def place_occluder(world, start_xy: np.ndarray, motion: str) -> None:
+    """For "hard": stand the mug between the left camera and the block's end position,
+    close enough to the block to hide part of it."""
+    if motion != "hard":
+        return
+    end = start_xy + np.array([0.0, 0.10])
+    cam = np.array(world.config.fixed_cameras[0].eye_m[:2])
+    d = (cam - end) / np.linalg.norm(cam - end)
+    T = np.eye(4)
+    T[:2, 3] = end + 0.11 * d
+    world.set_object_pose("mug", T)
+
+
+def track_motion(
+    world,
+    scene,
+    mask,
+    motion: str,
+    cameras: tuple[str, ...],
+    config,
+    *,
+    duration_s: float,
+    rate_hz: float,
+) -> dict[str, Any]:
+    from track.object_tracker import ObjectTracker
+    from track.rigid import pose_error
+
+    steps = max(2, round(duration_s * rate_hz))
+    T0 = world.object_pose(OBJECT)
+    frames = [world.render(c, labels=False) for c in cameras]
+    tracker = ObjectTracker(scene, mask, config)
+    t_start = time.perf_counter()
+    sampled = tracker.start(frames)
+    start_s = time.perf_counter() - t_start
+    rows, secs, cpus, lost, resampled = [], [], [], [], 0
+    for k, dT in enumerate(motion_increments(motion, steps)):
+        world.perturb(OBJECT, dT)
+        world.wait_sim(1.0 / rate_hz)
+        frames = [world.render(c, labels=False) for c in cameras]
+        T_true = world.object_pose(OBJECT)
+        st = tracker.step(frames)
+        secs.append(st.seconds)
+        cpus.append(st.cpu_s)
+        resampled += len(st.resampled)
+        if st.status == "lost":
+            lost.append({"step": k + 1, "reason": st.reason})
+        e_t, e_r = pose_error(st.T_total @ T0, T_true)
+        rows.append(
+            {
+                "t_s": round((k + 1) / rate_hz, 3),
+                "status": st.status,
+                "points": st.points,
+                "inliers": st.inliers,
+                "err_cm": round(e_t * 100, 3),
+                "err_deg": round(e_r, 3),
+                "step_ms": round(st.seconds * 1000, 2),
+            }
+        )
+    secs_sorted = sorted(secs)
+    med = statistics.median(secs)
+    final = rows[-1]
+    return {
+        "motion": motion,
+        "cameras": list(cameras),
+        "steps": steps,
+        "points_sampled": sampled,
+        "start_s": round(start_s, 3),
+        "rate_hz_median": round(1.0 / med, 1),
+        "rate_hz_p90": round(1.0 / secs_sorted[int(0.9 * (len(secs) - 1))], 1),
+        "step_cpu_ms_median": round(statistics.median(cpus) * 1000, 2),
+        "lost_events": len(lost),
+        "lost": lost,
+        "resamples": resampled,
+        "final_err_cm": final["err_cm"],
+        "final_err_deg": final["err_deg"],
+        "max_err_cm": max(r["err_cm"] for r in rows),
+        "max_err_deg": max(r["err_deg"] for r in rows),
+        "timeline": rows,
+    }
+
+
+def _target(motion: str) -> tuple[float, float]:
+    return (2.0, 10.0) if motion == "hard" else (1.0, 5.0)
+
+
+def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
+    print(f"\ntracking (load {load})")
+    head = (
+        f"{'motion':<7} {'cams':<11} {'steps':>5} {'pts':>5} {'Hz med':>7} {'Hz p90':>7} "
+        f"{'cpu ms':>7} {'lost':>4} {'resamp':>6} {'final cm':>8} {'final °':>7} "
+        f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3}"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in results:
+        cm, deg = _target(r["motion"])
+        ok = r["final_err_cm"] <= cm and r["final_err_deg"] <= deg
+        pts = sum(r["points_sampled"].values())
+        print(
+            f"{r['motion']:<7} {'+'.join(r['cameras']):<11} {r['steps']:>5} {pts:>5} "
+            f"{r['rate_hz_median']:>7.1f} {r['rate_hz_p90']:>7.1f} "
+            f"{r['step_cpu_ms_median']:>7.1f} {r['lost_events']:>4} {r['resamples']:>6} "
+            f"{r['final_err_cm']:>8.2f} {r['final_err_deg']:>7.2f} {r['max_err_cm']:>7.2f} "
+            f"{r['max_err_deg']:>6.2f} {f'{cm:g}cm/{deg:g}°':>10} {'yes' if ok else 'NO':>3}"
+        )
+    for r in results:
+        line = "  ".join(
+            f"{row['t_s']:.1f}s {row['err_cm']:.2f}cm/{row['err_deg']:.1f}°"
+            for row in r["timeline"][:: max(1, len(r["timeline"]) // 6)]
+        )
+        print(f"  {r['motion']} {'+'.join(r['cameras'])}: {line}")
+
+
+def _region_psnr(scene, frames, held, region_masks, config) -> float:
+    import torch
+
+    from splat.metrics import psnr
+    from splat.optimise import prepare_view, render_view
+
+    vals = []
+    with torch.no_grad():
+        for i, m in zip(held, region_masks, strict=True):
+            view = prepare_view(frames[i], config.train_max_width, scene.device, pixel_mask=m)
+            out = render_view(scene.params(), view, config)
+            if view.pixel_mask is not None and bool(view.pixel_mask.any()):
+                vals.append(psnr(out.rgb, view.rgb, view.pixel_mask))
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def refine_comparison(
+    world, scene_before, scene_tracked, mask, T_total, splat_config, track_config, scan
+) -> dict[str, Any]:
+    """Held-out PSNR around the moved block: stale / tracked / refined / rebuilt."""
+    import cv2
+
+    from robot_io.sim.capture import capture_scan
+    from splat.build import build_scene, split_heldout
+    from track.refine import refine_after_move
+
+    t0 = time.perf_counter()
+    after = capture_scan(world, scan)
+    scan_s = time.perf_counter() - t0
+    train, held = split_heldout(len(after), splat_config.heldout_every)
+    # Region: where the block is now or was (labels now, the stale scene's block before).
+    from track.object_tracker import render_object
+
+    regions = []
+    for i in held:
+        f = after[i]
+        now = f.labels.object_ids == f.labels.object_names.index(OBJECT)
+        a, _ = render_object(scene_before, mask, f.K, f.T_world_cam, f.width, f.height, 0.25)
+        r = now | (a > 0.5)
+        r = cv2.dilate(r.astype(np.uint8), np.ones((13, 13), np.uint8)).astype(bool)
+        regions.append(r)
+    rows = {
+        "stale (before move)": _region_psnr(scene_before, after, held, regions, splat_config),
+        "tracked (rigid only)": _region_psnr(scene_tracked, after, held, regions, splat_config),
+    }
+    refined = scene_tracked.clone()
+    rep = refine_after_move(
+        refined, mask, T_total, after, track_config, splat_config, train_indices=train
+    )
+    rows["tracked + partial refine"] = _region_psnr(refined, after, held, regions, splat_config)
+    t1 = time.perf_counter()
+    rebuilt = build_scene(after, splat_config).scene
+    rebuild_s = time.perf_counter() - t1
+    rows["full rebuild"] = _region_psnr(rebuilt, after, held, regions, splat_config)
+    return {
+        "scan_s": round(scan_s, 2),
+        "heldout_views": held,
+        "psnr_db": {k: round(v, 2) for k, v in rows.items()},
+        "seconds": {
+            "tracked + partial refine": rep.seconds["total"],
+            "full rebuild": round(rebuild_s, 2),
+        },
+        "refine": {
+            "added": rep.added,
+            "optimised": rep.optimised,
+            "of": len(refined),
+            "iterations": track_config.refine_iterations,
+            "seconds": rep.seconds,
+        },
+    }
+
+
+def _print_refine(r: dict[str, Any], load: str) -> None:
+    print(
+        f"\npartial re-optimisation after 'easy' (held-out views {r['heldout_views']}, load {load})"
+    )
+    head = f"{'scene':<26} {'PSNR near block [dB]':>21} {'seconds':>8}"
+    print(head)
+    print("-" * len(head))
+    for k, v in r["psnr_db"].items():
+        s = r["seconds"].get(k)
+        print(f"{k:<26} {v:>21.2f} {'' if s is None else f'{s:.1f}':>8}")
+    f = r["refine"]
+    print(
+        f"  refine: +{f['added']} Gaussians, {f['optimised']}/{f['of']} free, "
+        f"{f['iterations']} iterations, {f['seconds']}"
+    )
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import torch
+
+    from robot_io.scan import ScanConfig
+    from robot_io.sim.capture import capture_scan
+    from robot_io.sim.world import SimWorld
+    from splat.build import build_scene
+    from splat.config import SplatConfig
+    from track.config import TrackConfig
+
+    torch.set_num_threads(args.threads)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    scan = ScanConfig(frames=8 if args.quick else 12)
+    splat_config = SplatConfig(
+        iterations=150 if args.quick else 300,
+        max_gaussians=10000 if args.quick else 15000,
+        # The budget goes to the table top, not to the floor and walls behind it.
+        depth_max=1.4,
+        heldout_every=4,
+    )
+    track_config = TrackConfig(refine_iterations=100 if args.quick else 150)
+    motions = MOTIONS if args.motion == "all" else (args.motion,)
+    camera_sets = [("left",)] + ([("left", "right")] if args.cameras == 2 else [])
+    load0 = _loadavg().split()[:3]
+    out: dict[str, Any] = {"load_start": load0, "tracking": []}
+    with SimWorld(scene_spec()) as world:
+        t0 = time.perf_counter()
+        frames = capture_scan(world, scan)
+        scan_s = time.perf_counter() - t0
+        build = build_scene(frames, splat_config)
+        scene0 = build.scene
+        mask = torch.from_numpy(label_mask(scene0.means.numpy(), frames, OBJECT))
+        out["scene"] = {
+            "frames": len(frames),
+            "scan_s": round(scan_s, 2),
+            "build_s": build.report["seconds"]["total"],
+            "gaussians": len(scene0),
+            "selected": int(mask.sum()),
+            "heldout_psnr_db": build.report["heldout"]["psnr"],
+            "how": "build_scene (depth init + optimise) on a franky scan; GT-label selection",
+        }
+        T_home = world.object_pose(OBJECT)
+        mug_home = world.object_pose("mug")
+        easy_state = None
+        for motion in motions:
+            for cams in camera_sets:
+                world.set_object_pose(OBJECT, T_home)
+                world.set_object_pose("mug", mug_home)
+                place_occluder(world, T_home[:2, 3], motion)
+                world.wait_sim(0.2)
+                scene = scene0.clone()
+                res = track_motion(
+                    world,
+                    scene,
+                    mask,
+                    motion,
+                    cams,
+                    track_config,
+                    duration_s=args.duration,
+                    rate_hz=args.rate,
+                )
+                out["tracking"].append(res)
+                if motion == "easy" and cams == ("left",):
+                    easy_state = scene
+        load1 = " ".join(_loadavg().split()[:3])
+        _print_tracking(out["tracking"], load1)
+        if args.refine and easy_state is not None:
+            scene_tracked = easy_state
+            # The tracked motion, recovered from what the tracker did to the Gaussians.
+            world.set_object_pose("mug", mug_home)
+            T_total = _applied_motion(scene0, scene_tracked, mask)
+            # Put the block where the easy motion left it for the second scan.
+            world.set_object_pose(OBJECT, _easy_end(T_home))
+            world.wait_sim(0.2)
+            ref = refine_comparison(
+                world, scene0, scene_tracked, mask, T_total, splat_config, track_config, scan
+            )
+            out["refine"] = ref
+            load2 = " ".join(_loadavg().split()[:3])
+            _print_refine(ref, load2)
+    out["load_end"] = _loadavg().split()[:3]
+    return out
+
+
+def _loadavg() -> str:
+    with open("/proc/loadavg") as f:
+        return f.read()
+
+
+def _easy_end(T_home: np.ndarray) -> np.ndarray:
+    T = T_home.copy()
+    T[1, 3] += 0.10
+    return T
+
+
+def _applied_motion(scene0, scene1, mask) -> np.ndarray:
+    """The rigid motion [4,4] that took the selected Gaussians of ``scene0`` to ``scene1``."""
+    from track.rigid import kabsch
+
+    return kabsch(scene0.means[mask].numpy(), scene1.means[mask].numpy())

@@ -1,0 +1,139 @@
+"""``TrackConfig``: every knob of live object tracking and partial re-optimisation.
+
+Defaults are the released code's where it gives one (300 points per object, points that move
+less than 0.05 m per step, largest DBSCAN cluster with eps 0.03 m / 10 samples) and otherwise
+chosen on the simulated tabletop with one 640x480 camera (see ``graspsplats bench track``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Configuration of :class:`track.object_tracker.ObjectTracker` and :mod:`track.refine`."""
+
+    # --- point selection -----------------------------------------------------------------
+    num_points: int = 300
+    """Points sampled per object and camera (released code: 300)."""
+    feature_quality: float = 0.005
+    """``goodFeaturesToTrack`` quality level, relative to the best corner in the mask."""
+    feature_min_distance_px: float = 3.0
+    """Minimum distance between sampled points [px]; small objects need it small."""
+    mask_alpha: float = 0.5
+    """A pixel belongs to the object where its rendered alpha exceeds this."""
+    mask_scale: float = 0.5
+    """The object mask is rendered at this fraction of the image size (speed), then resized."""
+    mask_erode_px: int = 2
+    """The mask is eroded by this many pixels so that points avoid the silhouette, where
+    the rendered and the real outline disagree and LK windows straddle the background."""
+    mask_depth_tol_m: float = 0.02
+    """A mask pixel is kept only where the live depth is within this of the rendered object
+    depth [m]: drops pixels where something now stands in front of the object."""
+
+    # --- 2-D tracking (Lucas-Kanade) -------------------------------------------------------
+    lk_window_px: int = 11
+    """LK window edge [px] (OpenCV default 21). Smaller, because a tabletop object is only
+    ~50 px across at 640x480 and a 21 px window straddling the static table biases the
+    flow towards zero (180° turn of the toy block: 34° final error with 21, 18° with 11)."""
+    lk_levels: int = 3
+    """LK pyramid levels above the full image (OpenCV default 3)."""
+    lk_max_iterations: int = 30
+    """LK iterations per level."""
+    fb_max_px: float = 1.0
+    """Forward-backward check: a point is dropped when tracking it back lands farther than
+    this from where it started [px]."""
+
+    # --- lifting and outlier filtering --------------------------------------------------------
+    depth_min_m: float = 0.05
+    """Live depth below this [m] is invalid."""
+    depth_max_m: float = 4.0
+    """Live depth beyond this [m] is invalid."""
+    depth_edge_m: float = 0.01
+    """A point is dropped where its 3x3 depth neighbourhood spans more than this [m]: at
+    depth edges a sub-pixel error in 2-D becomes a large jump in 3-D."""
+    max_step_m: float = 0.05
+    """Points that move more than this between two steps are dropped (released code: 0.05)."""
+    dbscan_eps_m: float = 0.03
+    """DBSCAN neighbourhood radius [m] (released code: 0.03)."""
+    dbscan_min_samples: int = 10
+    """DBSCAN core-point neighbourhood size (released code: 10)."""
+
+    # --- rigid solve ---------------------------------------------------------------------
+    ransac_iterations: int = 64
+    """RANSAC hypotheses (3-point minimal samples) per solve."""
+    ransac_threshold_m: float = 0.006
+    """A correspondence is an inlier when the motion maps it within this [m]."""
+    min_inliers: int = 12
+    """Fewer inliers than this: tracking lost, nothing is applied."""
+    max_residual_m: float = 0.004
+    """Inlier RMS residual above this [m]: tracking lost, nothing is applied."""
+    min_inlier_fraction: float = 0.3
+    """Inliers below this fraction of the filtered points: tracking lost (a motion that only
+    a minority agree with is more likely a wrong one)."""
+    max_step_rotation_deg: float = 30.0
+    """A solved step that turns the object more than this [deg] is rejected as implausible."""
+
+    # --- re-sampling -----------------------------------------------------------------------
+    resample_fraction: float = 0.5
+    """Points are re-sampled (from the mask rendered at the tracked pose) when fewer than
+    this fraction of a camera's sampled points survive."""
+    resample_min_points: int = 30
+    """... or when fewer than this many survive, whichever is larger."""
+    resample_cooldown_steps: int = 5
+    """Steps between two re-samplings of one camera: rendering the mask costs far more than
+    a tracking step, and a small object may never offer more points."""
+    seed: int = 0
+    """Seed of RANSAC's sampling."""
+
+    # --- partial re-optimisation -----------------------------------------------------------
+    refine_iterations: int = 150
+    """Adam steps of the partial re-optimisation."""
+    refine_dilate_px: int = 6
+    """The before/after object masks are dilated by this many pixels [at frame size]."""
+    refine_new_alpha: float = 0.5
+    """Inside the region, pixels where the scene renders less alpha than this get new
+    Gaussians from the live depth (surface that was never seen, e.g. under the object)."""
+    refine_new_stride: int = 2
+    """Pixel stride when back-projecting depth into new Gaussians."""
+    refine_max_new: int = 4000
+    """At most this many Gaussians are added per re-optimisation."""
+    refine_render_width: int = 160
+    """Masks for the re-optimisation are rendered at most this wide [px] (then resized)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "num_points": self.num_points >= 3,
+            "feature_quality": 0 < self.feature_quality < 1,
+            "feature_min_distance_px": self.feature_min_distance_px >= 0,
+            "mask_alpha": 0 < self.mask_alpha < 1,
+            "mask_scale": 0 < self.mask_scale <= 1,
+            "mask_erode_px": self.mask_erode_px >= 0,
+            "lk_window_px": self.lk_window_px >= 3,
+            "lk_levels": self.lk_levels >= 0,
+            "fb_max_px": self.fb_max_px > 0,
+            "depth_min_m": 0 <= self.depth_min_m < self.depth_max_m,
+            "max_step_m": self.max_step_m > 0,
+            "dbscan_eps_m": self.dbscan_eps_m > 0,
+            "dbscan_min_samples": self.dbscan_min_samples >= 1,
+            "ransac_iterations": self.ransac_iterations >= 1,
+            "ransac_threshold_m": self.ransac_threshold_m > 0,
+            "min_inliers": self.min_inliers >= 3,
+            "resample_fraction": 0 <= self.resample_fraction <= 1,
+            "refine_iterations": self.refine_iterations >= 0,
+            "refine_new_stride": self.refine_new_stride >= 1,
+            "refine_render_width": self.refine_render_width >= 8,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            values = ", ".join(f"{n}={getattr(self, n)!r}" for n in bad)
+            raise ValueError(f"TrackConfig: invalid value(s): {values}")
+
+    def with_overrides(self, **kw: object) -> TrackConfig:
+        """A copy with the given fields replaced; ``None`` values are ignored (CLI helper)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(kw) - names)
+        if unknown:
+            raise ValueError(f"TrackConfig has no field(s) {unknown}")
+        return replace(self, **{k: v for k, v in kw.items() if v is not None})

@@ -1,0 +1,375 @@
+"""Live tracking of one object's Gaussians: sample, track, lift, filter, solve, apply.
+
+Per tracking camera: the object's Gaussians are rendered into the camera (alpha and depth);
+where they cover the image, agree with the live depth (nothing in front) and away from the
+silhouette, ``goodFeaturesToTrack`` picks up to ``num_points`` points. Each step the 2-D
+tracker moves them, they are lifted to 3-D with the live depth and filtered
+(:mod:`track.lift`), all cameras' correspondences are stacked and solved by weighted Kabsch
+in RANSAC (:mod:`track.rigid`), and the motion is applied to the object's Gaussians in place.
+
+Every point keeps its position on the object at the *reference* pose (the pose when tracking
+started), so each solve gives the whole motion since the start rather than one more
+increment: errors of single steps do not add up in 3-D. A solve that too few points agree
+with, or that leaves a large residual, or that moves implausibly far in one step, is
+reported as ``"lost"`` and nothing is applied. Points are re-sampled (from the mask at the
+tracked pose) when too few survive.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from robot_io.frame import Frame
+from splat.scene import GaussianScene
+from track.config import TrackConfig
+from track.lift import filter_points, lift_points
+from track.points import LKTracker, PointTracker, to_gray
+from track.rigid import RigidUpdate, ransac_rigid, stack_correspondences
+
+TrackerFactory = Callable[[TrackConfig], PointTracker]
+
+
+@dataclass(frozen=True)
+class ObjectMask:
+    """The object rendered into one camera, at the frame's resolution."""
+
+    mask: np.ndarray  # [H,W] bool: where points may be sampled
+    alpha: np.ndarray  # [H,W] float32 rendered alpha of the object's Gaussians
+    depth: np.ndarray  # [H,W] float32 rendered depth [m] (0 where alpha is 0)
+
+
+def camera_scaled(K: np.ndarray, sx: float, sy: float) -> np.ndarray:  # [3,3] -> [3,3]
+    """Intrinsics of an image resized by (sx, sy), OpenCV pixel centres."""
+    K = np.asarray(K, np.float64).copy()
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def render_object(
+    scene: GaussianScene,
+    mask: torch.Tensor,  # [N] bool: the object's Gaussians
+    K: np.ndarray,  # [3,3]
+    T_world_cam: np.ndarray,  # [4,4]
+    width: int,
+    height: int,
+    scale: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:  # alpha [H,W] float32, depth [H,W] float32 [m]
+    """Alpha and depth of the masked Gaussians alone, rendered at ``scale`` of the frame
+    size and resized back to ``width`` x ``height``."""
+    import cv2
+
+    from splat.raster import rasterize
+
+    w, h = max(8, round(width * scale)), max(8, round(height * scale))
+    Ks = camera_scaled(K, w / width, h / height)
+    sel = torch.as_tensor(mask, device=scene.device)
+    if not bool(sel.any()):
+        z = np.zeros((height, width), np.float32)
+        return z, z.copy()
+    T_cam_world = torch.as_tensor(np.linalg.inv(T_world_cam), dtype=torch.float32)
+    with torch.no_grad():
+        out = rasterize(
+            scene.means[sel].detach(),
+            scene.quats[sel].detach(),
+            scene.log_scales[sel].detach(),
+            scene.opacities[sel].detach(),
+            scene.colors[sel].detach(),
+            torch.as_tensor(Ks, dtype=torch.float32),
+            T_cam_world,
+            w,
+            h,
+        )
+    alpha = out.alpha.cpu().numpy().astype(np.float32)
+    depth = out.depth.cpu().numpy().astype(np.float32)
+    if (w, h) != (width, height):
+        alpha = cv2.resize(alpha, (width, height), interpolation=cv2.INTER_LINEAR)
+        depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+    return alpha, depth
+
+
+def object_mask(
+    scene: GaussianScene,
+    mask: torch.Tensor,  # [N] bool
+    frame: Frame,
+    config: TrackConfig = TrackConfig(),
+) -> ObjectMask:
+    """Where the object is visible in ``frame``: rendered alpha above ``mask_alpha``, eroded
+    away from the silhouette, and where the live depth agrees with the rendered one."""
+    import cv2
+
+    alpha, depth = render_object(
+        scene, mask, frame.K, frame.T_world_cam, frame.width, frame.height, config.mask_scale
+    )
+    m = alpha > config.mask_alpha
+    if config.mask_erode_px > 0:
+        k = 2 * config.mask_erode_px + 1
+        m = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+    live = frame.depth
+    m &= (live > 0) & (np.abs(live - depth) < config.mask_depth_tol_m)
+    return ObjectMask(mask=m, alpha=alpha, depth=depth)
+
+
+def sample_points(
+    gray: np.ndarray,  # [H,W] uint8
+    mask: np.ndarray,  # [H,W] bool
+    count: int,
+    config: TrackConfig = TrackConfig(),
+    avoid: np.ndarray | None = None,  # [K,2] (u, v) already tracked: sample away from them
+) -> np.ndarray:  # [M,2] float32 (u, v), M <= count
+    """Well-textured points (Shi-Tomasi corners) inside ``mask``."""
+    import cv2
+
+    m = mask.astype(np.uint8) * 255
+    if avoid is not None and len(avoid) and config.feature_min_distance_px > 0:
+        r = max(1, round(config.feature_min_distance_px))
+        for u, v in np.asarray(avoid).reshape(-1, 2):
+            if np.isfinite(u) and np.isfinite(v):
+                cv2.circle(m, (round(float(u)), round(float(v))), r, 0, -1)
+    if count <= 0 or not m.any():
+        return np.zeros((0, 2), np.float32)
+    pts = cv2.goodFeaturesToTrack(
+        gray,
+        maxCorners=int(count),
+        qualityLevel=config.feature_quality,
+        minDistance=config.feature_min_distance_px,
+        mask=m,
+        blockSize=3,
+    )
+    return np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2).astype(np.float32)
+
+
+@dataclass
+class _CameraState:
+    tracker: PointTracker
+    uv: np.ndarray  # [M,2] last known 2-D positions
+    p_ref: np.ndarray  # [M,3] the points on the object at the reference pose (world) [m]
+    p_prev: np.ndarray  # [M,3] last lifted positions (nan = unknown) [m]
+    alive: np.ndarray  # [M] bool
+    sampled: int  # points at the last (re-)sampling
+    age: int = 0  # steps since the last (re-)sampling
+
+
+@dataclass(frozen=True)
+class TrackStep:
+    """What one tracking step did."""
+
+    status: str  # "ok" (applied), "lost" (nothing applied), "stale" (no new 2-D estimate)
+    reason: str  # why lost ("" when ok)
+    T_step: np.ndarray  # [4,4] motion applied to the Gaussians this step (identity if not ok)
+    T_total: np.ndarray  # [4,4] motion of the object since tracking started (world -> world)
+    update: RigidUpdate | None  # the solve (its T is the total motion), None if none ran
+    points: int  # correspondences that passed the filters
+    inliers: int
+    resampled: tuple[str, ...]  # cameras whose points were re-sampled after this step
+    seconds: float  # wall time of the step [s]
+    cpu_s: float  # process CPU time of the step [s]
+    per_camera: dict[str, int] = field(default_factory=dict)  # filtered points per camera
+
+
+class ObjectTracker:
+    """Tracks the Gaussians ``mask`` of ``scene`` in one or more cameras and moves them.
+
+    ``start(frames)`` samples points in one frame per tracking camera (matched by
+    ``Frame.camera``); ``step(frames)`` tracks them into the next frames and, when the
+    solve is trusted, applies the motion to the scene in place
+    (``GaussianScene.apply_rigid``).
+    """
+
+    def __init__(
+        self,
+        scene: GaussianScene,
+        mask: torch.Tensor | np.ndarray,  # [N] bool
+        config: TrackConfig = TrackConfig(),
+        *,
+        tracker_factory: TrackerFactory = LKTracker,
+    ):
+        mask = torch.as_tensor(np.asarray(mask) if not torch.is_tensor(mask) else mask)
+        if mask.dtype != torch.bool or mask.shape != (len(scene),):
+            raise ValueError(
+                f"ObjectTracker: mask must be bool [{len(scene)}], got {mask.dtype} "
+                f"{tuple(mask.shape)}"
+            )
+        if not bool(mask.any()):
+            raise ValueError("ObjectTracker: the selection is empty; select the object first")
+        self.scene = scene
+        self.mask = mask.to(scene.device)
+        self.config = config
+        self.tracker_factory = tracker_factory
+        self.T_total = np.eye(4)
+        self.cameras: dict[str, _CameraState] = {}
+        self.lost_steps = 0
+        self._rng = np.random.default_rng(config.seed)
+
+    # --- sampling -----------------------------------------------------------------------
+    def _sample(self, frame: Frame, state: _CameraState | None) -> _CameraState:
+        """(Re-)sample points in ``frame`` at the current pose; keeps ``state``'s live ones."""
+        cfg = self.config
+        om = object_mask(self.scene, self.mask, frame, cfg)
+        gray = to_gray(frame.rgb)
+        keep_uv = np.zeros((0, 2), np.float32)
+        keep_ref, keep_prev = np.zeros((0, 3)), np.zeros((0, 3))
+        if state is not None:
+            a = state.alive
+            keep_uv, keep_ref, keep_prev = state.uv[a], state.p_ref[a], state.p_prev[a]
+        new_uv = sample_points(gray, om.mask, cfg.num_points - len(keep_uv), cfg, keep_uv)
+        p_new, ok = lift_points(new_uv, frame.depth, frame.K, frame.T_world_cam, cfg)
+        new_uv, p_new = new_uv[ok], p_new[ok]
+        # Back to the reference pose, so that every solve yields the motion since the start.
+        T_inv = np.linalg.inv(self.T_total)
+        ref_new = p_new @ T_inv[:3, :3].T + T_inv[:3, 3]
+        uv = np.concatenate([keep_uv, new_uv]).astype(np.float32)
+        tracker = self.tracker_factory(cfg)
+        tracker.init(frame, uv)
+        return _CameraState(
+            tracker=tracker,
+            uv=uv,
+            p_ref=np.concatenate([keep_ref, ref_new]),
+            p_prev=np.concatenate([keep_prev, p_new]),
+            alive=np.ones(len(uv), bool),
+            sampled=len(uv),
+        )
+
+    def start(self, frames: Sequence[Frame]) -> dict[str, int]:
+        """Sample points in each camera's ``frame``; returns the points per camera."""
+        self.cameras = {}
+        for f in frames:
+            self.cameras[f.camera] = self._sample(f, None)
+        return {name: s.sampled for name, s in self.cameras.items()}
+
+    def _needs_resample(self, s: _CameraState) -> bool:
+        cfg = self.config
+        s.age += 1
+        if s.age <= cfg.resample_cooldown_steps:
+            return False
+        need = max(cfg.resample_fraction * s.sampled, cfg.resample_min_points)
+        return int(s.alive.sum()) < min(need, cfg.num_points)
+
+    # --- tracking -----------------------------------------------------------------------
+    def step(self, frames: Sequence[Frame]) -> TrackStep:
+        """Track into ``frames`` (one per camera given to :meth:`start`) and apply the motion."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        cfg = self.config
+        if not self.cameras:
+            raise RuntimeError("ObjectTracker.step: call start(frames) first")
+        by_cam = {f.camera: f for f in frames}
+        unknown = sorted(set(by_cam) - set(self.cameras))
+        if unknown:
+            raise ValueError(f"ObjectTracker.step: cameras {unknown} were not started")
+        pairs, owners, per_camera, fresh_frames = [], [], {}, {}
+        for name, frame in by_cam.items():
+            s = self.cameras[name]
+            tr = s.tracker.step(frame)
+            if not tr.fresh:
+                continue
+            fresh_frames[name] = tr.frame
+            s.uv = tr.points.copy()
+            s.alive &= tr.valid
+            f = tr.frame  # lift with the depth of the frame the 2-D positions belong to
+            p_cur, ok = lift_points(s.uv, f.depth, f.K, f.T_world_cam, cfg)
+            keep = filter_points(p_cur, s.alive & ok, s.p_prev, cfg)
+            s.p_prev = np.where(ok[:, None], p_cur, np.nan)
+            idx = np.nonzero(keep)[0]
+            pairs.append((s.p_ref[idx], p_cur[idx], None))
+            owners.append((name, idx))
+            per_camera[name] = len(idx)
+        if not pairs:
+            return self._result("stale", "", None, 0, (), t0, c0, per_camera)
+        src, dst, w, cam = stack_correspondences(pairs)
+        n = len(src)
+        upd = None
+        if n >= cfg.min_inliers:
+            upd = ransac_rigid(
+                src,
+                dst,
+                w,
+                iterations=cfg.ransac_iterations,
+                threshold_m=cfg.ransac_threshold_m,
+                rng=self._rng,
+            )
+        reason = self._check(upd, n)
+        if not reason:
+            T_step = upd.T @ np.linalg.inv(self.T_total)
+            self.scene.apply_rigid(torch.as_tensor(T_step, dtype=torch.float32), self.mask)
+            self.T_total = upd.T
+            # Points the accepted motion disagrees with have slipped off the object.
+            for k, (name, idx) in enumerate(owners):
+                s = self.cameras[name]
+                s.alive[idx[~upd.inliers[cam == k]]] = False
+            for name, s in self.cameras.items():
+                in_step = np.zeros(len(s.alive), bool)
+                for nm, idx in owners:
+                    if nm == name:
+                        in_step[idx] = True
+                s.alive &= in_step
+        else:
+            T_step = np.eye(4)
+            self.lost_steps += 1
+        resampled = []
+        for name, f in fresh_frames.items():
+            if self._needs_resample(self.cameras[name]):
+                self.cameras[name] = self._sample(f, self.cameras[name])
+                resampled.append(name)
+        status = "ok" if not reason else "lost"
+        return self._result(
+            status, reason, upd, n, tuple(resampled), t0, c0, per_camera, T_step=T_step
+        )
+
+    def _check(self, upd: RigidUpdate | None, n: int) -> str:
+        """Why the solve must not be applied ("" when it may be)."""
+        cfg = self.config
+        if upd is None:
+            return f"too few points ({n} < {cfg.min_inliers})"
+        if upd.n_inliers < cfg.min_inliers:
+            return f"too few inliers ({upd.n_inliers} < {cfg.min_inliers})"
+        if upd.n_inliers < cfg.min_inlier_fraction * n:
+            return f"inliers {upd.n_inliers}/{n} below {cfg.min_inlier_fraction:.0%}"
+        if upd.residual_m > cfg.max_residual_m:
+            return f"residual {upd.residual_m * 1000:.1f} mm > {cfg.max_residual_m * 1000:.1f} mm"
+        T_step = upd.T @ np.linalg.inv(self.T_total)
+        step = RigidUpdate(T_step, upd.inliers, upd.residual_m)
+        if step.rotation_deg > cfg.max_step_rotation_deg:
+            return f"step rotation {step.rotation_deg:.0f}° > {cfg.max_step_rotation_deg:.0f}°"
+        # The step's largest point displacement, over the points it moves.
+        moved = np.linalg.norm(self._last_dst_shift(T_step), axis=-1)
+        if moved > cfg.max_step_m:
+            return f"step motion {moved * 100:.1f} cm > {cfg.max_step_m * 100:.1f} cm"
+        return ""
+
+    def _last_dst_shift(self, T_step: np.ndarray) -> np.ndarray:
+        """Displacement [3] of the object's centre (the mean of its Gaussians) under T_step."""
+        c = self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
+        return T_step[:3, :3] @ c + T_step[:3, 3] - c
+
+    def _result(
+        self,
+        status: str,
+        reason: str,
+        upd: RigidUpdate | None,
+        n: int,
+        resampled: tuple[str, ...],
+        t0: float,
+        c0: float,
+        per_camera: dict[str, int],
+        T_step: np.ndarray | None = None,
+    ) -> TrackStep:
+        return TrackStep(
+            status=status,
+            reason=reason,
+            T_step=np.eye(4) if T_step is None else T_step,
+            T_total=self.T_total.copy(),
+            update=upd,
+            points=n,
+            inliers=0 if upd is None else upd.n_inliers,
+            resampled=resampled,
+            seconds=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+            per_camera=per_camera,
+        )
