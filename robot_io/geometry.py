@@ -74,3 +74,31 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
+
+
+def reproject_depth(
+    depth: np.ndarray,  # [H, W] [m] in the source (depth) camera, 0 = invalid
+    K_src: np.ndarray,  # [3, 3]
+    K_dst: np.ndarray,  # [3, 3]
+    T_src_dst: np.ndarray,  # [4, 4] pose of the destination camera in the source camera frame
+    shape_dst: tuple[int, int] | None = None,  # (H, W) of the destination image
+) -> np.ndarray:
+    """Depth as the destination camera would see it [H', W'] (float32, 0 = no sample).
+
+    Used to register a depth camera to a separate colour camera. Each source pixel lands on
+    its nearest destination pixel; where several land, the nearest surface wins.
+    """
+    h, w = shape_dst or depth.shape
+    p_src, _ = backproject(depth, K_src)
+    T_dst_src = np.linalg.inv(np.asarray(T_src_dst, dtype=np.float64))
+    p = p_src @ T_dst_src[:3, :3].T + T_dst_src[:3, 3]
+    z = p[:, 2]
+    front = z > 1e-6
+    p, z = p[front], z[front]
+    u = np.rint(K_dst[0, 0] * p[:, 0] / z + K_dst[0, 2]).astype(np.int64)
+    v = np.rint(K_dst[1, 1] * p[:, 1] / z + K_dst[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(h * w, np.inf)
+    np.minimum.at(out, v[inside] * w + u[inside], z[inside])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(h, w).astype(np.float32)

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     seven = shared_data_root() / SEVEN_SCENES
     if seven.is_dir():
         stride = 10 if args.quick else 4
-        ds = import_7scenes(seven, stride=stride)
+        # 7-Scenes colour comes from the Kinect's separate RGB camera (see import_7scenes).
+        ds = import_7scenes(seven, stride=stride, color="kinect-v1")
         rows.append(_row(f"7scenes redkitchen /{stride}", ds.frames, base, args))
     else:
         rows.append({"name": "7scenes redkitchen", "status": f"absent ({seven})"})

@@ -29,6 +29,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--train-width", type=int, default=None, help="training image width [px]")
     p.add_argument("--stride", type=int, default=1, help="use every n-th frame of the set")
     p.add_argument("--max-frames", type=int, default=None, help="use at most this many frames")
+    p.add_argument(
+        "--color",
+        choices=("registered", "kinect-v1"),
+        default="registered",
+        help=(
+            "how colour relates to depth in a 7-Scenes layout: registered (one K), or "
+            "kinect-v1 (Microsoft 7-Scenes: a separate RGB camera, fx 525; depth is "
+            "reprojected into it)"
+        ),
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument(
         "--features",
@@ -87,7 +97,13 @@ def run(args: argparse.Namespace) -> int:
     from robot_io.importers import load_any
 
     bar = (lambda *a: None) if args.quiet else progress_bar()
-    ds = load_any(args.dataset, stride=args.stride, max_frames=args.max_frames, progress=bar)
+    ds = load_any(
+        args.dataset,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        color=args.color,
+        progress=bar,
+    )
     from splat.features import FeatureCache, FeatureConfig, default_cache_dir, make_feature_source
 
     kind = args.features

@@ -41,6 +41,16 @@ def _add_selection(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="take every N-th frame (1)")
     p.add_argument("--max-frames", type=int, default=None, help="at most this many frames")
     p.add_argument(
+        "--color",
+        choices=("registered", "kinect-v1"),
+        default="registered",
+        help=(
+            "how colour relates to depth in a 7-Scenes layout: registered (one K), or "
+            "kinect-v1 (Microsoft 7-Scenes: a separate RGB camera, fx 525; depth is "
+            "reprojected into it)"
+        ),
+    )
+    p.add_argument(
         "--depth-trunc", type=float, default=None, help="treat depth beyond this [m] as invalid"
     )
 
@@ -51,6 +61,7 @@ def _load(args: argparse.Namespace, path: Path):
         stride=args.stride,
         max_frames=args.max_frames,
         depth_trunc_m=args.depth_trunc,
+        color=args.color,
         progress=progress_bar,
     )
 

@@ -224,3 +224,35 @@ def test_load_any_lists_what_it_looked_for(tmp_path: Path) -> None:
         assert looked_for in msg
     with pytest.raises(DatasetError, match="no such folder"):
         load_any(tmp_path / "absent")
+
+
+def test_reproject_depth_registers_a_plane_into_another_camera():
+    from robot_io.geometry import reproject_depth
+
+    K_d = np.array([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]])
+    K_c = np.array([[525.0, 0, 320], [0, 525.0, 240], [0, 0, 1]])
+    T_d_c = np.eye(4)
+    T_d_c[0, 3] = 0.025
+    depth = np.full((480, 640), 1.2, np.float32)
+    out = reproject_depth(depth, K_d, K_c, T_d_c)
+    # A fronto-parallel plane stays at the same depth; the shorter focal length shrinks it.
+    assert np.allclose(out[out > 0], 1.2, atol=1e-6)
+    assert out[240, 320] == pytest.approx(1.2)
+    # The image covers (525/585)² of the frame; the 2.5 cm baseline shifts it by ~11 px.
+    valid = out > 0
+    assert abs(valid.mean() - (525 / 585) ** 2) < 0.03
+    cols = np.nonzero(valid.any(axis=0))[0]
+    assert (cols.min() + cols.max()) / 2 == pytest.approx(320 - 525 * 0.025 / 1.2, abs=1.5)
+
+
+def test_7scenes_kinect_v1_colour_model() -> None:
+    root = shared("7scenes_redkitchen_a")
+    reg = import_7scenes(root, max_frames=2)
+    kin = import_7scenes(root, max_frames=2, color="kinect-v1")
+    f0, f1 = reg.frames[0], kin.frames[0]
+    assert f1.K[0, 0] == 525.0 and f0.K[0, 0] == 585.0
+    assert np.allclose(f1.T_world_cam[:3, 3] - f0.T_world_cam[:3, 3], 0.025 * f0.T_world_cam[:3, 0])
+    assert (f1.depth > 0).mean() > 0.6
+    assert abs(np.median(f1.depth[f1.depth > 0]) - np.median(f0.depth[f0.depth > 0])) < 0.05
+    with pytest.raises(DatasetError, match="color"):
+        import_7scenes(root, max_frames=1, color="sepia")
