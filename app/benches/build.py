@@ -31,6 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, default=1, help="builds per row (median quoted)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--iterations", type=int, default=None, help="override the iterations")
+    p.add_argument(
+        "--real-iterations",
+        type=int,
+        default=3000,
+        help="iterations for the 7-Scenes row (3000): a real scan needs a longer schedule "
+        "than the simulated one to reach its quality target",
+    )
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
 
 
@@ -85,7 +92,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         stride = 10 if args.quick else 4
         # 7-Scenes colour comes from the Kinect's separate RGB camera (see import_7scenes).
         ds = import_7scenes(seven, stride=stride, color="kinect-v1")
-        rows.append(_row(f"7scenes redkitchen /{stride}", ds.frames, base, args))
+        real = (
+            base
+            if args.quick or args.iterations
+            else base.with_overrides(iterations=args.real_iterations)
+        )
+        rows.append(_row(f"7scenes redkitchen /{stride}", ds.frames, real, args))
     else:
         rows.append({"name": "7scenes redkitchen", "status": f"absent ({seven})"})
     if args.dataset is not None:
