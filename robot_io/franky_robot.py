@@ -5,7 +5,10 @@ Nothing here knows whether the other end is hardware or the simulator; that is t
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
+import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -25,6 +28,21 @@ class RobotConfig:
     grasp_force_n: float = 40.0  # default grasp force [N]
     grasp_epsilon_m: float = 0.04  # width tolerance for a grasp to count as successful [m]
     realtime: str = "auto"  # "enforce" | "ignore" | "auto" (ignore on loopback, enforce otherwise)
+    reconnect_timeout_s: float = 10.0  # how long to keep retrying after a connection loss [s]
+
+
+class MotionError(RuntimeError):
+    """A motion that did not finish; ``kind`` says why, ``recovered`` whether the arm is usable.
+
+    kind: ``"reflex"`` (the arm's safety reflex or another control error; errors were cleared),
+    ``"connection"`` (the link to the arm dropped; franky reconnected when ``recovered``),
+    ``"stopped"`` (``FrankyRobot.stop()`` was called while it ran).
+    """
+
+    def __init__(self, message: str, kind: str, recovered: bool):
+        super().__init__(message)
+        self.kind = kind
+        self.recovered = recovered
 
 
 def _realtime_config(cfg: RobotConfig):
@@ -56,12 +74,38 @@ class FrankyRobot:
             )
         self.config = config
         self._franky = franky
+        self._stop_requested = threading.Event()
+        self._connect()
+
+    def _connect(self) -> None:
+        franky, config = self._franky, self.config
         try:
             self._robot = franky.Robot(config.hostname, realtime_config=_realtime_config(config))
             self._gripper = franky.Gripper(config.hostname)
         except Exception as e:  # franky raises its own types; say where we tried to connect
             raise RuntimeError(f"cannot connect to an FR3 at {config.hostname}: {e}") from e
         self._robot.relative_dynamics_factor = config.relative_dynamics_factor
+
+    def reconnect(self, timeout_s: float | None = None) -> None:
+        """Open a fresh connection to the arm and gripper, retrying for ``timeout_s`` [s].
+
+        libfranka drops its TCP session after a network timeout, so after a connection loss
+        the only way back is a new ``franky.Robot``; the rest of the program keeps running.
+        """
+        deadline = time.monotonic() + (
+            self.config.reconnect_timeout_s if timeout_s is None else timeout_s
+        )
+        # Close the dead session first: the arm (and franky-sim) serves one client at a time,
+        # and would leave the new connection waiting behind the old one.
+        self._robot = self._gripper = None
+        while True:
+            try:
+                self._connect()
+                return
+            except RuntimeError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
 
     def state(self) -> RobotState:
         cs = self._robot.current_cartesian_state
@@ -77,9 +121,21 @@ class FrankyRobot:
             raise ValueError(f"T_base_ee is not a rigid 4x4 transform:\n{T}")
         return self._franky.Affine(T)
 
-    def move(self, T_base_ee: np.ndarray, *, asynchronous: bool = False) -> None:
-        """Move the end effector to ``T_base_ee`` [4, 4] in a straight line."""
-        motion = self._franky.CartesianMotion(self._affine(T_base_ee))
+    def move(
+        self, T_base_ee: np.ndarray, *, asynchronous: bool = False, dynamics: float = 1.0
+    ) -> None:
+        """Move the end effector to ``T_base_ee`` [4, 4] in a straight line.
+
+        ``dynamics`` (0, 1] scales this motion on top of ``relative_dynamics_factor``.
+        """
+        if not 0 < dynamics <= 1:
+            raise ValueError(f"dynamics must be in (0, 1], got {dynamics}")
+        f = self._franky
+        motion = f.CartesianMotion(
+            f.CartesianState(f.RobotPose(self._affine(T_base_ee))),
+            f.ReferenceType.Absolute,
+            f.RelativeDynamicsFactor(dynamics),
+        )
         self._run(motion, asynchronous)
 
     def move_waypoints(
@@ -97,34 +153,73 @@ class FrankyRobot:
         self._run(self._franky.JointMotion(q.tolist()), asynchronous)
 
     def _run(self, motion, asynchronous: bool) -> None:
+        self._stop_requested.clear()
         try:
             self._robot.move(motion, asynchronous=asynchronous)
         except Exception as e:
-            # A reflex leaves the robot in an error state; clear it so the next command works.
+            raise self._motion_error(e) from e
+
+    def _motion_error(self, e: Exception) -> MotionError:
+        """Classify a failed motion and bring the arm back to a usable state."""
+        host = self.config.hostname
+        if isinstance(e, self._franky.NetworkException):
+            try:
+                self.reconnect()
+            except RuntimeError as again:
+                return MotionError(
+                    f"lost the connection to the FR3 at {host} ({e}); reconnecting failed: {again}",
+                    "connection",
+                    False,
+                )
+            return MotionError(
+                f"lost the connection to the FR3 at {host} ({e}); reconnected", "connection", True
+            )
+        if self._stop_requested.is_set():
+            self._stop_requested.clear()
+            return MotionError(f"motion on {host} stopped on request", "stopped", True)
+        # A reflex leaves the robot in an error state; clear it so the next command works.
+        try:
             self._robot.recover_from_errors()
-            raise RuntimeError(f"motion failed on {self.config.hostname}: {e}") from e
+        except Exception as again:
+            return MotionError(
+                f"motion failed on {host}: {e}; error recovery failed: {again}", "reflex", False
+            )
+        return MotionError(f"motion failed on {host}: {e}; errors cleared", "reflex", True)
 
     def join(self) -> None:
-        """Wait for an asynchronous motion to finish."""
-        self._robot.join_motion()
+        """Wait for an asynchronous motion to finish; raises :class:`MotionError` if it failed."""
+        try:
+            self._robot.join_motion()
+        except Exception as e:
+            raise self._motion_error(e) from e
 
     def is_moving(self) -> bool:
         return bool(self._robot.is_in_control)
 
     def grasp(self, width_m: float, force_n: float | None = None) -> bool:
         cfg = self.config
-        return bool(
-            self._gripper.grasp(
-                width_m,
-                cfg.gripper_speed_mps,
-                cfg.grasp_force_n if force_n is None else force_n,
-                epsilon_outer=cfg.grasp_epsilon_m,
-                epsilon_inner=cfg.grasp_epsilon_m,
+        try:
+            return bool(
+                self._gripper.grasp(
+                    width_m,
+                    cfg.gripper_speed_mps,
+                    cfg.grasp_force_n if force_n is None else force_n,
+                    epsilon_outer=cfg.grasp_epsilon_m,
+                    epsilon_inner=cfg.grasp_epsilon_m,
+                )
             )
-        )
+        except self._franky.NetworkException as e:
+            raise self._motion_error(e) from e
 
     def open(self, width_m: float = 0.08) -> None:
-        self._gripper.move(width_m, self.config.gripper_speed_mps)
+        try:
+            self._gripper.move(width_m, self.config.gripper_speed_mps)
+        except self._franky.NetworkException as e:
+            raise self._motion_error(e) from e
 
     def stop(self) -> None:
-        self._robot.stop()
+        """Stop the running motion (safe from another thread); the arm holds where it is."""
+        self._stop_requested.set()
+        # Nothing is moving over a dead link; the motion's own error reports the loss.
+        with contextlib.suppress(self._franky.NetworkException):
+            self._robot.stop()

@@ -33,6 +33,7 @@ WRIST_CAMERA = "wrist"
 # libfranka's end-effector frame for the Franka Hand: 0.1034 m along the hand's z axis
 # (between the fingertips). The hand body of franky-sim's MJCF already carries the -45°.
 HAND_TO_EE_M = 0.1034
+BOARD_GEOM = "calibration_board"
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,21 @@ class FixedCameraSpec:
     name: str
     eye_m: tuple[float, float, float]  # camera centre in the world [m]
     target_m: tuple[float, float, float]  # point it looks at [m]
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A flat calibration board lying on the table; its face is an image file.
+
+    The image covers the board's top face once: image columns run along the board's local +x,
+    rows along its local -y (see :attr:`SimWorld.T_world_board`).
+    """
+
+    image_path: str  # PNG of the board face (e.g. a ChArUco board drawn by OpenCV)
+    size_m: tuple[float, float]  # face extent along local x (image width) and y (height) [m]
+    center_xy_m: tuple[float, float] = (0.5, 0.0)  # face centre on the table [m]
+    yaw_deg: float = 0.0  # rotation about world +z [deg]
+    thickness_m: float = 0.002  # the face sits this far above the table top [m]
 
 
 @dataclass(frozen=True)
@@ -61,6 +77,12 @@ class SimConfig:
     offsamples: int = 0  # multisample anti-aliasing; 0 keeps CPU rendering fast
     floor_drop_m: float = 0.75  # the floor is this far below the table top [m]
     depth_noise_m: float = 0.0  # std-dev of Gaussian depth noise added to renders [m]
+    # Friction cone and impedance ratio of the contact solver. MuJoCo's default pyramidal
+    # cone with impratio 1 lets a pinched object creep out of the fingers (a mug held by its
+    # handle slid 36 mm in 3 s); an elliptic cone with impratio 10 holds it (2.5 mm).
+    friction_cone: str = "elliptic"  # "elliptic" | "pyramidal"
+    impratio: float = 10.0  # ratio of frictional to normal constraint impedance
+    board: BoardSpec | None = None  # optional calibration board on the table
 
 
 @dataclass
@@ -223,6 +245,11 @@ class SimWorld:
         if not cfg.shadows:
             for light in world.iter("light"):
                 light.set("castshadow", "false")
+        option = root.find("option")
+        if option is None:
+            option = ET.SubElement(root, "option")
+        option.set("cone", cfg.friction_cone)
+        option.set("impratio", f"{cfg.impratio:.6g}")
         visual = root.find("visual")
         ET.SubElement(visual, "global", offwidth=str(cfg.width), offheight=str(cfg.height))
         ET.SubElement(visual, "map", znear="0.005", zfar="20")
@@ -286,6 +313,8 @@ class SimWorld:
             size="5 5 0.1",
             pos=_fmt((0, 0, top - cfg.floor_drop_m)),
         )
+        if cfg.board is not None:
+            self._build_board(asset, world, cfg.board, top)
         for obj in spec.objects:
             kind = OBJECT_TYPES[obj.type]
             sizes = sizes_of(obj.type, obj.size)
@@ -341,6 +370,36 @@ class SimWorld:
                 fovy=f"{cfg.fovy_deg:.6g}",
             )
 
+    @staticmethod
+    def _build_board(asset, world, board: BoardSpec, top: float) -> None:
+        ET.SubElement(asset, "texture", name="gs_board", type="2d", file=board.image_path)
+        ET.SubElement(
+            asset,
+            "material",
+            name="gs_board",
+            texture="gs_board",
+            texrepeat="1 1",
+            texuniform="false",
+            specular="0",
+            shininess="0",
+            reflectance="0",
+        )
+        yaw = math.radians(board.yaw_deg)
+        hx, hy, ht = board.size_m[0] / 2, board.size_m[1] / 2, board.thickness_m / 2
+        # Visual only: a board that collided would tip objects and the arm's fingers.
+        ET.SubElement(
+            world,
+            "geom",
+            name=BOARD_GEOM,
+            type="box",
+            material="gs_board",
+            size=_fmt((hx, hy, ht)),
+            pos=_fmt((*board.center_xy_m, top + ht)),
+            quat=_fmt((math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))),
+            contype="0",
+            conaffinity="0",
+        )
+
     def _label_tables(self, model) -> _Tables:
         import mujoco
 
@@ -394,6 +453,18 @@ class SimWorld:
         """[4, 4] wrist camera (OpenCV axes) in libfranka's EE frame: the hand-eye calibration."""
         T = np.eye(4)
         T[:3, 3] = np.asarray(self.config.wrist_offset_m) - np.array([0.0, 0.0, HAND_TO_EE_M])
+        return T
+
+    @property
+    def T_world_board(self) -> np.ndarray:
+        """[4, 4] the board's face: centre of the top face, x along image columns, z up."""
+        b = self.config.board
+        if b is None:
+            raise ValueError("this world has no calibration board; set SimConfig.board")
+        yaw = math.radians(b.yaw_deg)
+        T = np.eye(4)
+        T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+        T[:3, 3] = (*b.center_xy_m, self.spec.table.height_m + b.thickness_m)
         return T
 
     @property
@@ -510,6 +581,43 @@ class SimWorld:
         jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}slide")
         with self._lock:
             return float(self._sim.data.qpos[self.model.jnt_qposadr[jid]])
+
+    def finger_contacts(self) -> set[str]:
+        """Part names (``"mug/handle"``) that touch either finger of the hand right now."""
+        import mujoco
+
+        self._require_started()
+        m = self.model
+        fingers = {
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ROBOT_PREFIX + n)
+            for n in ("left_finger", "right_finger")
+        }
+        t = self._tables
+        out: set[str] = set()
+        with self._lock:
+            d = self._sim.data
+            for c in d.contact[: d.ncon]:
+                g1, g2 = int(c.geom1), int(c.geom2)
+                for a, b in ((g1, g2), (g2, g1)):
+                    if m.geom_bodyid[a] in fingers and t.geom_part[b] > 0:
+                        out.add(t.part_names[t.geom_part[b]])
+        return out
+
+    def pause_server(self) -> None:
+        """Stop franky-sim's control loop (the arm goes silent, as if its cable were pulled)."""
+        self._require_started()
+        server = self._server
+        server.running = False
+        if server.async_thread is not None:
+            server.async_thread.join(timeout=5)
+
+    def resume_server(self) -> None:
+        """Restart the control loop after :meth:`pause_server`; clients must reconnect."""
+        self._require_started()
+        if not self._server.running:
+            self._server.run_async(
+                realtime=self.config.realtime if self.config.realtime > 0 else False
+            )
 
     def wait_sim(self, seconds: float, timeout_s: float | None = None) -> None:
         """Block until ``seconds`` of simulated time have passed, within ``timeout_s`` wall time."""

@@ -1,0 +1,227 @@
+"""Running an approved plan on the FR3 (a real one, or franky-sim) and judging the grasp.
+
+Order of business, each a hard gate: the approval (``robot_io.approval``), then the
+workspace / joint-limit / reachability checks (``robot_io.reach``), and only then motion.
+A reflex or a connection loss in the middle of a motion is reported in the result and the
+robot is left usable (``FrankyRobot`` clears the error or reconnects); the program goes on.
+
+Success of a grasp: the gripper closed on something (the fingers stopped
+``blocked_margin_m`` short of the commanded width, near the proposal's width) and, when the
+caller can see the object (the simulator's ground truth), the object rose at least
+``min_lift_m`` and stayed up for the whole hold: the paper's criterion (≥ 5 cm, ≥ 3 s).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from robot_io.approval import ApprovalGate
+from robot_io.franky_robot import FrankyRobot, MotionError
+from robot_io.plans import Close, Move, Open, Plan, Wait
+from robot_io.progress import ProgressFn, no_progress
+from robot_io.reach import ReachChecker
+
+
+@dataclass(frozen=True)
+class ExecuteConfig:
+    """How an executed plan is judged."""
+
+    # Closing commands a width narrower than the object; fingers that stopped at least this
+    # short of it were stopped by something between them.
+    blocked_margin_m: float = 0.002  # [m]
+    width_tolerance_m: float = 0.015  # held width within this of the proposal's width [m]
+    min_lift_m: float = 0.05  # object must rise this much to count as lifted (paper: 5 cm) [m]
+    min_hold_s: float = 3.0  # and stay up this long (paper: 3 s) [s]
+
+
+@dataclass
+class ExecutionResult:
+    """What happened; ``ok`` is the success criterion, ``reason`` says why not."""
+
+    ok: bool
+    kind: str  # plan kind
+    target: str
+    approval: str  # the token that let it run
+    steps_done: int = 0  # steps that completed
+    failed_step: str | None = None  # label of the step that failed
+    reason: str | None = None
+    error_kind: str | None = None  # "reflex" | "connection" | "stopped" | "grasp" | "drop"
+    recovered: bool = True  # the arm is usable after the failure
+    gripper_width_m: float | None = None  # width after closing [m]
+    closed_to_m: float | None = None  # width the close step commanded [m]
+    lift_m: float | None = None  # object rise at the start of the hold (simulation) [m]
+    held_lift_m: float | None = None  # object rise at the end of the hold (simulation) [m]
+    held_s: float = 0.0  # time the object was held up [s]
+    seconds: float = 0.0  # wall time of the execution [s]
+    log: list[str] = field(default_factory=list)  # one line per step
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("gripper_width_m", "lift_m", "held_lift_m", "held_s", "seconds"):
+            if d[k] is not None:
+                d[k] = round(float(d[k]), 4)
+        return d
+
+
+class Executor:
+    """Runs plans on one robot, behind one approval gate and one reach checker.
+
+    ``object_pose(name) -> T_world_obj`` is optional ground truth (the simulator's); with it
+    a grasp is also judged by how far the object rose. ``sleep`` waits in the robot's clock
+    (``SimWorld.wait_sim`` for the simulator, wall time otherwise).
+    """
+
+    def __init__(
+        self,
+        robot: FrankyRobot,
+        gate: ApprovalGate,
+        reach: ReachChecker | None = None,
+        *,
+        config: ExecuteConfig = ExecuteConfig(),
+        object_pose: Callable[[str], np.ndarray] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        progress: ProgressFn = no_progress,
+    ):
+        self.robot = robot
+        self.gate = gate
+        self.reach = reach if reach is not None else ReachChecker()
+        self.config = config
+        self._object_pose = object_pose
+        self._sleep = sleep
+        self._progress = progress
+        self._abort = threading.Event()
+
+    def abort(self) -> None:
+        """Stop the plan now (from any thread): the running motion stops, no step follows."""
+        self._abort.set()
+        self.robot.stop()
+
+    def check(self, plan: Plan, token: str | None) -> str:
+        """Approval and reachability, without moving; returns the approval token.
+
+        Raises ``ApprovalError`` or ``PlanRefusedError`` with a message saying why.
+        """
+        approval = self.gate.check(plan, token)
+        state = self.robot.state()
+        self.reach.check_plan(plan, state.q, state.T_base_ee)
+        return approval.token
+
+    def _height(self, name: str) -> float | None:
+        if self._object_pose is None or not name:
+            return None
+        return float(self._object_pose(name)[2, 3])
+
+    def execute(self, plan: Plan, token: str | None) -> ExecutionResult:
+        """Run ``plan`` if ``token`` approves it and every move is reachable.
+
+        Refusals (no or stale approval, out of the workspace, unreachable) raise before any
+        motion. Failures during the run (reflex, connection loss, stop, empty grasp) come
+        back as a result with ``ok=False``.
+        """
+        t0 = time.perf_counter()
+        approved = self.check(plan, token)
+        self._abort.clear()
+        res = ExecutionResult(ok=False, kind=plan.kind, target=plan.target, approval=approved)
+        z0 = self._height(plan.target)
+        expected_width = None
+        n = len(plan.steps)
+        for i, step in enumerate(plan.steps):
+            if self._abort.is_set():
+                res.reason, res.error_kind, res.failed_step = "aborted", "stopped", step.label
+                break
+            self._progress("execute", i, n)
+            try:
+                failure = self._step(step, res, z0)
+            except MotionError as e:
+                res.reason, res.error_kind, res.recovered = str(e), e.kind, e.recovered
+                res.failed_step = step.label
+                res.log.append(f"{step.label}: {e.kind}: {e}")
+                break
+            if isinstance(step, Close):
+                expected_width = step.expected_width_m
+            if failure is not None:
+                res.error_kind, res.reason = failure
+                res.failed_step = step.label
+                res.log.append(f"{step.label}: {res.reason}")
+                break
+            res.steps_done = i + 1
+        else:
+            res.ok = self._judge(plan, res, expected_width)
+        self._progress("execute", res.steps_done, n)
+        res.seconds = time.perf_counter() - t0
+        return res
+
+    def _step(self, step, res: ExecutionResult, z0: float | None) -> tuple[str, str] | None:
+        """Run one step; a ``(kind, reason)`` pair when it failed without an exception."""
+        robot, cfg = self.robot, self.config
+        if isinstance(step, Move):
+            robot.move(step.T_base_ee, dynamics=step.dynamics)
+            res.log.append(f"{step.label}: reached")
+        elif isinstance(step, Open):
+            robot.open(step.width_m)
+            res.log.append(f"{step.label}: opened to {step.width_m * 1000:.0f} mm")
+        elif isinstance(step, Close):
+            robot.grasp(step.width_m, step.force_n)
+            w = robot.state().gripper_width_m
+            res.gripper_width_m = w
+            res.log.append(f"{step.label}: closed to {w * 1000:.1f} mm")
+            res.closed_to_m = step.width_m
+            if w < step.width_m + cfg.blocked_margin_m:
+                return "grasp", (
+                    f"the gripper closed on nothing (fingers reached {w * 1000:.1f} mm of the "
+                    f"commanded {step.width_m * 1000:.1f} mm)"
+                )
+        elif isinstance(step, Wait):
+            if not step.hold:
+                self._sleep(step.duration_s)
+                return None
+            z_start = self._height(res.target)
+            if z_start is not None and z0 is not None:
+                res.lift_m = z_start - z0
+            t = time.perf_counter()
+            self._sleep(step.duration_s)
+            w = robot.state().gripper_width_m
+            z_end = self._height(res.target)
+            if z_end is not None and z0 is not None:
+                res.held_lift_m = z_end - z0
+            res.held_s = step.duration_s if z_end is not None else time.perf_counter() - t
+            res.log.append(f"{step.label}: held {step.duration_s:g} s at {w * 1000:.1f} mm")
+            if res.closed_to_m is not None and w < res.closed_to_m + cfg.blocked_margin_m:
+                res.held_s = 0.0
+                return "drop", f"the object slipped out during the hold (width {w * 1000:.1f} mm)"
+        return None
+
+    def _judge(self, plan: Plan, res: ExecutionResult, expected_width: float | None) -> bool:
+        cfg = self.config
+        if plan.kind != "grasp":
+            return True
+        w = res.gripper_width_m
+        if (
+            w is not None
+            and expected_width is not None
+            and abs(w - expected_width) > cfg.width_tolerance_m
+        ):
+            res.error_kind = "grasp"
+            res.reason = (
+                f"held width {w * 1000:.1f} mm is not the proposal's "
+                f"{expected_width * 1000:.1f} mm: the fingers closed on something else"
+            )
+            return False
+        if res.lift_m is not None and res.held_lift_m is not None:
+            low = min(res.lift_m, res.held_lift_m)
+            if low < cfg.min_lift_m:
+                res.error_kind = "drop"
+                res.reason = (
+                    f"the object rose only {low * 100:.1f} cm (needs {cfg.min_lift_m * 100:g} cm)"
+                )
+                return False
+            if res.held_s < cfg.min_hold_s:
+                res.error_kind = "drop"
+                res.reason = f"held {res.held_s:.1f} s (needs {cfg.min_hold_s:g} s)"
+                return False
+        return True

@@ -1,0 +1,374 @@
+"""Plans: what the arm will do, as value objects that a backend executes.
+
+A :class:`Plan` is a tuple of steps (Cartesian moves, gripper commands, waits) in the robot's
+base frame, plus what it is for. Building a plan moves nothing; ``robot_io.execute`` runs an
+approved one. Its :meth:`Plan.content_hash` covers every number the robot would see, so an
+approval of one plan cannot be spent on another (``robot_io.approval``).
+
+Frames: ``T_world_grasp`` is the grasp (TCP) frame of ``grasp.gripper`` (z = approach, from
+palm to fingertips; y = closing axis; origin between the pads), which is also franky's EE
+frame, so ``T_base_ee = inv(T_world_base) @ T_world_grasp``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot_io.geometry import is_rigid
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """How grasp plans are laid out; defaults follow the paper's demos on the FR3."""
+
+    pre_grasp_m: float = 0.10  # pre-grasp pose this far back along the approach axis [m]
+    lift_m: float = 0.10  # lift straight up (world +z) after closing [m]
+    hold_s: float = 3.0  # hold the lifted object this long: the paper's success test [s]
+    settle_s: float = 0.4  # wait at the grasp pose before closing, for the arm to settle [s]
+    grasp_force_n: float = 40.0  # gripper force while closing [N]
+    close_margin_m: float = 0.01  # command this much narrower than the grasp width [m]
+    open_width_m: float = 0.08  # opening before the approach and on release [m]
+    # Per-move dynamics factors, multiplied with RobotConfig.relative_dynamics_factor: slow
+    # near the object so the fingers do not knock it before they close.
+    approach_dynamics: float = 0.5  # approach, lift, place and pull moves (0, 1]
+    transit_dynamics: float = 1.0  # free-space moves (0, 1]
+    place_clearance_m: float = 0.01  # release this far above the place pose [m]
+    retreat_m: float = 0.10  # after releasing, back off this far along -approach [m]
+
+    def __post_init__(self) -> None:
+        for name in ("approach_dynamics", "transit_dynamics"):
+            v = getattr(self, name)
+            if not 0 < v <= 1:
+                raise ValueError(f"PlanConfig.{name} must be in (0, 1], got {v}")
+        for name in ("pre_grasp_m", "hold_s", "settle_s", "grasp_force_n", "retreat_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PlanConfig.{name} must be >= 0, got {getattr(self, name)}")
+
+
+# ---------------------------------------------------------------------------------- steps
+@dataclass(frozen=True)
+class Move:
+    """Straight-line Cartesian move of the EE to ``T_base_ee``."""
+
+    label: str  # what the move is for ("pre-grasp", "approach", "lift", ...)
+    T_base_ee: np.ndarray  # [4, 4]
+    dynamics: float = 1.0  # (0, 1], multiplied with the robot's relative dynamics factor
+
+    def to_dict(self) -> dict:
+        return {
+            "op": "move",
+            "label": self.label,
+            "T_base_ee": np.round(self.T_base_ee, 6).tolist(),
+            "dynamics": round(float(self.dynamics), 6),
+        }
+
+
+@dataclass(frozen=True)
+class Open:
+    """Open the gripper to ``width_m``."""
+
+    label: str
+    width_m: float  # [m]
+
+    def to_dict(self) -> dict:
+        return {"op": "open", "label": self.label, "width_m": round(float(self.width_m), 6)}
+
+
+@dataclass(frozen=True)
+class Close:
+    """Grasp: close to ``width_m`` with ``force_n``; success needs the object between."""
+
+    label: str
+    width_m: float  # commanded width [m] (narrower than the object, so force builds up)
+    force_n: float  # [N]
+    expected_width_m: float  # object width from the grasp proposal [m]
+
+    def to_dict(self) -> dict:
+        return {
+            "op": "close",
+            "label": self.label,
+            "width_m": round(float(self.width_m), 6),
+            "force_n": round(float(self.force_n), 6),
+            "expected_width_m": round(float(self.expected_width_m), 6),
+        }
+
+
+@dataclass(frozen=True)
+class Wait:
+    """Stay still for ``duration_s``; ``hold`` marks the wait that tests the grasp."""
+
+    label: str
+    duration_s: float  # [s]
+    hold: bool = False
+
+    def to_dict(self) -> dict:
+        return {
+            "op": "wait",
+            "label": self.label,
+            "duration_s": round(float(self.duration_s), 6),
+            "hold": self.hold,
+        }
+
+
+Step = Move | Open | Close | Wait
+
+
+# ---------------------------------------------------------------------------------- plans
+@dataclass(frozen=True)
+class Plan:
+    """An ordered list of steps with what they are for; built by the functions below.
+
+    ``kind`` is ``"grasp"``, ``"place"``, ``"reset"`` or ``"drawer"``; ``target`` names the
+    object (or "" when unknown). ``T_world_base`` lets checks work in the world frame.
+    """
+
+    kind: str
+    target: str
+    steps: tuple[Step, ...]
+    T_world_base: np.ndarray  # [4, 4]
+    meta: dict[str, Any] = field(default_factory=dict)  # JSON-able extras (grasp score, ...)
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "target": self.target,
+            "T_world_base": np.round(self.T_world_base, 6).tolist(),
+            "steps": [s.to_dict() for s in self.steps],
+            "meta": self.meta,
+        }
+
+    def content_hash(self) -> str:
+        """SHA-256 of the plan's canonical JSON (numbers rounded to 1 µm / 1e-6)."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @property
+    def moves(self) -> tuple[Move, ...]:
+        return tuple(s for s in self.steps if isinstance(s, Move))
+
+    def describe(self) -> str:
+        """A few human-readable lines: one per step, positions in the world frame [m]."""
+        lines = [f"{self.kind} plan for {self.target or '?'} ({len(self.steps)} steps)"]
+        for i, s in enumerate(self.steps):
+            if isinstance(s, Move):
+                T = self.T_world_base @ s.T_base_ee
+                p, a = T[:3, 3], T[:3, 2]
+                lines.append(
+                    f"  {i:2d} move   {s.label:<12} to {p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f} m "
+                    f"approach {a[0]:+.2f},{a[1]:+.2f},{a[2]:+.2f} (dynamics {s.dynamics:g})"
+                )
+            elif isinstance(s, Close):
+                lines.append(
+                    f"  {i:2d} close  {s.label:<12} to {s.width_m * 1000:.1f} mm at "
+                    f"{s.force_n:g} N (object {s.expected_width_m * 1000:.1f} mm)"
+                )
+            elif isinstance(s, Open):
+                lines.append(f"  {i:2d} open   {s.label:<12} to {s.width_m * 1000:.1f} mm")
+            else:
+                lines.append(f"  {i:2d} wait   {s.label:<12} {s.duration_s:g} s")
+        return "\n".join(lines)
+
+
+# Back-compatible, descriptive name for the most common plan.
+GraspPlan = Plan
+
+
+def plan_from_dict(data: dict) -> Plan:
+    """Rebuild a plan written by :meth:`Plan.to_dict` (e.g. a plan file a dry run saved)."""
+    try:
+        steps: list[Step] = []
+        for i, s in enumerate(data["steps"]):
+            op = s["op"]
+            if op == "move":
+                T = np.asarray(s["T_base_ee"], dtype=np.float64)
+                if not is_rigid(T, atol=1e-5):
+                    raise ValueError(f"steps[{i}].T_base_ee is not a rigid 4x4 transform")
+                steps.append(Move(s["label"], T, float(s["dynamics"])))
+            elif op == "open":
+                steps.append(Open(s["label"], float(s["width_m"])))
+            elif op == "close":
+                steps.append(
+                    Close(
+                        s["label"],
+                        float(s["width_m"]),
+                        float(s["force_n"]),
+                        float(s["expected_width_m"]),
+                    )
+                )
+            elif op == "wait":
+                steps.append(Wait(s["label"], float(s["duration_s"]), bool(s.get("hold", False))))
+            else:
+                raise ValueError(f"steps[{i}].op {op!r} is not move/open/close/wait")
+        return Plan(
+            kind=str(data["kind"]),
+            target=str(data.get("target", "")),
+            steps=tuple(steps),
+            T_world_base=np.asarray(data["T_world_base"], dtype=np.float64),
+            meta=dict(data.get("meta", {})),
+        )
+    except KeyError as e:
+        raise ValueError(f"plan is missing the field {e}") from None
+
+
+def _check_pose(name: str, T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if not is_rigid(T, atol=1e-5):
+        raise ValueError(f"{name} is not a rigid 4x4 transform:\n{T}")
+    return T
+
+
+def _offset(T: np.ndarray, d_world: np.ndarray) -> np.ndarray:
+    out = T.copy()
+    out[:3, 3] = T[:3, 3] + d_world
+    return out
+
+
+def _approach_steps(
+    T_world_grasp: np.ndarray, width_m: float, T_base_world: np.ndarray, cfg: PlanConfig
+) -> list[Step]:
+    """Open, pre-grasp, approach, settle, close: the shared start of every plan."""
+    a = T_world_grasp[:3, 2]
+    pre = _offset(T_world_grasp, -a * cfg.pre_grasp_m)
+    return [
+        Open("open", cfg.open_width_m),
+        Move("pre-grasp", T_base_world @ pre, cfg.transit_dynamics),
+        Move("approach", T_base_world @ T_world_grasp, cfg.approach_dynamics),
+        Wait("settle", cfg.settle_s),
+        Close("close", max(0.0, width_m - cfg.close_margin_m), cfg.grasp_force_n, width_m),
+    ]
+
+
+def _release_steps(T_world_place: np.ndarray, T_base_world: np.ndarray, cfg: PlanConfig):
+    """Descend to ``T_world_place`` from above, open, retreat along -approach."""
+    up = np.array([0.0, 0.0, 1.0])
+    above = _offset(T_world_place, up * max(cfg.lift_m, cfg.place_clearance_m))
+    release = _offset(T_world_place, up * cfg.place_clearance_m)
+    back = _offset(release, -T_world_place[:3, 2] * cfg.retreat_m)
+    return [
+        Move("above-place", T_base_world @ above, cfg.transit_dynamics),
+        Move("place", T_base_world @ release, cfg.approach_dynamics),
+        Wait("settle", cfg.settle_s),
+        Open("release", cfg.open_width_m),
+        Move("retreat", T_base_world @ back, cfg.transit_dynamics),
+    ]
+
+
+def grasp_plan(
+    T_world_grasp: np.ndarray,  # [4, 4] grasp (TCP) frame, z = approach
+    width_m: float,  # object width between the contacts [m]
+    T_world_base: np.ndarray,  # [4, 4]
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+    meta: dict | None = None,
+) -> Plan:
+    """Pre-grasp (back along the approach), approach, close, lift ``lift_m``, hold ``hold_s``."""
+    T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    if not 0 <= width_m <= config.open_width_m:
+        raise ValueError(f"width_m={width_m} must lie in [0, {config.open_width_m}] m")
+    T_base_world = np.linalg.inv(T_world_base)
+    lift = _offset(T_world_grasp, np.array([0.0, 0.0, config.lift_m]))
+    steps = [
+        *_approach_steps(T_world_grasp, width_m, T_base_world, config),
+        Move("lift", T_base_world @ lift, config.approach_dynamics),
+        Wait("hold", config.hold_s, hold=True),
+    ]
+    return Plan("grasp", target, tuple(steps), T_world_base, dict(meta or {}))
+
+
+def place_plan(
+    T_world_grasp: np.ndarray,  # [4, 4] where the object is grasped
+    width_m: float,
+    p_world_from: np.ndarray,  # [3] the object's position now
+    p_world_to: np.ndarray,  # [3] where it should go (another object's position)
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+) -> Plan:
+    """Grasp, lift, carry to ``p_world_to`` keeping the grasp's orientation, put down, release.
+
+    The object's position moves by ``p_world_to - p_world_from`` in x and y; its height stays
+    (it is put back on the same table), as in the paper's "put the mug on the plate" demo.
+    """
+    T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    d = np.asarray(p_world_to, dtype=np.float64) - np.asarray(p_world_from, dtype=np.float64)
+    if d.shape != (3,) or not np.all(np.isfinite(d)):
+        raise ValueError("p_world_from and p_world_to must be finite 3-vectors [m]")
+    d[2] = 0.0
+    T_base_world = np.linalg.inv(T_world_base)
+    lift = _offset(T_world_grasp, np.array([0.0, 0.0, config.lift_m]))
+    steps = [
+        *_approach_steps(T_world_grasp, width_m, T_base_world, config),
+        Move("lift", T_base_world @ lift, config.approach_dynamics),
+        *_release_steps(_offset(T_world_grasp, d), T_base_world, config),
+    ]
+    meta = {"p_world_to": np.round(p_world_to, 6).tolist()}
+    return Plan("place", target, tuple(steps), T_world_base, meta)
+
+
+def reset_plan(
+    T_world_grasp: np.ndarray,  # [4, 4] grasp on the object where it is now
+    width_m: float,
+    T_world_obj_now: np.ndarray,  # [4, 4]
+    T_world_obj_home: np.ndarray,  # [4, 4] where it was (e.g. before a perturbation)
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+) -> Plan:
+    """Grasp the object, carry it back so that it lies at ``T_world_obj_home``, release.
+
+    The hand moves with the object: the grasp in the object's frame stays fixed, so the
+    release pose is ``T_world_obj_home @ inv(T_world_obj_now) @ T_world_grasp``.
+    """
+    T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
+    now = _check_pose("T_world_obj_now", T_world_obj_now)
+    home = _check_pose("T_world_obj_home", T_world_obj_home)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    T_base_world = np.linalg.inv(T_world_base)
+    T_world_release = home @ np.linalg.inv(now) @ T_world_grasp
+    lift = _offset(T_world_grasp, np.array([0.0, 0.0, config.lift_m]))
+    steps = [
+        *_approach_steps(T_world_grasp, width_m, T_base_world, config),
+        Move("lift", T_base_world @ lift, config.approach_dynamics),
+        *_release_steps(T_world_release, T_base_world, config),
+    ]
+    return Plan("reset", target, tuple(steps), T_world_base, {})
+
+
+def drawer_plan(
+    T_world_grasp: np.ndarray,  # [4, 4] grasp on the drawer handle
+    width_m: float,
+    n_world: np.ndarray,  # [3] handle normal, pointing out of the drawer front
+    distance_m: float,  # > 0 pulls (along +n), < 0 pushes [m]
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+) -> Plan:
+    """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off."""
+    T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    n = np.asarray(n_world, dtype=np.float64)
+    if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+        raise ValueError(f"n_world must be a non-zero 3-vector, got {n_world!r}")
+    n = n / np.linalg.norm(n)
+    T_base_world = np.linalg.inv(T_world_base)
+    moved = _offset(T_world_grasp, n * distance_m)
+    back = _offset(moved, -moved[:3, 2] * config.retreat_m)
+    steps = [
+        *_approach_steps(T_world_grasp, width_m, T_base_world, config),
+        Move("pull" if distance_m >= 0 else "push", T_base_world @ moved, config.approach_dynamics),
+        Open("release", config.open_width_m),
+        Move("retreat", T_base_world @ back, config.transit_dynamics),
+    ]
+    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": round(float(distance_m), 6)}
+    return Plan("drawer", target, tuple(steps), T_world_base, meta)

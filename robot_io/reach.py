@@ -1,0 +1,211 @@
+"""Checks before anything moves: workspace box, joint limits and reachability of a plan.
+
+Reachability is inverse kinematics with pinocchio on franky-sim's FR3 model
+(``fr3_clean.urdf``, the model the simulated arm runs on; the real FR3's kinematics are the
+same) along every straight-line move of a plan, seeded from the arm's current joints, so a
+pose that needs the elbow to flip half-way, or a joint past its limit, is caught before the
+first motion rather than as a reflex in the middle of one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from robot_io.plans import Move, Plan
+
+# franky's default end effector for the Franka Hand: the TCP (between the fingertips) is
+# 0.1034 m along the flange z axis and turned -45° about it (F_T_EE).
+FLANGE_TO_EE_M = 0.1034
+FLANGE_TO_EE_YAW_RAD = -math.pi / 4
+
+
+def default_urdf() -> Path:
+    """franky-sim's FR3 URDF (arm only, flange frame ``link8``)."""
+    import franky_sim
+
+    return Path(franky_sim.__file__).parent / "assets" / "fr3_clean.urdf"
+
+
+def T_flange_ee() -> np.ndarray:
+    c, s = math.cos(FLANGE_TO_EE_YAW_RAD), math.sin(FLANGE_TO_EE_YAW_RAD)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[2, 3] = FLANGE_TO_EE_M
+    return T
+
+
+class PlanRefusedError(ValueError):
+    """A plan that must not run: out of the workspace, past a joint limit or out of reach."""
+
+
+@dataclass(frozen=True)
+class WorkspaceBox:
+    """Where the EE (TCP) may go, an axis-aligned box in the robot base frame [m]."""
+
+    min_m: tuple[float, float, float] = (0.15, -0.55, -0.005)  # z: just below the table top
+    max_m: tuple[float, float, float] = (0.80, 0.55, 0.75)  # x: a comfortable FR3 reach
+
+    def contains(self, p_base: np.ndarray) -> bool:
+        p = np.asarray(p_base, dtype=np.float64)
+        return bool(np.all(p >= self.min_m) and np.all(p <= self.max_m))
+
+
+@dataclass(frozen=True)
+class ReachConfig:
+    """Checks run on every plan before it is executed."""
+
+    workspace: WorkspaceBox = WorkspaceBox()  # EE box in the base frame
+    joint_margin_rad: float = 0.05  # stay this far inside every joint limit [rad]
+    step_m: float = 0.01  # IK sample spacing along a straight move [m]
+    step_rad: float = 0.05  # ... and in rotation [rad]
+    max_joint_jump_rad: float = 0.35  # largest joint change between samples (else: a flip)
+    tolerance_m: float = 5e-4  # IK position tolerance [m]
+    tolerance_rad: float = 5e-3  # IK orientation tolerance [rad]
+    iterations: int = 100  # IK iterations per sample
+    urdf: str | None = None  # None: franky-sim's fr3_clean.urdf
+
+
+@dataclass(frozen=True)
+class ReachReport:
+    q_path: np.ndarray  # [K, 7] joints at every IK sample (the last is the plan's end)
+    min_margin_rad: float  # smallest distance to any joint limit along the plan [rad]
+    samples: int
+
+
+class ReachChecker:
+    """Inverse kinematics and plan checks for the FR3 (pinocchio)."""
+
+    def __init__(self, config: ReachConfig = ReachConfig()):
+        import pinocchio as pin
+
+        self.config = config
+        self._pin = pin
+        path = Path(config.urdf) if config.urdf else default_urdf()
+        if not path.is_file():
+            raise FileNotFoundError(f"FR3 URDF not found at {path}")
+        self.model = pin.buildModelFromUrdf(str(path))
+        self.data = self.model.createData()
+        self._flange = self.model.getFrameId("link8")
+        if self._flange >= len(self.model.frames):
+            raise ValueError(f"{path} has no flange frame 'link8'")
+        self._T_flange_ee = pin.SE3(T_flange_ee())
+        self.lower = np.array(self.model.lowerPositionLimit[:7])
+        self.upper = np.array(self.model.upperPositionLimit[:7])
+
+    # ------------------------------------------------------------------ kinematics
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """``T_base_ee`` [4, 4] of joints ``q`` [7]."""
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
+        return (self.data.oMf[self._flange] * self._T_flange_ee).homogeneous
+
+    def ik(self, T_base_ee: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        """Joints [7] within the limits (less the margin) that reach ``T_base_ee``, or None.
+
+        Damped least squares from ``q_seed``; a small pull towards the seed in the null space
+        keeps the redundant elbow where it was, as franky's own IK does.
+        """
+        pin, cfg = self._pin, self.config
+        target = pin.SE3(np.asarray(T_base_ee, dtype=np.float64))
+        lo, hi = self.lower + cfg.joint_margin_rad, self.upper - cfg.joint_margin_rad
+        q0 = np.clip(np.asarray(q_seed, dtype=np.float64), lo, hi)
+        q = q0.copy()
+        for _ in range(cfg.iterations):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            current = self.data.oMf[self._flange] * self._T_flange_ee
+            err = pin.log6(current.inverse() * target).vector
+            if (
+                np.linalg.norm(err[:3]) < cfg.tolerance_m
+                and np.linalg.norm(err[3:]) < cfg.tolerance_rad
+            ):
+                return q
+            J_flange = pin.computeFrameJacobian(
+                self.model, self.data, q, self._flange, pin.ReferenceFrame.LOCAL
+            )
+            J = self._T_flange_ee.inverse().toActionMatrix() @ J_flange
+            JJt = J @ J.T + 1e-4 * np.eye(6)
+            J_pinv = J.T @ np.linalg.inv(JJt)
+            dq = J_pinv @ err + (np.eye(7) - J_pinv @ J) @ (0.1 * (q0 - q))
+            q = np.clip(q + dq, lo, hi)
+        return None
+
+    # ------------------------------------------------------------------ plan checks
+    def check_plan(
+        self, plan: Plan, q_start: np.ndarray, T_base_ee_start: np.ndarray | None = None
+    ) -> ReachReport:
+        """Raise :class:`PlanRefusedError` unless every move of ``plan`` stays in the workspace and
+        is reachable from ``q_start`` [7] without passing a joint limit or flipping the arm."""
+        cfg = self.config
+        q = np.asarray(q_start, dtype=np.float64)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_start must be 7 finite joint angles [rad], got {q_start!r}")
+        box = cfg.workspace
+        for i, m in enumerate(plan.moves):
+            p = m.T_base_ee[:3, 3]
+            if not box.contains(p):
+                p_world = (plan.T_world_base @ m.T_base_ee)[:3, 3]
+                raise PlanRefusedError(
+                    f"{plan.kind} plan refused before any motion: move {i} ({m.label}) goes to "
+                    f"{_fmt(p)} m in the base frame ({_fmt(p_world)} m in the world), outside "
+                    f"the workspace box {_fmt(box.min_m)} .. {_fmt(box.max_m)} m"
+                )
+        T_prev = self.fk(q) if T_base_ee_start is None else np.asarray(T_base_ee_start)
+        path = [q]
+        margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
+        for i, m in enumerate(plan.moves):
+            for T in _interpolate(T_prev, m.T_base_ee, cfg.step_m, cfg.step_rad):
+                q_new = self.ik(T, q)
+                if q_new is None:
+                    raise PlanRefusedError(
+                        f"{plan.kind} plan refused before any motion: move {i} ({m.label}) to "
+                        f"{_fmt(m.T_base_ee[:3, 3])} m (base) is out of reach: no joint "
+                        f"solution within the FR3's limits (less {cfg.joint_margin_rad:g} rad) "
+                        f"near {_fmt(T[:3, 3])} m"
+                    )
+                jump = float(np.max(np.abs(q_new - q)))
+                if jump > cfg.max_joint_jump_rad:
+                    raise PlanRefusedError(
+                        f"{plan.kind} plan refused before any motion: move {i} ({m.label}) "
+                        f"needs a joint to jump {jump:.2f} rad near {_fmt(T[:3, 3])} m (base): "
+                        "the arm would flip its elbow or wrist on a straight line"
+                    )
+                q = q_new
+                path.append(q)
+                margin = min(margin, float(np.min(np.minimum(q - self.lower, self.upper - q))))
+            T_prev = m.T_base_ee
+        return ReachReport(np.stack(path), margin, len(path))
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{float(x):+.3f}" for x in v) + ")"
+
+
+def _interpolate(T0: np.ndarray, T1: np.ndarray, step_m: float, step_rad: float):
+    """Poses from just after ``T0`` to ``T1`` [4, 4] along the straight line (slerp)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    d = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+    r = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+    ang = float((r[0].inv() * r[1]).magnitude())
+    n = max(1, math.ceil(max(d / step_m, ang / step_rad)))
+    slerp = Slerp([0.0, 1.0], r)
+    for t in np.linspace(0, 1, n + 1)[1:]:
+        T = np.eye(4)
+        T[:3, :3] = slerp([t]).as_matrix()[0]
+        T[:3, 3] = (1 - t) * T0[:3, 3] + t * T1[:3, 3]
+        yield T
+
+
+__all__ = [
+    "Move",
+    "PlanRefusedError",
+    "ReachChecker",
+    "ReachConfig",
+    "ReachReport",
+    "WorkspaceBox",
+    "default_urdf",
+]

@@ -1,0 +1,181 @@
+"""Executing approved plans on franky-sim: lifts, refusals, connection loss, stop, reflex."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from robot_io.approval import ApprovalError, ApprovalGate
+from robot_io.plans import PlanConfig, grasp_plan
+from robot_io.reach import PlanRefusedError
+from robot_io.sim.spec import ObjectSpec, SceneSpec
+
+SPEC = SceneSpec(
+    name="execute-test",
+    objects=(
+        ObjectSpec("mug", "mug", xy_m=(0.5, 0.12), yaw_deg=-90.0),
+        ObjectSpec("screwdriver", "screwdriver", xy_m=(0.5, -0.15), yaw_deg=0.0),
+    ),
+)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    from robot_io.execute import Executor
+    from robot_io.franky_robot import FrankyRobot, RobotConfig
+    from robot_io.sim.world import SimWorld
+
+    with SimWorld(SPEC) as world:
+        robot = FrankyRobot(RobotConfig(hostname=world.hostname))
+        gate = ApprovalGate()
+        ex = Executor(robot, gate, object_pose=world.object_pose, sleep=world.wait_sim)
+        yield world, robot, gate, ex, robot.state().q
+
+
+def _go_home(world, robot, q_home, poses=None):
+    robot.open(0.08)
+    T = robot.state().T_base_ee.copy()
+    T[2, 3] = max(T[2, 3], 0.2)
+    robot.move(T)
+    robot.move_joints(q_home)
+    for name, T_obj in (poses or {}).items():
+        world.set_object_pose(name, T_obj)
+
+
+@pytest.mark.sim
+def test_top_grasps_on_handles_lift_and_hold(sim):
+    from app.commands.execute import propose_sim_grasps
+
+    world, robot, gate, ex, q_home = sim
+    for obj, part in (("mug", "mug/handle"), ("screwdriver", "screwdriver/handle")):
+        start = {n: world.object_pose(n) for n in world.object_names}
+        result = propose_sim_grasps(world, robot, part, frames=5)
+        assert result.grasps, result.reason
+        g = result.grasps[0]
+        plan = grasp_plan(g.T_world_grasp, g.width_m, world.T_world_base, target=obj)
+        res = ex.execute(plan, gate.issue(plan).token)
+        touching = world.finger_contacts()
+        _go_home(world, robot, q_home, start)
+        assert res.ok, (obj, res.reason, res.log)
+        assert res.lift_m >= 0.05 and res.held_lift_m >= 0.05 and res.held_s >= 3.0, res
+        assert part in touching, touching  # held by the asked part, not the body
+
+
+def _plan_above(world, dx=0.0, z=0.25):
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (0.45 + dx, 0.0, z)
+    cfg = PlanConfig(hold_s=0.2, settle_s=0.05)
+    return grasp_plan(T, 0.03, world.T_world_base, cfg, target="mug")
+
+
+@pytest.mark.sim
+def test_refusals_come_before_any_motion(sim):
+    world, _, gate, ex, _ = sim
+    q0 = world.joint_positions()
+    plan = _plan_above(world)
+    with pytest.raises(ApprovalError, match="not approved"):
+        ex.execute(plan, None)
+    token = gate.issue(plan).token
+    gate.scene_changed()
+    with pytest.raises(ApprovalError, match="stale"):
+        ex.execute(plan, token)
+    far = _plan_above(world, dx=0.5)
+    with pytest.raises(PlanRefusedError, match="outside the workspace box"):
+        ex.execute(far, gate.issue(far).token)
+    high = _plan_above(world, dx=0.3, z=0.65)
+    with pytest.raises(PlanRefusedError, match="out of reach"):
+        ex.execute(high, gate.issue(high).token)
+    np.testing.assert_allclose(world.joint_positions(), q0, atol=2e-3)  # nothing moved
+
+
+@pytest.mark.sim
+def test_connection_loss_mid_motion_is_reported_and_recovered(sim):
+    world, robot, gate, ex, q_home = sim
+    plan = _plan_above(world, z=0.12)
+    z_start = world.ee_pose()[2, 3]
+
+    def pull_the_cable():  # once the arm is on its way down, go silent for 1.5 s
+        while world.ee_pose()[2, 3] > z_start - 0.02:
+            time.sleep(0.005)
+        world.pause_server()
+        time.sleep(1.5)
+        world.resume_server()
+
+    cable = threading.Thread(target=pull_the_cable, daemon=True)
+    cable.start()
+    try:
+        res = ex.execute(plan, gate.issue(plan).token)
+    finally:
+        cable.join(timeout=10)
+        world.resume_server()
+    assert not res.ok and res.error_kind == "connection" and res.recovered, res
+    assert "lost the connection" in res.reason
+    # Same program, same objects: the arm takes commands again.
+    robot.move_joints(q_home)
+    world.wait_sim(0.5)  # the simulated arm trails franky's trajectory by a few hundredths
+    np.testing.assert_allclose(world.joint_positions()[:7], q_home, atol=0.01)
+
+
+@pytest.mark.sim
+def test_stop_works_mid_motion(sim):
+    world, robot, gate, ex, q_home = sim
+    plan = _plan_above(world, z=0.1)
+    z_start = world.ee_pose()[2, 3]
+    threading.Timer(1.0, ex.abort).start()
+    res = ex.execute(plan, gate.issue(plan).token)
+    assert not res.ok and res.error_kind == "stopped" and res.recovered, res
+    z_stop = world.ee_pose()[2, 3]
+    assert 0.12 < z_stop < z_start  # stopped on the way down
+    robot.move_joints(q_home)
+
+
+def test_a_reflex_is_reported_and_cleared():
+    import franky
+
+    from robot_io.franky_robot import FrankyRobot, MotionError, RobotConfig
+
+    class Arm:  # franky-sim does not simulate reflexes; the real arm raises like this
+        recovered = 0
+
+        def move(self, motion, asynchronous=False):
+            raise franky.ControlException(
+                'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]'
+            )
+
+        def recover_from_errors(self):
+            self.recovered += 1
+
+    robot = FrankyRobot.__new__(FrankyRobot)
+    robot.config, robot._franky, robot._robot = RobotConfig(), franky, Arm()
+    robot._stop_requested = threading.Event()
+    with pytest.raises(MotionError, match="reflex") as e:
+        robot.move(np.diag([1.0, -1.0, -1.0, 1.0]))
+    assert e.value.kind == "reflex" and e.value.recovered and robot._robot.recovered == 1
+
+
+@pytest.mark.sim
+def test_cli_dry_run_prints_a_token_and_moves_nothing(tmp_path, capsys):
+    import json
+
+    from app.cli import main
+    from app.commands.execute import CLI_SECRET, scene_version
+    from robot_io.plans import plan_from_dict
+
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(SPEC.to_json()))
+    plan_file = tmp_path / "plan.json"
+    args = ["execute", str(scene), "--object", "mug", "--part", "handle", "--robot", "sim"]
+    assert main([*args, "--frames", "3", "--plan-file", str(plan_file)]) == 0
+    out = capsys.readouterr().out
+    assert "dry run: nothing moved" in out and "grasp plan for mug" in out
+    saved = json.loads(plan_file.read_text())
+    token = ApprovalGate(scene_version(SPEC), secret=CLI_SECRET).issue(
+        plan_from_dict(saved["plan"])
+    )
+    assert f"approval token: {token.token}" in out
+    assert main([*args, "--plan-file", str(plan_file), "--approve", "ffffffffffff"]) == 1
+    assert "refused" in capsys.readouterr().err

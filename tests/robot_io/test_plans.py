@@ -1,0 +1,115 @@
+"""Plans as value objects: layout of the grasp plan, hashing, round trip, task primitives."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot_io.plans import (
+    Close,
+    Move,
+    Open,
+    PlanConfig,
+    Wait,
+    drawer_plan,
+    grasp_plan,
+    place_plan,
+    plan_from_dict,
+    reset_plan,
+)
+
+
+def _top_down(p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # approach = world -z
+    T[:3, 3] = p
+    return T
+
+
+T_WORLD_BASE = np.eye(4)
+T_WORLD_BASE[2, 3] = 0.1  # a base 10 cm above the world origin exercises the frame change
+
+
+def test_grasp_plan_steps_follow_the_approach_axis():
+    T = _top_down((0.5, 0.1, 0.15))
+    plan = grasp_plan(T, 0.02, T_WORLD_BASE, target="mug")
+    kinds = [type(s) for s in plan.steps]
+    assert kinds == [Open, Move, Move, Wait, Close, Move, Wait]
+    pre, approach, lift = (T_WORLD_BASE @ m.T_base_ee for m in plan.moves)
+    np.testing.assert_allclose(pre[:3, 3], T[:3, 3] + [0, 0, 0.10])  # back along -approach
+    np.testing.assert_allclose(approach, T)
+    np.testing.assert_allclose(lift[:3, 3], T[:3, 3] + [0, 0, 0.10])
+    close = plan.steps[4]
+    assert close.width_m == pytest.approx(0.01) and close.expected_width_m == 0.02
+    hold = plan.steps[-1]
+    assert hold.hold and hold.duration_s == 3.0
+    assert "close" in plan.describe() and "mug" in plan.describe()
+
+
+def test_pre_grasp_backs_off_along_a_tilted_approach():
+    T = _top_down((0.5, 0.0, 0.1))
+    c, s = np.cos(0.5), np.sin(0.5)
+    T[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ T[:3, :3]
+    plan = grasp_plan(T, 0.02, np.eye(4), replace(PlanConfig(), pre_grasp_m=0.08))
+    pre = plan.moves[0].T_base_ee
+    np.testing.assert_allclose(pre[:3, 3], T[:3, 3] - 0.08 * T[:3, 2], atol=1e-12)
+
+
+def test_hash_covers_the_content_and_survives_a_round_trip():
+    T = _top_down((0.5, 0.1, 0.15))
+    a = grasp_plan(T, 0.02, T_WORLD_BASE, target="mug")
+    b = grasp_plan(T, 0.02, T_WORLD_BASE, target="mug")
+    assert a.content_hash() == b.content_hash()
+    T2 = T.copy()
+    T2[0, 3] += 0.001
+    assert grasp_plan(T2, 0.02, T_WORLD_BASE, target="mug").content_hash() != a.content_hash()
+    assert grasp_plan(T, 0.03, T_WORLD_BASE, target="mug").content_hash() != a.content_hash()
+    back = plan_from_dict(a.to_dict())
+    assert back.content_hash() == a.content_hash()
+
+
+def test_place_keeps_the_orientation_and_moves_in_the_plane():
+    T = _top_down((0.5, 0.1, 0.05))
+    plan = place_plan(T, 0.02, (0.5, 0.1, 0.0), (0.4, -0.2, 0.3), np.eye(4))
+    place = next(m for m in plan.moves if m.label == "place")
+    np.testing.assert_allclose(place.T_base_ee[:3, :3], T[:3, :3])
+    np.testing.assert_allclose(place.T_base_ee[:3, 3], (0.4, -0.2, 0.05 + 0.01))
+    assert any(isinstance(s, Open) and s.label == "release" for s in plan.steps)
+
+
+def test_reset_carries_the_object_back_to_its_home_pose():
+    home = np.eye(4)
+    home[:3, 3] = (0.5, 0.0, 0.0)
+    now = np.eye(4)
+    now[:2, :2] = [[0, -1], [1, 0]]  # turned 90° and moved
+    now[:3, 3] = (0.45, 0.1, 0.0)
+    T_obj_grasp = _top_down((0.06, 0.0, 0.07))
+    plan = reset_plan(now @ T_obj_grasp, 0.02, now, home, np.eye(4), target="mug")
+    place = next(m for m in plan.moves if m.label == "place")
+    expect = home @ T_obj_grasp
+    np.testing.assert_allclose(place.T_base_ee[:3, :3], expect[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(place.T_base_ee[:3, 3], expect[:3, 3] + [0, 0, 0.01], atol=1e-12)
+
+
+def test_drawer_pulls_along_the_handle_normal():
+    T = _top_down((0.55, -0.4, 0.1))
+    plan = drawer_plan(T, 0.012, (1.0, 0.0, 0.0), 0.12, np.eye(4))
+    pull = next(m for m in plan.moves if m.label == "pull")
+    np.testing.assert_allclose(pull.T_base_ee[:3, 3], T[:3, 3] + [0.12, 0, 0])
+    push = drawer_plan(T, 0.012, (2.0, 0.0, 0.0), -0.05, np.eye(4))
+    assert any(m.label == "push" for m in push.moves)
+
+
+def test_bad_input_says_what_is_wrong():
+    with pytest.raises(ValueError, match="T_world_grasp"):
+        grasp_plan(np.ones((4, 4)), 0.02, np.eye(4))
+    with pytest.raises(ValueError, match="width_m"):
+        grasp_plan(_top_down((0.5, 0, 0.1)), 0.2, np.eye(4))
+    with pytest.raises(ValueError, match="n_world"):
+        drawer_plan(_top_down((0.5, 0, 0.1)), 0.01, (0, 0, 0), 0.1, np.eye(4))
+    with pytest.raises(ValueError, match="approach_dynamics"):
+        PlanConfig(approach_dynamics=0)
+    with pytest.raises(ValueError, match="missing the field"):
+        plan_from_dict({"kind": "grasp"})
