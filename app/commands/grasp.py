@@ -1,4 +1,7 @@
-"""``graspsplats grasp CLOUD``: antipodal grasp proposals on a point cloud, as JSON or a table.
+"""``graspsplats grasp CLOUD|SCENE``: antipodal grasp proposals, as JSON or a table.
+
+On a Gaussian scene (a ``graspsplats build`` folder) ``--object``/``--part`` pick the part
+by text and every Gaussian of the scene is used for collision.
 
 The crop box (``--crop``) is the part to grasp; the whole cloud is used for collision.
 Without ``--crop`` the whole cloud (less the table plane with ``--remove-plane``) is the part.
@@ -32,8 +35,12 @@ def _floats(n: int):
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("grasp", help="propose grasps on a point cloud (.pcd/.ply)")
-    p.add_argument("cloud", type=Path, help="point cloud .pcd or .ply (metres)")
+    p = sub.add_parser(
+        "grasp", help="propose grasps on a point cloud (.pcd/.ply) or a part of a Gaussian scene"
+    )
+    p.add_argument(
+        "cloud", type=Path, help="point cloud .pcd/.ply (metres), or a scene folder from build"
+    )
     p.add_argument(
         "--crop",
         type=_floats(6),
@@ -81,9 +88,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--gripper", choices=sorted(PRESETS), default="franka_hand")
     p.add_argument("--seed", type=int, default=0)
-    # Hook for the Gaussian-scene path (a later issue): SCENE.ply + --object/--part query.
-    p.add_argument("--object", help="(Gaussian scene only; not available yet) object query")
-    p.add_argument("--part", help="(Gaussian scene only; not available yet) part query")
+    p.add_argument("--object", help="Gaussian scene: the object to grasp, as text ('mug')")
+    p.add_argument("--part", help="Gaussian scene: the part of it to grasp ('handle')")
+    p.add_argument(
+        "--negatives", nargs="*", default=(), help="Gaussian scene: extra negative phrases"
+    )
     p.set_defaults(func=run)
     return p
 
@@ -95,10 +104,12 @@ def load_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]
     (``--object/--part`` on a splat .ply) plugs in here and returns the scene's means, the
     Selection as a mask, and quats/log_scales/camera positions.
     """
+    if _is_scene(args.cloud):
+        return _scene_target(args)
     if args.object or args.part:
-        raise RuntimeError(
-            "--object/--part need a Gaussian scene and the query, which are not wired in yet; "
-            "use --crop on a point cloud"
+        raise ValueError(
+            f"{args.cloud}: --object/--part need a Gaussian scene (a `graspsplats build` folder); "
+            "on a plain point cloud give the part as --crop"
         )
     pts = read_cloud(args.cloud)
     if len(pts) == 0:
@@ -126,8 +137,49 @@ def load_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]
     return pts, part, extra
 
 
+def _is_scene(path: Path) -> bool:
+    from splat.ply import JSON_NAME
+
+    return (path / JSON_NAME).is_file() if path.is_dir() else path.with_name(JSON_NAME).is_file()
+
+
+def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The text query on a Gaussian scene: means, the part's Gaussians and their shapes."""
+    from splat.ply import load_scene
+    from splat.query import SceneQuery
+
+    if not args.object or not args.part:
+        raise ValueError(f"{args.cloud}: a Gaussian scene needs both --object and --part")
+    scene = load_scene(args.cloud)
+    query = SceneQuery(scene)
+    obj = query.object(args.object, args.negatives)
+    part_sel = query.part(args.part, obj, args.negatives)
+    means = scene.means.detach().cpu().numpy().astype(np.float64)
+    part = np.zeros(len(means), dtype=bool)
+    part[part_sel.indices.cpu().numpy()] = True
+    extra: dict = {
+        "quats": scene.quats.detach().cpu().numpy(),
+        "log_scales": scene.log_scales.detach().cpu().numpy(),
+        "query": {
+            "object": {"count": len(obj), "seconds": obj.seconds, "reason": obj.reason},
+            "part": {
+                "count": len(part_sel),
+                "seconds": part_sel.seconds,
+                "reason": part_sel.reason,
+            },
+        },
+    }
+    # The support plane is the scene's dominant plane; its normal faces up.
+    plane, inliers = segment_plane(means, towards=means.mean(axis=0) + np.array([0.0, 0.0, 10.0]))
+    if inliers.mean() >= 0.25:
+        extra["table_plane"] = plane
+    extra["up"] = tuple(args.up) if args.up else (0.0, 0.0, 1.0)
+    return means, part, extra
+
+
 def run(args: argparse.Namespace) -> int:
     pts, part, extra = load_target(args)
+    query = extra.pop("query", None)
     up = extra.pop("up", (0.0, 0.0, 1.0))
     max_deg = (
         None
@@ -156,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
             title=f"{args.cloud.name}: {len(result.grasps)} grasps",
         )
     out = result.to_dict(top=args.top)
+    if query is not None:
+        out["query"] = query
+        why = query["part"]["reason"] if not part.any() else None
+        if why and not result.grasps:
+            out["reason"] = f"query: {why}"
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         sys.stdout.write("\n")

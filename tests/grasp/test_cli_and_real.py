@@ -55,10 +55,33 @@ def test_cli_empty_crop_gives_reason(tmp_path, capsys):
     assert out["grasps"] == [] and "no points" in out["reason"]
 
 
-def test_cli_scene_query_hook_is_explicit(tmp_path, capsys):
+def test_cli_text_query_needs_a_gaussian_scene(tmp_path, capsys):
     path = write_ply(tmp_path / "mug.ply", synthetic_mug(500).points)
     assert main(["grasp", str(path), "--object", "mug", "--part", "handle"]) == 1
-    assert "not wired in yet" in capsys.readouterr().err
+    assert "need a Gaussian scene" in capsys.readouterr().err
+
+
+def test_cli_grasps_a_queried_part_of_a_gaussian_scene(tmp_path, capsys):
+    from splat.features import _cached_minilm, features_metadata
+    from splat.features.sim_labels import SimLabelFeatures
+    from splat.ply import save_scene
+    from tests.splat.test_query import toy_scene
+
+    enc = _cached_minilm()
+    scene, _ = toy_scene(enc.encode, enc.dim)
+    scene.metadata["features"] = features_metadata(SimLabelFeatures(encoder=enc))
+    save_scene(scene, tmp_path / "s")
+    args = ["grasp", str(tmp_path / "s"), "--object", "mug", "--part", "handle", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    # The part handed to the sampler is what the query selected: the 60 handle Gaussians.
+    assert 0 < out["query"]["part"]["count"] <= 70
+    assert out["counts"]["part_points"] == out["query"]["part"]["count"]
+    assert out["grasps"] or out["reason"]
+    args[3] = "zebra"
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["grasps"] == [] and out["reason"].startswith("query:")
 
 
 def test_real_gpd_mug(gpd_mug_path):
