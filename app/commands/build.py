@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
+
+from app.dataset_args import add_dataset_selection, load_dataset_args
+from app.terminal import terminal_progress
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -27,18 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--heldout-every", type=int, default=None, help="hold out every k-th frame; 0 = none"
     )
     p.add_argument("--train-width", type=int, default=None, help="training image width [px]")
-    p.add_argument("--stride", type=int, default=1, help="use every n-th frame of the set")
-    p.add_argument("--max-frames", type=int, default=None, help="use at most this many frames")
-    p.add_argument(
-        "--color",
-        choices=("registered", "kinect-v1"),
-        default="registered",
-        help=(
-            "how colour relates to depth in a 7-Scenes layout: registered (one K), or "
-            "kinect-v1 (Microsoft 7-Scenes: a separate RGB camera, fx 525; depth is "
-            "reprojected into it)"
-        ),
-    )
+    add_dataset_selection(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument(
         "--features",
@@ -56,32 +47,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def progress_bar(stream=None):
-    """A ProgressFn drawing ``stage [#####-----] done/total`` on one terminal line."""
-    state = {"stage": None, "t": 0.0}
-
-    def show(stage: str, done: int, total: int) -> None:
-        out = stream or sys.stderr  # looked up per call: tests and redirects swap it
-        now = time.perf_counter()
-        if stage != state["stage"]:
-            if state["stage"] is not None:
-                out.write("\n")
-            state["stage"], state["t0"] = stage, now
-        elif done < total and now - state["t"] < 0.1:
-            return  # keep terminal output cheap
-        state["t"] = now
-        width = 30
-        filled = int(width * done / max(total, 1))
-        bar = "#" * filled + "-" * (width - filled)
-        out.write(f"\r{stage:>9} [{bar}] {done}/{total} {now - state['t0']:.1f}s")
-        if done >= total:
-            out.write("\n")
-            state["stage"] = None
-        out.flush()
-
-    return show
-
-
 def run(args: argparse.Namespace) -> int:
     # Cheap checks first, so a bad device fails before any data is read.
     from splat.build import build_scene, check_device, write_build
@@ -94,16 +59,8 @@ def run(args: argparse.Namespace) -> int:
         heldout_every=args.heldout_every,
         train_max_width=args.train_width,
     )
-    from robot_io.importers import load_any
-
-    bar = (lambda *a: None) if args.quiet else progress_bar()
-    ds = load_any(
-        args.dataset,
-        stride=args.stride,
-        max_frames=args.max_frames,
-        color=args.color,
-        progress=bar,
-    )
+    bar = (lambda *a: None) if args.quiet else terminal_progress()
+    ds = load_dataset_args(args, args.dataset, progress=bar)
     from splat.features import FeatureCache, FeatureConfig, default_cache_dir, make_feature_source
 
     kind = args.features

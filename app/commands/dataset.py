@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from app.dataset_args import add_dataset_selection, load_dataset_args
 from app.terminal import progress_bar
 from robot_io.dataset import check_destination, save_dataset
-from robot_io.importers import load_any
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     imp.add_argument("src", type=Path, help="source folder (layout is detected)")
     imp.add_argument("dest", type=Path, help="data set folder to write")
-    _add_selection(imp)
+    add_dataset_selection(imp)
     imp.add_argument(
         "--depth-scale", type=float, default=0.001, help="metres per stored depth unit (0.001)"
     )
@@ -32,38 +32,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
     info = verbs.add_parser("info", help="validate a data set (any supported layout), summarise it")
     info.add_argument("path", type=Path)
-    _add_selection(info)
+    add_dataset_selection(info)
     info.set_defaults(func=_info)
     return p
 
 
-def _add_selection(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--stride", type=int, default=1, help="take every N-th frame (1)")
-    p.add_argument("--max-frames", type=int, default=None, help="at most this many frames")
-    p.add_argument(
-        "--color",
-        choices=("registered", "kinect-v1"),
-        default="registered",
-        help=(
-            "how colour relates to depth in a 7-Scenes layout: registered (one K), or "
-            "kinect-v1 (Microsoft 7-Scenes: a separate RGB camera, fx 525; depth is "
-            "reprojected into it)"
-        ),
-    )
-    p.add_argument(
-        "--depth-trunc", type=float, default=None, help="treat depth beyond this [m] as invalid"
-    )
-
-
 def _load(args: argparse.Namespace, path: Path):
-    return load_any(
-        path,
-        stride=args.stride,
-        max_frames=args.max_frames,
-        depth_trunc_m=args.depth_trunc,
-        color=args.color,
-        progress=progress_bar,
-    )
+    return load_dataset_args(args, path)
 
 
 def _import(args: argparse.Namespace) -> int:
