@@ -102,3 +102,26 @@ def reproject_depth(
     np.minimum.at(out, v[inside] * w + u[inside], z[inside])
     out[~np.isfinite(out)] = 0.0
     return out.reshape(h, w).astype(np.float32)
+
+
+def project_points(
+    p_world: np.ndarray,  # [N, 3]
+    K: np.ndarray,  # [3, 3]
+    T_world_cam: np.ndarray,  # [4, 4]
+    width: int,
+    height: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest pixels of world points: ``(u [N], v [N], z [N], inside [N])``.
+
+    ``u``/``v`` are integer column/row (valid only where ``inside``: in front of the camera
+    and within the image); ``z`` is the depth along the camera axis [m].
+    """
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    pc = (np.asarray(p_world, dtype=np.float64) - t) @ R
+    z = pc[:, 2]
+    inside = z > 1e-3
+    zs = np.where(inside, z, 1.0)
+    u = np.floor(pc[:, 0] / zs * K[0, 0] + K[0, 2] + 0.5).astype(np.int64)
+    v = np.floor(pc[:, 1] / zs * K[1, 1] + K[1, 2] + 0.5).astype(np.int64)
+    inside &= (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    return u, v, z, inside

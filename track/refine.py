@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from robot_io.frame import Frame
-from robot_io.geometry import backproject
+from robot_io.geometry import backproject, project_points
 from splat.config import SplatConfig
 from splat.optimise import OptimiseResult, optimise
 from splat.scene import GaussianScene, rgb_to_sh_dc
@@ -114,14 +114,7 @@ def _in_regions(
     """Gaussians whose centre projects into the region of at least one frame."""
     hit = np.zeros(len(means), bool)
     for f, region in zip(frames, regions, strict=True):
-        R, t = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
-        pc = (means - t) @ R
-        z = pc[:, 2]
-        ok = z > 1e-3
-        zs = np.where(ok, z, 1.0)
-        u = np.floor(pc[:, 0] / zs * f.K[0, 0] + f.K[0, 2] + 0.5).astype(np.int64)
-        v = np.floor(pc[:, 1] / zs * f.K[1, 1] + f.K[1, 2] + 0.5).astype(np.int64)
-        ok &= (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
+        u, v, _, ok = project_points(means, f.K, f.T_world_cam, f.width, f.height)
         i = np.nonzero(ok)[0]
         hit[i[region[v[i], u[i]]]] = True
     return hit

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from robot_io.geometry import project_points
+
 MOTIONS = ("easy", "medium", "hard")
 OBJECT = "block"
 
@@ -73,14 +75,7 @@ def label_mask(
         if lab is None or name not in lab.object_names:
             continue
         oid = lab.object_names.index(name)
-        R, t = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
-        pc = (means - t) @ R
-        z = pc[:, 2]
-        ok = z > 1e-3
-        zs = np.where(ok, z, 1.0)
-        u = np.floor(pc[:, 0] / zs * f.K[0, 0] + f.K[0, 2] + 0.5).astype(np.int64)
-        v = np.floor(pc[:, 1] / zs * f.K[1, 1] + f.K[1, 2] + 0.5).astype(np.int64)
-        ok &= (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
+        u, v, z, ok = project_points(means, f.K, f.T_world_cam, f.width, f.height)
         i = np.nonzero(ok)[0]
         d = f.depth[v[i], u[i]]
         i = i[(d > 0) & (np.abs(d - z[i]) < tolerance_m)]
