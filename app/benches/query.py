@@ -112,7 +112,9 @@ def _iou2d(scene, sel, frames, held, splat_cfg, level: str, truth_name: str):
     return inter / union if union else None
 
 
-def _evaluate(scene, report, frames, splat_cfg, qcfg) -> dict[str, Any]:
+def _evaluate(scene, report, frames, splat_cfg, qcfg, *, part_head: bool = True) -> dict[str, Any]:
+    """IoU rows per object–part pair. Without a part head the part query cannot run, so
+    "part" is the best a part-less scene can do: the whole object."""
     from splat.query import SceneQuery, scene_ground_truth, selection_iou
 
     gt = scene_ground_truth(scene)
@@ -120,12 +122,11 @@ def _evaluate(scene, report, frames, splat_cfg, qcfg) -> dict[str, Any]:
     held = report["frames"]["heldout"]
     rows = []
     for obj, part in PAIRS:
-        pm = gt.part_mask(f"{obj}/{part}")
-        om = gt.object_mask(obj)
+        pm, om = gt.part_mask(f"{obj}/{part}"), gt.object_mask(obj)
         if pm is None or om is None or int(pm.sum()) < MIN_PART_GAUSSIANS:
             continue
         so = q.object(obj)
-        sp = q.part(part, so)
+        sp = q.part(part, so) if part_head else so
         rows.append(
             {
                 "pair": f"{obj}/{part}",
@@ -137,7 +138,9 @@ def _evaluate(scene, report, frames, splat_cfg, qcfg) -> dict[str, Any]:
                 "part_truth": int(pm.sum()),
                 "object_iou_2d": _iou2d(scene, so, frames, held, splat_cfg, "object", obj),
                 "part_iou_2d": _iou2d(scene, sp, frames, held, splat_cfg, "part", f"{obj}/{part}"),
-                "reason": sp.reason or so.reason,
+                "reason": (sp.reason or so.reason)
+                if part_head
+                else "no part head: part = whole object",
             }
         )
     return {"pairs": rows, **_means(rows)}
@@ -213,8 +216,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t0 = time.perf_counter()
         scene, report = _build(key, ds, base, fcfg, args)
         t_build = time.perf_counter() - t0
-        evaluate = _evaluate if fcfg.part_branch else _evaluate_object_only
-        ev = evaluate(scene, report, ds.frames, base, qcfg)
+        ev = _evaluate(scene, report, ds.frames, base, qcfg, part_head=fcfg.part_branch)
         rows.append(
             {
                 "variant": name,
@@ -240,37 +242,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "latency": lat,
         "targets": {"object_iou": 0.85, "part_iou": 0.65, "latency_ms": 50},
     }
-
-
-def _evaluate_object_only(scene, report, frames, splat_cfg, qcfg) -> dict[str, Any]:
-    """Without a part head the part query cannot run: object rows only, part IoU None."""
-    from splat.query import SceneQuery, scene_ground_truth, selection_iou
-
-    gt = scene_ground_truth(scene)
-    q = SceneQuery(scene, config=qcfg)
-    held = report["frames"]["heldout"]
-    rows = []
-    for obj, part in PAIRS:
-        pm, om = gt.part_mask(f"{obj}/{part}"), gt.object_mask(obj)
-        if pm is None or om is None or int(pm.sum()) < MIN_PART_GAUSSIANS:
-            continue
-        so = q.object(obj)
-        # The best a part-less scene can do for "part": the whole object.
-        rows.append(
-            {
-                "pair": f"{obj}/{part}",
-                "object_iou": selection_iou(so, om, gt.known),
-                "part_iou": selection_iou(so, pm, gt.known),
-                "object_count": len(so),
-                "object_truth": int(om.sum()),
-                "part_count": len(so),
-                "part_truth": int(pm.sum()),
-                "object_iou_2d": _iou2d(scene, so, frames, held, splat_cfg, "object", obj),
-                "part_iou_2d": _iou2d(scene, so, frames, held, splat_cfg, "part", f"{obj}/{part}"),
-                "reason": "no part head: part = whole object",
-            }
-        )
-    return {"pairs": rows, **_means(rows)}
 
 
 def _f(v, fmt="{:.3f}") -> str:

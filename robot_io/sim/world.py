@@ -318,9 +318,11 @@ class SimWorld:
         for obj in spec.objects:
             kind = OBJECT_TYPES[obj.type]
             sizes = sizes_of(obj.type, obj.size)
+            main_rgb = kind.colors[kind.parts[0]]
             for part in kind.parts:
-                rgb = kind.colors[part] if obj.color is None or part != kind.parts[0] else obj.color
-                if obj.color is not None and kind.colors[part] == kind.colors[kind.parts[0]]:
+                # A spec's colour recolours the first part and every part that shares its colour.
+                rgb = kind.colors[part]
+                if obj.color is not None and rgb == main_rgb:
                     rgb = obj.color
                 ET.SubElement(
                     asset,

@@ -90,6 +90,34 @@ def _np64(t: Tensor) -> np.ndarray:
 # --------------------------------------------------------------------------- projection
 
 
+@njit(cache=True, inline="always")
+def _to_camera(Rv, tv, means, i):
+    """Gaussian ``i``'s centre in the camera frame: ``Rv @ means[i] + tv``."""
+    x = Rv[0, 0] * means[i, 0] + Rv[0, 1] * means[i, 1] + Rv[0, 2] * means[i, 2] + tv[0]
+    y = Rv[1, 0] * means[i, 0] + Rv[1, 1] * means[i, 1] + Rv[1, 2] * means[i, 2] + tv[1]
+    z = Rv[2, 0] * means[i, 0] + Rv[2, 1] * means[i, 1] + Rv[2, 2] * means[i, 2] + tv[2]
+    return x, y, z
+
+
+@njit(cache=True, inline="always")
+def _unit_quat_rotmat(quats, i, Rq):
+    """Writes the rotation of quaternion ``i`` (wxyz, normalised) into ``Rq`` [3, 3];
+    returns its raw norm and the unit components."""
+    n_raw = math.sqrt(quats[i, 0] ** 2 + quats[i, 1] ** 2 + quats[i, 2] ** 2 + quats[i, 3] ** 2)
+    n = max(n_raw, _NORM_EPS)
+    qw, qx, qy, qz = quats[i, 0] / n, quats[i, 1] / n, quats[i, 2] / n, quats[i, 3] / n
+    Rq[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+    Rq[0, 1] = 2 * (qx * qy - qw * qz)
+    Rq[0, 2] = 2 * (qx * qz + qw * qy)
+    Rq[1, 0] = 2 * (qx * qy + qw * qz)
+    Rq[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+    Rq[1, 2] = 2 * (qy * qz - qw * qx)
+    Rq[2, 0] = 2 * (qx * qz - qw * qy)
+    Rq[2, 1] = 2 * (qy * qz + qw * qx)
+    Rq[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+    return n_raw, qw, qx, qy, qz
+
+
 @njit(cache=True, parallel=True)
 def _project_fwd(
     means, quats, log_scales, opac, Rv, tv, cam, width, height, cfg, m2d, con, dep, rad
@@ -104,22 +132,9 @@ def _project_fwd(
     lyp = (height - cy) / fy + 0.3 * tan_fovy
     lyn = cy / fy + 0.3 * tan_fovy
     for i in prange(means.shape[0]):
-        x = Rv[0, 0] * means[i, 0] + Rv[0, 1] * means[i, 1] + Rv[0, 2] * means[i, 2] + tv[0]
-        y = Rv[1, 0] * means[i, 0] + Rv[1, 1] * means[i, 1] + Rv[1, 2] * means[i, 2] + tv[1]
-        z = Rv[2, 0] * means[i, 0] + Rv[2, 1] * means[i, 1] + Rv[2, 2] * means[i, 2] + tv[2]
-        n = math.sqrt(quats[i, 0] ** 2 + quats[i, 1] ** 2 + quats[i, 2] ** 2 + quats[i, 3] ** 2)
-        n = max(n, _NORM_EPS)
-        qw, qx, qy, qz = quats[i, 0] / n, quats[i, 1] / n, quats[i, 2] / n, quats[i, 3] / n
+        x, y, z = _to_camera(Rv, tv, means, i)
         Rq = np.empty((3, 3))
-        Rq[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-        Rq[0, 1] = 2 * (qx * qy - qw * qz)
-        Rq[0, 2] = 2 * (qx * qz + qw * qy)
-        Rq[1, 0] = 2 * (qx * qy + qw * qz)
-        Rq[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-        Rq[1, 2] = 2 * (qy * qz - qw * qx)
-        Rq[2, 0] = 2 * (qx * qz - qw * qy)
-        Rq[2, 1] = 2 * (qy * qz + qw * qx)
-        Rq[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+        _unit_quat_rotmat(quats, i, Rq)
         # P = Rv Rq diag(s); cov_c = P Pᵀ
         P = np.empty((3, 3))
         for r in range(3):
@@ -215,23 +230,10 @@ def _project_bwd(
                 g_quats[i, k] = 0.0
             continue
         # ---- recompute the forward
-        x = Rv[0, 0] * means[i, 0] + Rv[0, 1] * means[i, 1] + Rv[0, 2] * means[i, 2] + tv[0]
-        y = Rv[1, 0] * means[i, 0] + Rv[1, 1] * means[i, 1] + Rv[1, 2] * means[i, 2] + tv[1]
-        z = Rv[2, 0] * means[i, 0] + Rv[2, 1] * means[i, 1] + Rv[2, 2] * means[i, 2] + tv[2]
-        n = math.sqrt(quats[i, 0] ** 2 + quats[i, 1] ** 2 + quats[i, 2] ** 2 + quats[i, 3] ** 2)
-        n_raw = n
-        n = max(n, _NORM_EPS)
-        qw, qx, qy, qz = quats[i, 0] / n, quats[i, 1] / n, quats[i, 2] / n, quats[i, 3] / n
+        x, y, z = _to_camera(Rv, tv, means, i)
         Rq = np.empty((3, 3))
-        Rq[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-        Rq[0, 1] = 2 * (qx * qy - qw * qz)
-        Rq[0, 2] = 2 * (qx * qz + qw * qy)
-        Rq[1, 0] = 2 * (qx * qy + qw * qz)
-        Rq[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-        Rq[1, 2] = 2 * (qy * qz - qw * qx)
-        Rq[2, 0] = 2 * (qx * qz - qw * qy)
-        Rq[2, 1] = 2 * (qy * qz + qw * qx)
-        Rq[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+        n_raw, qw, qx, qy, qz = _unit_quat_rotmat(quats, i, Rq)
+        n = max(n_raw, _NORM_EPS)
         s = np.empty(3)
         for c in range(3):
             s[c] = math.exp(log_scales[i, c])
