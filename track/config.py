@@ -87,6 +87,70 @@ class TrackConfig:
     seed: int = 0
     """Seed of RANSAC's sampling."""
 
+    # --- refinement against the live depth (ICP, :mod:`track.icp`) ------------------------
+    icp_every: int = 1
+    """Refine the pose by ICP of the object's Gaussian centres onto the live depth every this
+    many steps (0: never). Without it a 180° turn ends 17-26° short (LK bias and re-sampling
+    at the current estimate's error add up); with it the Gaussians anchor the pose."""
+    icp_iterations: int = 10
+    """ICP iterations per refinement (at most; it stops when an increment is negligible)."""
+    icp_max_points: int = 400
+    """At most this many model points (and twice as many live ones) per refinement."""
+    icp_max_corr_m: float = 0.01
+    """ICP correspondence distance [m]: must exceed one step's prediction error."""
+    icp_tukey_m: float = 0.005
+    """Tukey loss scale [m]: point-to-plane errors beyond it get no weight."""
+    icp_model_views: int = 9
+    """Virtual views the object's surface is rendered from once, for the refinement's model
+    (0: use the Gaussian centres, which sit a few mm inside the surface)."""
+    icp_model_px: int = 64
+    """Edge of the virtual views [px]."""
+    icp_model_alpha: float = 0.7
+    """Rendered alpha a model pixel needs (the silhouette's soft edge is left out)."""
+    icp_model_voxel_m: float = 0.003
+    """The rendered model is voxel-averaged to this edge [m]."""
+    icp_align_at_start: bool = True
+    """In ``start``, the rendered model is ICP-aligned to the tracking cameras' depth once
+    (the Gaussians are not moved): later refinements then correct the motion, not the
+    reconstruction's small offset from those cameras."""
+    icp_track_weight: float = 1.0
+    """Weight of each tracked 3-D correspondence (per axis) in the refinement, relative to
+    one live depth point: they pin the directions the surface leaves free."""
+    icp_damping: float = 0.01
+    """Each ICP increment is damped by this fraction of its largest curvature: directions
+    the depth does not pin down (a flat face sliding in its plane) keep the prediction."""
+    icp_normal_radius_m: float = 0.008
+    """Neighbourhood radius of the live points' normals [m]."""
+    icp_cell_px: int = 3
+    """Cell size of the model's own z-buffer [px] (its far side is not matched)."""
+    icp_self_occlusion_m: float = 0.008
+    """A model point within this of its cell's nearest model point counts as its front [m]."""
+    icp_occluded_m: float = 0.01
+    """A model point this far behind the live depth is hidden by something else [m]."""
+    icp_dilate_px: int = 4
+    """Live points are taken within this many pixels of the visible model's footprint."""
+    icp_stride_px: int = 2
+    """Pixel stride of the live points."""
+    icp_target_dist_m: float = 0.015
+    """Live points farther than this from the predicted model are not the object [m]."""
+    icp_min_points: int = 30
+    """Fewer model or live points than this: no refinement."""
+    icp_min_fitness: float = 0.3
+    """A refinement that matches fewer than this fraction of the visible model is dropped."""
+    icp_max_correction_deg: float = 5.0
+    """A refinement that turns the prediction by more than this is dropped [deg]: real
+    corrections are a few degrees (a step of the medium turn is at most 6°), and with 10°
+    one bad fit turned the hard motion's last step by 7°."""
+    icp_max_correction_m: float = 0.015
+    """A refinement that moves the model's centroid by more than this is dropped [m]."""
+    icp_reanchor: bool = True
+    """After an accepted refinement, the tracked points' reference positions are re-derived
+    with the refined pose, so the next 2-D solve starts from it instead of re-deriving the
+    error its points were sampled with."""
+    icp_recover: bool = True
+    """When the 2-D solve is lost, try ICP from the last pose; a refinement that passes the
+    checks (fitness, correction bounds) is applied instead of nothing."""
+
     # --- partial re-optimisation -----------------------------------------------------------
     refine_iterations: int = 150
     """Adam steps of the partial re-optimisation."""
@@ -121,6 +185,19 @@ class TrackConfig:
             "ransac_threshold_m": self.ransac_threshold_m > 0,
             "min_inliers": self.min_inliers >= 3,
             "resample_fraction": 0 <= self.resample_fraction <= 1,
+            "icp_every": self.icp_every >= 0,
+            "icp_iterations": self.icp_iterations >= 1,
+            "icp_model_views": self.icp_model_views >= 0,
+            "icp_model_px": self.icp_model_px >= 8,
+            "icp_model_voxel_m": self.icp_model_voxel_m > 0,
+            "icp_max_corr_m": self.icp_max_corr_m > 0,
+            "icp_tukey_m": self.icp_tukey_m > 0,
+            "icp_normal_radius_m": self.icp_normal_radius_m > 0,
+            "icp_cell_px": self.icp_cell_px >= 1,
+            "icp_stride_px": self.icp_stride_px >= 1,
+            "icp_min_points": self.icp_min_points >= 6,
+            "icp_max_points": self.icp_max_points >= self.icp_min_points,
+            "icp_min_fitness": 0 <= self.icp_min_fitness <= 1,
             "refine_iterations": self.refine_iterations >= 0,
             "refine_new_stride": self.refine_new_stride >= 1,
             "refine_render_width": self.refine_render_width >= 8,

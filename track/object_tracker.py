@@ -13,6 +13,12 @@ increment: errors of single steps do not add up in 3-D. A solve that too few poi
 with, or that leaves a large residual, or that moves implausibly far in one step, is
 reported as ``"lost"`` and nothing is applied. Points are re-sampled (from the mask at the
 tracked pose) when too few survive.
+
+The 2-D solve is then refined against the live depth (:mod:`track.icp`: the object's own
+Gaussian centres, ICP'd onto the depth of its region), which anchors the pose to the model
+so that a long motion does not fall behind; the tracked points are re-anchored to the
+refined pose. When the 2-D solve is lost, the same refinement from the last pose may
+recover the step (``TrackStep.source == "icp"``).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import torch
 from robot_io.frame import Frame
 from splat.scene import GaussianScene
 from track.config import TrackConfig
+from track.icp import IcpResult, model_surface, refine_pose
 from track.lift import filter_points, lift_points
 from track.points import LKTracker, PointTracker, to_gray
 from track.rigid import RigidUpdate, ransac_rigid, stack_correspondences
@@ -162,7 +169,7 @@ class TrackStep:
     """What one tracking step did."""
 
     status: str  # "ok" (applied), "lost" (nothing applied), "stale" (no new 2-D estimate)
-    reason: str  # why lost ("" when ok)
+    reason: str  # why lost ("" when ok; when source is "icp", why the 2-D solve was not used)
     T_step: np.ndarray  # [4,4] motion applied to the Gaussians this step (identity if not ok)
     T_total: np.ndarray  # [4,4] motion of the object since tracking started (world -> world)
     update: RigidUpdate | None  # the solve (its T is the total motion), None if none ran
@@ -172,6 +179,8 @@ class TrackStep:
     seconds: float  # wall time of the step [s]
     cpu_s: float  # process CPU time of the step [s]
     per_camera: dict[str, int] = field(default_factory=dict)  # filtered points per camera
+    icp: IcpResult | None = None  # the refinement against the live depth, None if none ran
+    source: str = ""  # what the applied motion came from: "tracks", "tracks+icp", "icp", ""
 
 
 class ObjectTracker:
@@ -206,7 +215,15 @@ class ObjectTracker:
         self.T_total = np.eye(4)
         self.cameras: dict[str, _CameraState] = {}
         self.lost_steps = 0
+        self.steps = 0
+        # The surface the refinement registers, at the reference pose (made in start()).
+        self.model_ref: np.ndarray | None = None
+        self.start_alignment: IcpResult | None = None  # the model's alignment in start()
         self._rng = np.random.default_rng(config.seed)
+
+    def mask_means(self) -> np.ndarray:  # [M,3] float64
+        """The object's Gaussian centres now."""
+        return self.scene.means[self.mask].detach().cpu().numpy().astype(np.float64)
 
     # --- sampling -----------------------------------------------------------------------
     def _sample(self, frame: Frame, state: _CameraState | None) -> _CameraState:
@@ -240,6 +257,23 @@ class ObjectTracker:
     def start(self, frames: Sequence[Frame]) -> dict[str, int]:
         """Sample points in each camera's ``frame``; returns the points per camera."""
         self.cameras = {}
+        if self.config.icp_every and self.model_ref is None:
+            p = (
+                model_surface(self.scene, self.mask, self.config)
+                if self.config.icp_model_views
+                else self.mask_means()
+            )
+            if self.config.icp_align_at_start:
+                # The reconstruction may sit a little off what the tracking cameras see
+                # (scan poses, Gaussians' spread); the model is aligned to their depth once,
+                # so later corrections measure the motion, not that offset. The Gaussians
+                # themselves are not moved.
+                fit = refine_pose(p, self.T_total, frames, self.config)
+                self.start_alignment = fit
+                if fit.accepted:
+                    p = p @ fit.T_correction[:3, :3].T + fit.T_correction[:3, 3]
+            T_inv = np.linalg.inv(self.T_total)
+            self.model_ref = p @ T_inv[:3, :3].T + T_inv[:3, 3]
         for f in frames:
             self.cameras[f.camera] = self._sample(f, None)
         return {name: s.sampled for name, s in self.cameras.items()}
@@ -259,6 +293,7 @@ class ObjectTracker:
         cfg = self.config
         if not self.cameras:
             raise RuntimeError("ObjectTracker.step: call start(frames) first")
+        self.steps += 1
         by_cam = {f.camera: f for f in frames}
         unknown = sorted(set(by_cam) - set(self.cameras))
         if unknown:
@@ -278,7 +313,7 @@ class ObjectTracker:
             s.p_prev = np.where(ok[:, None], p_cur, np.nan)
             idx = np.nonzero(keep)[0]
             pairs.append((s.p_ref[idx], p_cur[idx], None))
-            owners.append((name, idx))
+            owners.append((name, idx, p_cur[idx]))
             per_camera[name] = len(idx)
         if not pairs:
             return self._result("stale", "", None, 0, (), t0, c0, per_camera)
@@ -295,20 +330,40 @@ class ObjectTracker:
                 rng=self._rng,
             )
         reason = self._check(upd, n)
+        icp, T_new, source = None, None, ""
+        views = list(fresh_frames.values())
         if not reason:
-            T_step = upd.T @ np.linalg.inv(self.T_total)
+            T_new, source = upd.T, "tracks"
+            if cfg.icp_every and self.steps % cfg.icp_every == 0:
+                tracks = (src[upd.inliers], dst[upd.inliers])
+                icp = refine_pose(self.model_ref, upd.T, views, cfg, tracks)
+                if icp.accepted:
+                    T_new, source = icp.T, "tracks+icp"
+        elif cfg.icp_every and cfg.icp_recover:
+            icp = refine_pose(self.model_ref, self.T_total, views, cfg)
+            if icp.accepted:
+                T_new, source = icp.T, "icp"
+        if T_new is not None:
+            T_step = T_new @ np.linalg.inv(self.T_total)
             self.scene.apply_rigid(torch.as_tensor(T_step, dtype=torch.float32), self.mask)
-            self.T_total = upd.T
-            # Points the accepted motion disagrees with have slipped off the object.
-            for k, (name, idx) in enumerate(owners):
-                s = self.cameras[name]
-                s.alive[idx[~upd.inliers[cam == k]]] = False
-            for name, s in self.cameras.items():
-                in_step = np.zeros(len(s.alive), bool)
-                for nm, idx in owners:
-                    if nm == name:
-                        in_step[idx] = True
-                s.alive &= in_step
+            self.T_total = T_new
+            if not reason:
+                # Points the accepted motion disagrees with have slipped off the object.
+                for k, (name, idx, _) in enumerate(owners):
+                    s = self.cameras[name]
+                    s.alive[idx[~upd.inliers[cam == k]]] = False
+                for name, s in self.cameras.items():
+                    in_step = np.zeros(len(s.alive), bool)
+                    for nm, idx, _ in owners:
+                        if nm == name:
+                            in_step[idx] = True
+                    s.alive &= in_step
+            if icp is not None and icp.accepted and cfg.icp_reanchor:
+                T_inv = np.linalg.inv(T_new)
+                for name, idx, p_cur in owners:
+                    self.cameras[name].p_ref[idx] = p_cur @ T_inv[:3, :3].T + T_inv[:3, 3]
+            if reason:
+                reason = f"2-D solve lost ({reason}); recovered by ICP"
         else:
             T_step = np.eye(4)
             self.lost_steps += 1
@@ -317,9 +372,19 @@ class ObjectTracker:
             if self._needs_resample(self.cameras[name]):
                 self.cameras[name] = self._sample(f, self.cameras[name])
                 resampled.append(name)
-        status = "ok" if not reason else "lost"
+        status = "ok" if T_new is not None else "lost"
         return self._result(
-            status, reason, upd, n, tuple(resampled), t0, c0, per_camera, T_step=T_step
+            status,
+            reason,
+            upd,
+            n,
+            tuple(resampled),
+            t0,
+            c0,
+            per_camera,
+            T_step=T_step,
+            icp=icp,
+            source=source,
         )
 
     def _check(self, upd: RigidUpdate | None, n: int) -> str:
@@ -359,6 +424,8 @@ class ObjectTracker:
         c0: float,
         per_camera: dict[str, int],
         T_step: np.ndarray | None = None,
+        icp: IcpResult | None = None,
+        source: str = "",
     ) -> TrackStep:
         return TrackStep(
             status=status,
@@ -372,4 +439,6 @@ class ObjectTracker:
             seconds=time.perf_counter() - t0,
             cpu_s=time.process_time() - c0,
             per_camera=per_camera,
+            icp=icp,
+            source=source,
         )

@@ -9,7 +9,11 @@ second through ``SimWorld.perturb``:
 
 - easy: translate 10 cm;
 - medium: rotate 180° about the vertical;
-- hard: translate 10 cm and rotate 90° while passing behind the mug (partial occlusion).
+- hard: translate 10 cm and rotate 90° while passing behind the mug (partial occlusion);
+- drawer: a cabinet (its own scene, scanned and built separately) whose drawer is opened
+  by ``--drawer-cm`` through ``SimWorld.set_drawer``; the drawer's Gaussians (parts
+  drawer, front, handle by ground truth) are tracked as one rigid body; reported against
+  the drawer body's pose, plus the error of the opening along the slide.
 
 Tracking uses the fixed "left" camera (640x480); ``--cameras 2`` adds a row that stacks
 "left" and "right". Reported: pose error over time against ``SimWorld.object_pose``, the
@@ -32,8 +36,10 @@ import numpy as np
 
 from robot_io.geometry import project_points
 
-MOTIONS = ("easy", "medium", "hard")
+MOTIONS = ("easy", "medium", "hard", "drawer")
 OBJECT = "block"
+CABINET = "drawer"
+DRAWER_PARTS = ("drawer/drawer", "drawer/front", "drawer/handle")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +48,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cameras", type=int, default=1, choices=(1, 2), help="also stack 2 cams")
     p.add_argument("--duration", type=float, default=3.0, help="motion length [sim s]")
     p.add_argument("--rate", type=float, default=15.0, help="camera frames per sim second")
+    p.add_argument("--drawer-cm", type=float, default=12.0, help="drawer opening [cm]")
+    p.add_argument(
+        "--icp",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="refine each step against the live depth (off: tracks only)",
+    )
     p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
 
@@ -59,28 +72,43 @@ def scene_spec():
     )
 
 
+def drawer_spec():
+    from robot_io.sim.spec import ObjectSpec, SceneSpec
+
+    # The drawer faces +x, 30° off the left camera's view: the opening is seen obliquely.
+    return SceneSpec(
+        name="track-bench-drawer",
+        objects=(ObjectSpec("cabinet", CABINET, xy_m=(0.62, 0.25), yaw_deg=0.0),),
+    )
+
+
 def label_mask(
     means: np.ndarray,  # [N,3] world
     frames: list,  # labelled Frames
-    name: str,
+    name: str | tuple[str, ...],
     tolerance_m: float = 0.015,
+    parts: bool = False,
 ) -> np.ndarray:  # [N] bool
     """Gaussians whose centre, where visible (depth within ``tolerance_m``), is labelled
-    ``name`` in most of the frames that see it (the ground-truth selection)."""
+    ``name`` (an object, or with ``parts`` one of the part names) in most of the frames that
+    see it (the ground-truth selection)."""
     means = np.asarray(means, np.float64)
+    names = (name,) if isinstance(name, str) else tuple(name)
     votes_in = np.zeros(len(means), np.int32)
     votes_all = np.zeros(len(means), np.int32)
     for f in frames:
         lab = f.labels
-        if lab is None or name not in lab.object_names:
+        table = None if lab is None else (lab.part_names if parts else lab.object_names)
+        if table is None or not any(n in table for n in names):
             continue
-        oid = lab.object_names.index(name)
+        ids = [table.index(n) for n in names if n in table]
         u, v, z, ok = project_points(means, f.K, f.T_world_cam, f.width, f.height)
         i = np.nonzero(ok)[0]
         d = f.depth[v[i], u[i]]
         i = i[(d > 0) & (np.abs(d - z[i]) < tolerance_m)]
         votes_all[i] += 1
-        votes_in[i] += lab.object_ids[v[i], u[i]] == oid
+        img = lab.part_ids if parts else lab.object_ids
+        votes_in[i] += np.isin(img[v[i], u[i]], ids)
     return (votes_all > 0) & (2 * votes_in > votes_all)
 
 
@@ -89,6 +117,21 @@ def _rot_z(deg: float) -> np.ndarray:
     T = np.eye(4)
     T[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
     return T
+
+
+def smoothstep(steps: int) -> np.ndarray:  # [steps] progress in (0, 1]
+    u = np.linspace(0.0, 1.0, steps + 1)[1:]
+    return 3 * u**2 - 2 * u**3
+
+
+def drawer_pose(world) -> np.ndarray:
+    """``T_world_drawer`` [4,4]: the drawer body (it slides along the cabinet's +x)."""
+    import mujoco
+
+    from robot_io.sim.objects import GEOM_SEP
+
+    bid = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_BODY, f"{CABINET}{GEOM_SEP}drawer")
+    return world.body_pose(bid)
 
 
 def motion_increments(motion: str, steps: int) -> list[np.ndarray]:
@@ -130,32 +173,53 @@ def track_motion(
     *,
     duration_s: float,
     rate_hz: float,
+    drawer_m: float = 0.12,
 ) -> dict[str, Any]:
     from track.object_tracker import ObjectTracker
     from track.rigid import pose_error
 
     steps = max(2, round(duration_s * rate_hz))
-    T0 = world.object_pose(OBJECT)
+    drawer = motion == "drawer"
+    truth = (lambda: drawer_pose(world)) if drawer else (lambda: world.object_pose(OBJECT))
+    T0 = truth()
+    axis = T0[:3, 0]
     frames = [world.render(c, labels=False) for c in cameras]
     tracker = ObjectTracker(scene, mask, config)
     t_start = time.perf_counter()
     sampled = tracker.start(frames)
     start_s = time.perf_counter() - t_start
-    rows, secs, cpus, lost, resampled = [], [], [], [], 0
-    for k, dT in enumerate(motion_increments(motion, steps)):
-        world.perturb(OBJECT, dT)
+    rows, secs, cpus, lost, resampled, renders, icp_used = [], [], [], [], 0, [], 0
+    moves = smoothstep(steps) * drawer_m if drawer else motion_increments(motion, steps)
+    for k, move in enumerate(moves):
+        if drawer:
+            world.set_drawer(CABINET, float(move))
+        else:
+            world.perturb(OBJECT, move)
         world.wait_sim(1.0 / rate_hz)
+        t_r = time.perf_counter()
         frames = [world.render(c, labels=False) for c in cameras]
-        T_true = world.object_pose(OBJECT)
+        renders.append(time.perf_counter() - t_r)
+        T_true = truth()
         st = tracker.step(frames)
+        icp_used += st.source in ("tracks+icp", "icp")
         secs.append(st.seconds)
         cpus.append(st.cpu_s)
         resampled += len(st.resampled)
         if st.status == "lost":
             lost.append({"step": k + 1, "reason": st.reason})
-        e_t, e_r = pose_error(st.T_total @ T0, T_true)
+        T_est = st.T_total @ T0
+        e_t, e_r = pose_error(T_est, T_true)
+        extra = {}
+        if drawer:
+            # The truth from the drawer body the frames were rendered with (the slide
+            # joint's reading can differ by the physics steps since).
+            extra = {
+                "opening_cm": round(float(axis @ (T_true[:3, 3] - T0[:3, 3])) * 100, 3),
+                "opening_est_cm": round(float(axis @ (T_est[:3, 3] - T0[:3, 3])) * 100, 3),
+            }
         rows.append(
             {
+                **extra,
                 "t_s": round((k + 1) / rate_hz, 3),
                 "status": st.status,
                 "points": st.points,
@@ -168,7 +232,16 @@ def track_motion(
     secs_sorted = sorted(secs)
     med = statistics.median(secs)
     final = rows[-1]
+    with_render = [a + b for a, b in zip(secs, renders, strict=True)]
+    out_extra = {}
+    if drawer:
+        out_extra["final_opening_cm"] = final["opening_cm"]
+        out_extra["final_opening_err_cm"] = round(final["opening_est_cm"] - final["opening_cm"], 3)
     return {
+        **out_extra,
+        "rate_hz_with_render_median": round(1.0 / statistics.median(with_render), 1),
+        "render_ms_median": round(statistics.median(renders) * 1000, 2),
+        "icp_steps": icp_used,
         "motion": motion,
         "cameras": list(cameras),
         "steps": steps,
@@ -185,6 +258,7 @@ def track_motion(
         "max_err_cm": max(r["err_cm"] for r in rows),
         "max_err_deg": max(r["err_deg"] for r in rows),
         "timeline": rows,
+        "_scene": scene,  # the tracked scene (popped by run, not written)
     }
 
 
@@ -196,7 +270,8 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
     print(f"\ntracking (load {load})")
     head = (
         f"{'motion':<7} {'cams':<11} {'steps':>5} {'pts':>5} {'Hz med':>7} {'Hz p90':>7} "
-        f"{'cpu ms':>7} {'lost':>4} {'resamp':>6} {'final cm':>8} {'final °':>7} "
+        f"{'+render':>7} {'cpu ms':>7} {'lost':>4} {'icp':>4} {'resamp':>6} {'final cm':>8} "
+        f"{'final °':>7} "
         f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3}"
     )
     print(head)
@@ -208,10 +283,18 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
         print(
             f"{r['motion']:<7} {'+'.join(r['cameras']):<11} {r['steps']:>5} {pts:>5} "
             f"{r['rate_hz_median']:>7.1f} {r['rate_hz_p90']:>7.1f} "
-            f"{r['step_cpu_ms_median']:>7.1f} {r['lost_events']:>4} {r['resamples']:>6} "
+            f"{r['rate_hz_with_render_median']:>7.1f} "
+            f"{r['step_cpu_ms_median']:>7.1f} {r['lost_events']:>4} {r['icp_steps']:>4} "
+            f"{r['resamples']:>6} "
             f"{r['final_err_cm']:>8.2f} {r['final_err_deg']:>7.2f} {r['max_err_cm']:>7.2f} "
             f"{r['max_err_deg']:>6.2f} {f'{cm:g}cm/{deg:g}°':>10} {'yes' if ok else 'NO':>3}"
         )
+    for r in results:
+        if "final_opening_cm" in r:
+            print(
+                f"  drawer {'+'.join(r['cameras'])}: opened {r['final_opening_cm']:.2f} cm, "
+                f"tracked opening off by {r['final_opening_err_cm']:+.2f} cm"
+            )
     for r in results:
         line = "  ".join(
             f"{row['t_s']:.1f}s {row['err_cm']:.2f}cm/{row['err_deg']:.1f}°"
@@ -329,66 +412,90 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         depth_max=1.4,
         heldout_every=4,
     )
-    track_config = TrackConfig(refine_iterations=100 if args.quick else 150)
+    track_config = TrackConfig(
+        refine_iterations=100 if args.quick else 150, icp_every=1 if args.icp else 0
+    )
     motions = MOTIONS if args.motion == "all" else (args.motion,)
     camera_sets = [("left",)] + ([("left", "right")] if args.cameras == 2 else [])
     load0 = _loadavg().split()[:3]
-    out: dict[str, Any] = {"load_start": load0, "tracking": []}
-    with SimWorld(scene_spec()) as world:
+    out: dict[str, Any] = {"load_start": load0, "tracking": [], "icp": bool(args.icp)}
+
+    def scan_and_build(world, select):
         t0 = time.perf_counter()
         frames = capture_scan(world, scan)
         scan_s = time.perf_counter() - t0
         build = build_scene(frames, splat_config)
-        scene0 = build.scene
-        mask = torch.from_numpy(label_mask(scene0.means.numpy(), frames, OBJECT))
-        out["scene"] = {
+        mask = torch.from_numpy(select(build.scene.means.numpy(), frames))
+        info = {
             "frames": len(frames),
             "scan_s": round(scan_s, 2),
             "build_s": build.report["seconds"]["total"],
-            "gaussians": len(scene0),
+            "gaussians": len(build.scene),
             "selected": int(mask.sum()),
             "heldout_psnr_db": build.report["heldout"]["psnr"],
             "how": "build_scene (depth init + optimise) on a franky scan; GT-label selection",
         }
-        T_home = world.object_pose(OBJECT)
-        mug_home = world.object_pose("mug")
-        easy_state = None
-        for motion in motions:
-            for cams in camera_sets:
-                world.set_object_pose(OBJECT, T_home)
-                world.set_object_pose("mug", mug_home)
-                place_occluder(world, T_home[:2, 3], motion)
-                world.wait_sim(0.2)
-                scene = scene0.clone()
-                res = track_motion(
-                    world,
-                    scene,
-                    mask,
-                    motion,
-                    cams,
-                    track_config,
-                    duration_s=args.duration,
-                    rate_hz=args.rate,
-                )
-                out["tracking"].append(res)
-                if motion == "easy" and cams == ("left",):
-                    easy_state = scene
-        load1 = " ".join(_loadavg().split()[:3])
-        _print_tracking(out["tracking"], load1)
-        if args.refine and easy_state is not None:
-            scene_tracked = easy_state
-            # The tracked motion, recovered from what the tracker did to the Gaussians.
-            world.set_object_pose("mug", mug_home)
-            T_total = _applied_motion(scene0, scene_tracked, mask)
-            # Put the block where the easy motion left it for the second scan.
-            world.set_object_pose(OBJECT, _easy_end(T_home))
-            world.wait_sim(0.2)
-            ref = refine_comparison(
-                world, scene0, scene_tracked, mask, T_total, splat_config, track_config, scan
+        return build.scene, mask, info
+
+    def track(world, scene0, mask, motion, cams):
+        return track_motion(
+            world,
+            scene0.clone(),
+            mask,
+            motion,
+            cams,
+            track_config,
+            duration_s=args.duration,
+            rate_hz=args.rate,
+            drawer_m=args.drawer_cm / 100,
+        )
+
+    block_motions = [m for m in motions if m != "drawer"]
+    if block_motions:
+        with SimWorld(scene_spec()) as world:
+            scene0, mask, out["scene"] = scan_and_build(
+                world, lambda means, frames: label_mask(means, frames, OBJECT)
             )
-            out["refine"] = ref
-            load2 = " ".join(_loadavg().split()[:3])
-            _print_refine(ref, load2)
+            T_home = world.object_pose(OBJECT)
+            mug_home = world.object_pose("mug")
+            easy_state = None
+            for motion in block_motions:
+                for cams in camera_sets:
+                    world.set_object_pose(OBJECT, T_home)
+                    world.set_object_pose("mug", mug_home)
+                    place_occluder(world, T_home[:2, 3], motion)
+                    world.wait_sim(0.2)
+                    res = track(world, scene0, mask, motion, cams)
+                    out["tracking"].append(res)
+                    if motion == "easy" and cams == ("left",):
+                        easy_state = res.pop("_scene")
+                    res.pop("_scene", None)
+            if args.refine and easy_state is not None:
+                scene_tracked = easy_state
+                # The tracked motion, recovered from what the tracker did to the Gaussians.
+                world.set_object_pose("mug", mug_home)
+                T_total = _applied_motion(scene0, scene_tracked, mask)
+                # Put the block where the easy motion left it for the second scan.
+                world.set_object_pose(OBJECT, _easy_end(T_home))
+                world.wait_sim(0.2)
+                out["refine"] = refine_comparison(
+                    world, scene0, scene_tracked, mask, T_total, splat_config, track_config, scan
+                )
+                out["refine_load"] = _loadavg().split()[:3]
+    if "drawer" in motions:
+        with SimWorld(drawer_spec()) as world:
+            scene0, mask, out["drawer_scene"] = scan_and_build(
+                world, lambda means, frames: label_mask(means, frames, DRAWER_PARTS, parts=True)
+            )
+            for cams in camera_sets:
+                world.set_drawer(CABINET, 0.0)
+                world.wait_sim(0.2)
+                res = track(world, scene0, mask, "drawer", cams)
+                res.pop("_scene", None)
+                out["tracking"].append(res)
+    _print_tracking(out["tracking"], " ".join(_loadavg().split()[:3]))
+    if "refine" in out:
+        _print_refine(out["refine"], " ".join(out["refine_load"]))
     out["load_end"] = _loadavg().split()[:3]
     return out
 
