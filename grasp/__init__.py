@@ -8,16 +8,20 @@ axis, origin = TCP between the pads; for the Franka Hand ``T_flange_grasp`` is
 from grasp.config import GraspConfig
 from grasp.gripper import FRANKA_HAND, UMI_GRIPPER, GripperConfig, T_flange_grasp, gripper_boxes
 from grasp.sampler import propose_grasps
+from grasp.scene_grasps import SCENE_GRASP_CONFIG, SurfaceConfig, propose_on_scene
 from grasp.types import Grasp, GraspResult
 
 __all__ = [
     "FRANKA_HAND",
+    "SCENE_GRASP_CONFIG",
     "UMI_GRIPPER",
     "Grasp",
     "GraspConfig",
     "GraspResult",
     "GripperConfig",
+    "SurfaceConfig",
     "T_flange_grasp",
     "gripper_boxes",
     "propose_grasps",
+    "propose_on_scene",
 ]

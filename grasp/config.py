@@ -34,8 +34,15 @@ class GraspConfig:
     """Clearance added around every gripper box (sensor noise, calibration)."""
     min_points: int = 5
     """Part points that must lie between the pads (the closing region)."""
+    min_part_fraction: float = 0.0
+    """Least share of the points between the pads that must be the part (0 = any): keeps
+    hands that would close on the part *and* its neighbour (handle + body) out."""
     friction_deg: float = 20.0
     """Half-angle of the friction cone for the antipodal test (released code: 20°)."""
+    non_antipodal_fallback: bool = False
+    """With no hand inside the cone: return the hands that hold the part, best-aligned
+    contact normals first, flagged ``antipodal=False`` (for surfaces whose normals are too
+    rough for the cone, such as rendered Gaussians), instead of no grasp."""
     contact_tolerance_m: float = 0.003
     """Points within this of the outermost point on each side form that finger's contact."""
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -58,6 +65,8 @@ class GraspConfig:
     """Score weight of the object being centred between the pads (y and z)."""
     weight_vertical: float = 0.25
     """Score weight of the approach being close to 'down' (0 = no preference)."""
+    weight_purity: float = 0.0
+    """Score weight of the part's share of the points between the pads (0 = ignored)."""
     nms_distance_m: float = 0.01
     """Grasps closer than this (centres) and ``nms_angle_deg`` count as the same grasp."""
     nms_angle_deg: float = 20.0
@@ -73,6 +82,10 @@ class GraspConfig:
                 raise ValueError(f"GraspConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.min_points < 1:
             raise ValueError(f"GraspConfig.min_points must be >= 1, got {self.min_points}")
+        if not 0.0 <= self.min_part_fraction <= 1.0:
+            raise ValueError(
+                f"GraspConfig.min_part_fraction must be in [0, 1], got {self.min_part_fraction}"
+            )
         if not 0.0 < self.friction_deg < 90.0:
             raise ValueError(
                 f"GraspConfig.friction_deg must be in (0, 90), got {self.friction_deg}"

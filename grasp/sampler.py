@@ -158,6 +158,7 @@ def prepare(
     log_scales: np.ndarray | None,
     camera_positions: np.ndarray | None,
     config: GraspConfig,
+    normals_oriented: bool = False,
     rng: np.random.Generator,
     timings: dict[str, float],
     frames_fn=None,
@@ -216,7 +217,9 @@ def prepare(
     if normals is not None or quats is not None:
         # Per-Gaussian normals first, then averaged per voxel (after orienting, so that
         # opposite signs do not cancel).
-        if normals is not None:
+        if normals is not None and normals_oriented:
+            nrm = _unit(normals[ws])
+        elif normals is not None:
             nrm = orient_normals(pts, normals[ws], camera_positions, up)
         else:
             nrm = compute_normals(pts, quats[ws], log_scales[ws], camera_positions, up=up)
@@ -529,9 +532,13 @@ def table_distances(
 ) -> np.ndarray:  # [H] lowest signed height of any gripper box corner above the plane
     """Signed height of each hand's lowest box corner over the table plane."""
     corners = np.concatenate([box_corners(c, h) for c, h in gripper_boxes(config.gripper)])
-    pw = np.einsum("hij,cj->hci", T_world_grasp[:, :3, :3], corners) + T_world_grasp[:, None, :3, 3]
+    if len(T_world_grasp) == 0:
+        return np.zeros(0)
     n = np.asarray(table_plane[:3], dtype=np.float64)
-    return (pw @ n + table_plane[3]).min(1) if len(pw) else np.zeros(0)
+    # Height of corner c of hand h: n · (R_h c + t_h) + d = (R_hᵀ n) · c + n · t_h + d.
+    n_hand = np.einsum("hji,j->hi", T_world_grasp[:, :3, :3], n)  # [H, 3]
+    base = T_world_grasp[:, :3, 3] @ n + table_plane[3]  # [H]
+    return (n_hand @ corners.T).min(1) + base
 
 
 def _nms(T: np.ndarray, order: np.ndarray, config: GraspConfig) -> list[int]:
@@ -597,7 +604,8 @@ def evaluate(
     timings["closing_region"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    enough = st.n_part >= config.min_points
+    purity = st.n_part / np.maximum(st.n_all, 1)
+    enough = (st.n_part >= config.min_points) & (purity >= config.min_part_fraction)
     counts["enough_points"] = int(enough.sum())
     yw = T[:, :3, 1]
     d = st.c_left - st.c_right
@@ -614,11 +622,17 @@ def evaluate(
         timings["score"] = time.perf_counter() - t
         return GraspResult(
             [],
-            f"no collision-free hand holds {config.min_points} part points between the pads",
+            f"no collision-free hand holds {config.min_points} part points between the pads"
+            + (
+                f" (at least {config.min_part_fraction:.0%} of what is there)"
+                if config.min_part_fraction > 0
+                else ""
+            ),
             timings,
             counts,
         )
-    if not antipodal.any():
+    fallback = not antipodal.any()
+    if fallback and not config.non_antipodal_fallback:
         timings["score"] = time.perf_counter() - t
         return GraspResult(
             [],
@@ -627,7 +641,13 @@ def evaluate(
             counts,
         )
     g = config.gripper
-    s_anti = np.clip((worst - cos_f) / (1.0 - cos_f), 0.0, 1.0)
+    if fallback:
+        # Nothing passes the cone: rank the hands holding the part by how well aligned their
+        # contact normals are (the cosine itself), and flag them not antipodal.
+        antipodal = enough
+        s_anti = np.clip(worst, 0.0, 1.0)
+    else:
+        s_anti = np.clip((worst - cos_f) / (1.0 - cos_f), 0.0, 1.0)
     s_sup = np.minimum(1.0, st.n_part / (4.0 * config.min_points))
     y_mid = (st.y_max + st.y_min) / 2.0
     s_cy = 1.0 - np.clip(np.abs(y_mid) / (g.max_opening_m / 2.0), 0.0, 1.0)
@@ -642,9 +662,10 @@ def evaluate(
             config.weight_support,
             config.weight_centring,
             config.weight_vertical,
+            config.weight_purity,
         ]
     )
-    parts = np.stack([s_anti, s_sup, (s_cy + s_cz) / 2.0, s_vert], axis=1)
+    parts = np.stack([s_anti, s_sup, (s_cy + s_cz) / 2.0, s_vert, purity], axis=1)
     score = parts @ w / max(w.sum(), 1e-12)
 
     cand = np.flatnonzero(antipodal)
@@ -659,7 +680,7 @@ def evaluate(
             width_m=float(width[i]),
             score=float(score[i]),
             contacts=np.stack([st.c_left[i], st.c_right[i]]),
-            antipodal=True,
+            antipodal=not fallback,
             n_part_points=int(st.n_part[i]),
         )
         for i in kept
@@ -674,6 +695,7 @@ def propose_grasps(
     part_mask: np.ndarray,  # [N] bool, or indices of the asked part's Gaussians
     *,
     normals: np.ndarray | None = None,  # [N, 3]; None -> computed
+    normals_oriented: bool = False,  # True: ``normals`` already face outwards, keep their signs
     quats: np.ndarray | None = None,  # [N, 4] wxyz: normals from each Gaussian's shortest axis
     log_scales: np.ndarray | None = None,  # [N, 3]: also pads the workspace
     camera_positions: np.ndarray | None = None,  # [C, 3] orient normals towards them
@@ -705,6 +727,7 @@ def propose_grasps(
         log_scales=log_scales,
         camera_positions=camera_positions,
         config=config,
+        normals_oriented=normals_oriented,
         rng=rng,
         timings=timings,
         frames_fn=_frames_fn,

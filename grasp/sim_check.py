@@ -115,6 +115,55 @@ def closes_on_part(
     return CloseCheck(frac, on, frac >= min_fraction and on)
 
 
+@dataclass(frozen=True)
+class TruthCheck:
+    """A grasp closed on the ground-truth geometry (not on the cloud it was proposed on)."""
+
+    part_fraction: float  # fraction of the true points between the pads that are the part
+    contacts_on_part: bool  # the true points each pad meets first are mostly the part
+    collides: bool  # a true point lies inside a gripper box (deeper than the tolerance)
+    ok: bool  # part_fraction >= the threshold, contacts on the part, no collision
+
+
+def closes_on_truth(
+    grasp: Grasp,
+    points: np.ndarray,  # [N, 3] ground-truth scene points
+    is_part: np.ndarray,  # [N] bool
+    config: GraspConfig,
+    min_fraction: float = 0.5,
+    penetration_tol_m: float = 0.002,
+) -> TruthCheck:
+    """Close the pads of ``grasp`` on the true geometry: what does each pad meet first?
+
+    Grasps proposed on a reconstruction (a Gaussian scene) carry contacts on the
+    reconstructed surface, a few millimetres off the true one; this check ignores them and
+    takes, on each side, the true points within ``config.contact_tolerance_m`` of the
+    outermost true point between the pads, and asks that most of them be the part. The hand
+    (fully open, as it approaches) must not hold a true point deeper than
+    ``penetration_tol_m`` inside any of its boxes.
+    """
+    from grasp.gripper import gripper_boxes
+
+    T = grasp.T_world_grasp
+    local = (points - T[:3, 3]) @ T[:3, :3]
+    lo, hi = closing_region(config.gripper)
+    inside = np.all((local >= lo) & (local <= hi), axis=1)
+    if not inside.any():
+        return TruthCheck(0.0, False, False, False)
+    frac = float(is_part[inside].mean())
+    y, part_in = local[inside, 1], is_part[inside]
+    tol = config.contact_tolerance_m
+    left, right = y >= y.max() - tol, y <= y.min() + tol
+    on = bool(part_in[left].mean() >= 0.5 and part_in[right].mean() >= 0.5)
+    collides = False
+    for c, h in gripper_boxes(config.gripper):
+        h = np.maximum(h - penetration_tol_m, 0.0)
+        if np.any(np.all(np.abs(local - c) <= h, axis=1)):
+            collides = True
+            break
+    return TruthCheck(frac, on, collides, frac >= min_fraction and on and not collides)
+
+
 def check_part(
     cloud: LabelledCloud,
     part_name: str,
@@ -147,4 +196,65 @@ def check_part(
         "top1_part_fraction": round(checks[0].part_fraction, 3) if checks else None,
         "top1_contacts_on_part": bool(checks and checks[0].contacts_on_part),
         "seconds": round(result.timings.get("total", 0.0), 4),
+    }
+
+
+def check_scene_part(
+    scene,  # splat.GaussianScene with ground-truth labels per Gaussian in its metadata
+    cloud: LabelledCloud,  # the labelled scan the scene was built from (true geometry)
+    part_name: str,
+    camera_positions: np.ndarray,  # [C, 3]
+    config: GraspConfig | None = None,
+    top: int = 5,
+    repeats: int = 1,
+) -> dict:
+    """``propose_on_scene`` on the Gaussians labelled ``part_name``; the top grasps are
+    checked against the scan's true geometry and labels (``closes_on_truth``)."""
+    import statistics
+    import time
+
+    from grasp.scene_grasps import SCENE_GRASP_CONFIG, propose_on_scene
+    from splat.query import scene_ground_truth
+
+    config = SCENE_GRASP_CONFIG if config is None else config
+    gt = scene_ground_truth(scene)
+    if gt is None:
+        raise ValueError("scene: no ground-truth labels per Gaussian in its metadata")
+    mask = gt.part_mask(part_name)
+    if mask is None or not mask.any() or part_name not in cloud.part_names:
+        return {"part": part_name, "present": False}
+    obj = gt.object_mask(part_name.split("/")[0])
+    plane = np.array([0.0, 0.0, 1.0, -cloud.table_height_m])
+    walls, cpus, result = [], [], None
+    for _ in range(max(1, repeats)):
+        t, c = time.perf_counter(), time.process_time()
+        result = propose_on_scene(
+            scene,
+            np.flatnonzero(mask),
+            object_indices=None if obj is None else np.flatnonzero(obj),
+            camera_positions=camera_positions,
+            table_plane=plane,
+            config=config,
+        )
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    is_part = cloud.part == cloud.part_names.index(part_name)
+    checks = [closes_on_truth(g, cloud.points, is_part, config) for g in result.grasps[:top]]
+    return {
+        "part": part_name,
+        "present": True,
+        "part_gaussians": int(mask.sum()),
+        "surface_part_points": int(result.counts.get("surface_part_points", 0)),
+        "grasps": len(result.grasps),
+        "reason": result.reason,
+        "counts": result.counts,
+        "top1_ok": bool(checks and checks[0].ok),
+        "topk_ok": [c.ok for c in checks],
+        "top1_part_fraction": round(checks[0].part_fraction, 3) if checks else None,
+        "top1_contacts_on_part": bool(checks and checks[0].contacts_on_part),
+        "top1_collides": bool(checks and checks[0].collides),
+        "median_s": round(statistics.median(walls), 4),
+        "median_cpu_s": round(statistics.median(cpus), 4),
+        "stages_s": {k: round(v, 4) for k, v in result.timings.items()},
+        "top1": result.grasps[0].to_dict() if result.grasps else None,
     }

@@ -1,6 +1,9 @@
-"""grasp sampling: time vs points, Gaussian vs open3d normals, real clouds (GPD mug, GraspNet)
+"""grasp sampling: time vs points, Gaussian vs open3d normals, real clouds, built Gaussian scenes
 
 Prints a table and returns the figures; pictures go to ``bench-results/grasp_*.png``.
+``--scene SCENE`` (repeatable) runs ``propose_on_scene`` on built simulated scenes with the
+ground-truth part labels per Gaussian as the selection, and checks the top grasps against
+the scan's labelled frames (the true geometry, ``grasp.sim_check.closes_on_truth``).
 Real data is read from ``<repo>/../shared/data`` (``GRASPSPLATS_SHARED_DATA`` overrides);
 rows whose data is absent are skipped.
 """
@@ -48,6 +51,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs="+",
         default=None,
         help="labelled data set folder(s) to check instead of capturing (implies --sim)",
+    )
+    p.add_argument(
+        "--scene",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="SCENE",
+        help="built simulated scene folder (repeatable); its report.json names the scan",
+    )
+    p.add_argument(
+        "--scene-parts",
+        nargs="+",
+        default=["mug/handle", "screwdriver/handle", "pan/handle"],
+        help="ground-truth parts asked on each --scene",
+    )
+    p.add_argument(
+        "--scene-repeats", type=int, default=3, help="timed runs per --scene part (median)"
     )
     p.add_argument(
         "--images",
@@ -290,6 +310,165 @@ def _sim_section(args) -> dict:
     return {"rows": rows, "summary": summary}
 
 
+def _scene_dataset(scene_dir: Path) -> Path:
+    """The labelled scan a scene was built from (``report.json``'s ``dataset``)."""
+    import json
+
+    report = json.loads((scene_dir / "report.json").read_text())
+    ds = Path(report["dataset"])
+    for cand in (ds, scene_dir.parent / ds, scene_dir.parent / ds.name):
+        if (cand / "dataset.json").is_file():
+            return cand
+    raise FileNotFoundError(f"{scene_dir}: its scan {ds} is not found")
+
+
+def _scene_section(args) -> dict:
+    """Per scene and part: grasps, top-1/top-5 on the true part, time; time vs Gaussians."""
+    from grasp.sim_check import check_scene_part, labelled_cloud
+    from robot_io.dataset import load_dataset
+    from splat.ply import load_scene
+
+    rows: list[dict] = []
+    timing_rows: list[dict] = []
+    warm = True
+    for scene_dir in args.scene:
+        scene = load_scene(scene_dir)
+        ds = load_dataset(_scene_dataset(scene_dir))
+        cloud = labelled_cloud(ds)
+        cams = np.stack([f.T_world_cam[:3, 3] for f in ds])
+        if warm:  # compiled kernels (rasteriser) load on the first call: not timed
+            from grasp.scene_grasps import propose_on_scene
+
+            propose_on_scene(scene, np.arange(min(50, len(scene))), camera_positions=cams)
+            warm = False
+        for part in args.scene_parts:
+            r = check_scene_part(scene, cloud, part, cams, repeats=args.scene_repeats)
+            rows.append({"scene": str(scene_dir), **r})
+        if scene_dir == args.scene[0]:
+            timing_rows = _scene_scaling(scene, cams, args.scene_parts[0], args.scene_repeats)
+    summary: dict[str, dict] = {}
+    for part in args.scene_parts:
+        rs = [r for r in rows if r["part"] == part and r["present"]]
+        k = [ok for r in rs for ok in r["topk_ok"]]
+        summary[part] = {
+            "scenes": len(rs),
+            "with_grasps": sum(r["grasps"] > 0 for r in rs),
+            "top1_antipodal": sum(bool(r["top1"] and r["top1"]["antipodal"]) for r in rs),
+            "top1_ok": sum(r["top1_ok"] for r in rs),
+            "top5_grasps": len(k),
+            "top5_ok": sum(k),
+        }
+    return {
+        "rows": rows,
+        "summary": summary,
+        "scaling": timing_rows,
+        "loadavg": _loadavg(),
+    }
+
+
+def _loadavg() -> str:
+    try:
+        return Path("/proc/loadavg").read_text().split(" ")[0]
+    except OSError:
+        return "?"
+
+
+def _scene_scaling(scene, cams: np.ndarray, part: str, repeats: int) -> list[dict]:
+    """Time of one part selection against the scene's size: random subsets of the other
+    Gaussians, and the scene with every Gaussian doubled (jittered by 2 mm)."""
+    import torch
+
+    from grasp.scene_grasps import propose_on_scene
+    from splat.query import scene_ground_truth
+
+    gt = scene_ground_truth(scene)
+    mask = gt.part_mask(part) if gt is not None else None
+    if mask is None or not mask.any():
+        return []
+    rng = np.random.default_rng(0)
+    n = len(scene)
+    out = []
+    for frac in (0.25, 0.5, 1.0, 2.0):
+        if frac <= 1.0:
+            others = np.flatnonzero(~mask)
+            keep = np.sort(
+                np.r_[np.flatnonzero(mask), rng.choice(others, int(len(others) * frac), False)]
+            )
+            sub = scene.subset(torch.from_numpy(keep))
+            part_idx = np.flatnonzero(mask[keep])
+        else:
+            sub = scene.clone()
+            jitter = torch.from_numpy(rng.normal(0, 0.002, (n, 3)).astype(np.float32))
+            sub.set_params(
+                {
+                    k: torch.cat([v, v + jitter] if k == "means" else [v, v])
+                    for k, v in sub.params().items()
+                }
+            )
+            part_idx = np.r_[np.flatnonzero(mask), n + np.flatnonzero(mask)]
+        plane = np.array([0.0, 0.0, 1.0, 0.0])
+
+        def fn(sub=sub, part_idx=part_idx, plane=plane):
+            return propose_on_scene(sub, part_idx, camera_positions=cams, table_plane=plane)
+
+        res, wall, cpu = _timed(fn, repeats)
+        out.append(
+            {
+                "gaussians": len(sub),
+                "part_gaussians": len(part_idx),
+                "grasps": len(res.grasps),
+                "median_s": round(wall, 4),
+                "median_cpu_s": round(cpu, 4),
+                "stages_s": {k: round(v, 4) for k, v in res.timings.items()},
+            }
+        )
+    return out
+
+
+def _print_scene(out: dict) -> None:
+    print(
+        "built Gaussian scenes: top grasps closing on the asked GT part, checked on the "
+        f"scan's true geometry (target >= 90 %); load average {out['loadavg']}"
+    )
+    head = (
+        f"{'scene':<28} {'part':<20} {'gauss':>5} {'surf':>5} {'grasps':>6} {'top1':>5} "
+        f"{'top5':>5} {'anti':>4} {'ms':>6} {'cpu_ms':>6}  reason"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in out["rows"]:
+        if not r["present"]:
+            print(f"{Path(r['scene']).name:<28} {r['part']:<20} (not in this scene)")
+            continue
+        top5 = f"{sum(r['topk_ok'])}/{len(r['topk_ok'])}"
+        anti = "-" if r["top1"] is None else ("yes" if r["top1"]["antipodal"] else "no")
+        print(
+            f"{Path(r['scene']).name:<28} {r['part']:<20} {r['part_gaussians']:>5} "
+            f"{r['surface_part_points']:>5} {r['grasps']:>6} {'ok' if r['top1_ok'] else '-':>5} "
+            f"{top5:>5} {anti:>4} {r['median_s'] * 1000:>6.0f} "
+            f"{r['median_cpu_s'] * 1000:>6.0f}  {r['reason'] or ''}"
+        )
+    print()
+    print(f"{'part':<20} {'scenes':>6} {'w/ grasps':>9} {'antip.':>6} {'top1':>7} {'top5':>9}")
+    for part, s in out["summary"].items():
+        t1 = f"{s['top1_ok']}/{s['scenes']}"
+        t5 = f"{s['top5_ok']}/{s['top5_grasps']}"
+        print(
+            f"{part:<20} {s['scenes']:>6} {s['with_grasps']:>9} {s['top1_antipodal']:>6} "
+            f"{t1:>7} {t5:>9}"
+        )
+    if out["scaling"]:
+        print()
+        print("time vs scene size (first scene, first part; median wall / CPU ms)")
+        print(f"{'gaussians':>9} {'part':>5} {'grasps':>6} {'ms':>7} {'cpu_ms':>7}  stages ms")
+        for r in out["scaling"]:
+            st = ", ".join(f"{k} {v * 1000:.0f}" for k, v in r["stages_s"].items() if k != "total")
+            print(
+                f"{r['gaussians']:>9} {r['part_gaussians']:>5} {r['grasps']:>6} "
+                f"{r['median_s'] * 1000:>7.1f} {r['median_cpu_s'] * 1000:>7.1f}  {st}"
+            )
+
+
 def _print_sim(sim: dict) -> None:
     print("simulated scans: top grasps closing on the asked GT part (target >= 90 %)")
     head = f"{'part':<20} {'scenes':>6} {'top1':>9} {'top5':>11} {'median_s':>8}"
@@ -307,6 +486,10 @@ def _print_sim(sim: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    if getattr(args, "scene", None):
+        out = _scene_section(args)
+        _print_scene(out)
+        return {"scene": out}
     if getattr(args, "sim", False) or getattr(args, "sim_dataset", None):
         sim = _sim_section(args)
         _print_sim(sim)

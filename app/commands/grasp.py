@@ -1,7 +1,10 @@
 """``graspsplats grasp CLOUD|SCENE``: antipodal grasp proposals, as JSON or a table.
 
 On a Gaussian scene (a ``graspsplats build`` folder) ``--object``/``--part`` pick the part
-by text and every Gaussian of the scene is used for collision.
+by text (or ``--gt-part mug/handle`` by the ground-truth labels of a simulated build) and
+``grasp.scene_grasps.propose_on_scene`` renders the part's surface from the scene (views
+from the build's cameras when its data set is found) and samples grasps on it, with every
+other Gaussian kept for collision.
 
 The crop box (``--crop``) is the part to grasp; the whole cloud is used for collision.
 Without ``--crop`` the whole cloud (less the table plane with ``--remove-plane``) is the part.
@@ -50,8 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--samples",
         type=int,
-        default=GraspConfig.num_samples,
-        help="points sampled from the part (default %(default)s)",
+        default=None,
+        help=f"points sampled from the part (default {GraspConfig.num_samples}; on a "
+        "Gaussian scene that mode's default)",
     )
     p.add_argument("--top", type=int, default=10, help="grasps to print (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -92,6 +96,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--part", help="Gaussian scene: the part of it to grasp ('handle')")
     p.add_argument(
         "--negatives", nargs="*", default=(), help="Gaussian scene: extra negative phrases"
+    )
+    p.add_argument(
+        "--gt-part",
+        metavar="OBJECT/PART",
+        help="Gaussian scene from a simulated scan: pick the part by its ground-truth label",
     )
     p.set_defaults(func=run)
     return p
@@ -144,37 +153,68 @@ def _is_scene(path: Path) -> bool:
 
 
 def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The text query on a Gaussian scene: means, the part's Gaussians and their shapes."""
+    """A Gaussian scene: means, the part's Gaussians (text query or GT label) and what
+    ``propose_on_scene`` needs (the scene, the object, the build's camera positions)."""
     from splat.ply import load_scene
-    from splat.query import SceneQuery
 
-    if not args.object or not args.part:
-        raise ValueError(f"{args.cloud}: a Gaussian scene needs both --object and --part")
     scene = load_scene(args.cloud)
-    query = SceneQuery(scene)
-    obj = query.object(args.object, args.negatives)
-    part_sel = query.part(args.part, obj, args.negatives)
     means = scene.means.detach().cpu().numpy().astype(np.float64)
-    part = np.zeros(len(means), dtype=bool)
-    part[part_sel.indices.cpu().numpy()] = True
-    extra: dict = {
-        "quats": scene.quats.detach().cpu().numpy(),
-        "log_scales": scene.log_scales.detach().cpu().numpy(),
-        "query": {
-            "object": {"count": len(obj), "seconds": obj.seconds, "reason": obj.reason},
+    n = len(means)
+    extra: dict = {"scene": scene, "camera_positions": _scene_cameras(args.cloud)}
+    if args.gt_part:
+        from splat.query import scene_ground_truth
+
+        gt = scene_ground_truth(scene)
+        if gt is None:
+            raise ValueError(f"{args.cloud}: --gt-part needs ground-truth labels in the scene")
+        part = gt.part_mask(args.gt_part)
+        if part is None:
+            raise ValueError(
+                f"--gt-part {args.gt_part!r}: not a part of this scene; "
+                f"parts: {list(gt.part_names)}"
+            )
+        obj = gt.object_mask(args.gt_part.split("/")[0])
+        extra["object_indices"] = None if obj is None else np.flatnonzero(obj)
+        extra["query"] = {"gt_part": args.gt_part, "count": int(part.sum())}
+    else:
+        from splat.query import SceneQuery
+
+        if not args.object or not args.part:
+            raise ValueError(
+                f"{args.cloud}: a Gaussian scene needs --object and --part (or --gt-part)"
+            )
+        query = SceneQuery(scene)
+        obj_sel = query.object(args.object, args.negatives)
+        part_sel = query.part(args.part, obj_sel, args.negatives)
+        part = np.zeros(n, dtype=bool)
+        part[part_sel.indices.cpu().numpy()] = True
+        extra["object_indices"] = obj_sel.indices.cpu().numpy()
+        extra["query"] = {
+            "object": {"count": len(obj_sel), "seconds": obj_sel.seconds, "reason": obj_sel.reason},
             "part": {
                 "count": len(part_sel),
                 "seconds": part_sel.seconds,
                 "reason": part_sel.reason,
             },
-        },
-    }
-    # The support plane is the scene's dominant plane; its normal faces up.
-    plane, inliers = segment_plane(means, towards=means.mean(axis=0) + np.array([0.0, 0.0, 10.0]))
-    if inliers.mean() >= 0.25:
-        extra["table_plane"] = plane
+        }
     extra["up"] = tuple(args.up) if args.up else (0.0, 0.0, 1.0)
     return means, part, extra
+
+
+def _scene_cameras(scene_dir: Path) -> np.ndarray | None:
+    """Camera centres [C, 3] of the data set the scene was built from, when it is found."""
+    folder = scene_dir if scene_dir.is_dir() else scene_dir.parent
+    report = folder / "report.json"
+    if not report.is_file():
+        return None
+    ds = Path(json.loads(report.read_text()).get("dataset") or "")
+    for cand in (ds, folder.parent / ds, folder.parent / ds.name):
+        index = cand / "dataset.json"
+        if str(ds) and index.is_file():
+            frames = json.loads(index.read_text()).get("frames", [])
+            cams = [np.asarray(f["T_world_cam"], dtype=np.float64)[:3, 3] for f in frames]
+            return np.stack(cams) if cams else None
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -189,12 +229,33 @@ def run(args: argparse.Namespace) -> int:
     config = replace(
         GraspConfig(),
         gripper=PRESETS[args.gripper],
-        num_samples=max(1, args.samples),
+        num_samples=max(1, args.samples or GraspConfig.num_samples),
         up=tuple(float(u) for u in up),
         max_approach_angle_deg=max_deg,
         seed=args.seed,
     )
-    result = propose_grasps(pts, part, config=config, **extra)
+    scene = extra.pop("scene", None)
+    if scene is not None:
+        from grasp.scene_grasps import SCENE_GRASP_CONFIG, propose_on_scene
+
+        config = replace(
+            SCENE_GRASP_CONFIG,
+            gripper=config.gripper,
+            num_samples=max(1, args.samples or SCENE_GRASP_CONFIG.num_samples),
+            up=config.up,
+            max_approach_angle_deg=config.max_approach_angle_deg,
+            seed=config.seed,
+        )
+        result = propose_on_scene(
+            scene,
+            np.flatnonzero(part),
+            object_indices=extra.get("object_indices"),
+            camera_positions=extra.get("camera_positions"),
+            estimate_table=args.table == "auto",
+            config=config,
+        )
+    else:
+        result = propose_grasps(pts, part, config=config, **extra)
     if args.image:
         from grasp.draw import render_grasps
 
@@ -210,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
     out = result.to_dict(top=args.top)
     if query is not None:
         out["query"] = query
-        why = query["part"]["reason"] if not part.any() else None
+        why = query.get("part", {}).get("reason") if not part.any() else None
         if why and not result.grasps:
             out["reason"] = f"query: {why}"
     if args.json:

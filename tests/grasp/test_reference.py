@@ -72,3 +72,31 @@ def test_full_pipeline_same_grasps_and_scores():
         np.testing.assert_allclose(ga.T_world_grasp, gb.T_world_grasp, atol=1e-9)
         assert abs(ga.score - gb.score) < 1e-9
         assert abs(ga.width_m - gb.width_m) < 1e-9
+
+
+def test_pipeline_with_purity_and_fallback_matches_reference():
+    """The scene-mode knobs (part share between the pads, non-antipodal fallback) are
+    shared stages: both implementations still return the same grasps."""
+    from dataclasses import replace
+
+    sc, part = _scene()
+    cfg = replace(
+        CFG,
+        min_part_fraction=0.5,
+        weight_purity=0.5,
+        friction_deg=0.01,  # nothing is antipodal: the fallback ranks by alignment
+        non_antipodal_fallback=True,
+    )
+    a = propose_grasps(sc.points, part, normals=sc.normals, config=cfg)
+    b = propose_grasps_reference(sc.points, part, normals=sc.normals, config=cfg)
+    assert a.counts == b.counts
+    assert a.counts["antipodal"] == 0
+    assert a.grasps, a.reason
+    assert not any(g.antipodal for g in a.grasps)
+    for ga, gb in zip(a.grasps, b.grasps, strict=True):
+        np.testing.assert_allclose(ga.T_world_grasp, gb.T_world_grasp, atol=1e-9)
+        assert abs(ga.score - gb.score) < 1e-9
+    off = propose_grasps(
+        sc.points, part, normals=sc.normals, config=replace(cfg, non_antipodal_fallback=False)
+    )
+    assert not off.grasps and "antipodal" in off.reason

@@ -1,0 +1,436 @@
+"""Grasps on a built Gaussian scene: render a dense surface around the part, then sample.
+
+A built scene holds ~1 cm apart, soft, nearly isotropic Gaussians (median opacity ~0.2): a
+mug handle is ~50-60 of them, and neither their centres (too sparse for the closing
+region's point count) nor their shortest axes (blobs have no clear one) carry a usable
+surface. What the scene *does* carry well is its rendered surface (held-out depth error
+below a millimetre). So around the asked part we render a few small depth images from
+the directions the scene was observed from, with the part (and object) as one extra
+feature channel each, back-project them into a dense labelled cloud whose normals come from
+the depth images (oriented towards their camera), and run ``propose_grasps`` on that cloud.
+Farther away, where only the palm can touch, the Gaussian centres stand in for the scene.
+
+Views are cheap because they are small: only the Gaussians near the part are drawn, into
+``SurfaceConfig.resolution_px``² images whose field of view just covers the dense region.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from grasp.config import GraspConfig
+from grasp.sampler import propose_grasps
+from grasp.types import STAGES, GraspResult
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """How the dense surface around a part is rendered from the Gaussians."""
+
+    dense_margin_m: float = 0.05
+    """The rendered region is the part's box grown by this (fingers reach this far)."""
+    views: int = 5
+    """Most views rendered (picked far apart among the observing directions)."""
+    resolution_px: int = 112
+    """Side of each square view in pixels (~1.5 mm pixels over the mug-handle region)."""
+    view_distance_m: float = 0.45
+    """Camera distance from the part for views synthesised without camera positions."""
+    min_alpha: float = 0.7
+    """Pixels whose accumulated opacity is below this are not surface (edges, holes)."""
+    part_threshold: float = 0.5
+    """A pixel is the part where the part's share of its opacity is at least this."""
+    max_depth_jump: float = 0.03
+    """Pixels whose depth differs from a neighbour's by more than this fraction of the
+    depth straddle an edge (flying pixels between surfaces): dropped."""
+    normal_step_px: int = 2
+    """Normals from depth differences this many pixels apart (smoother than 1)."""
+    collision_min_opacity: float = 0.05
+    """Gaussian centres outside the dense region, at least this opaque, stand in for the
+    rest of the scene (collision only)."""
+    table_band_m: float = 0.008
+    """Points this close above the table plane are left out: the plane test (no gripper box
+    below the table) covers them exactly. The rendered table lies up to ~6 mm above the
+    true plane next to objects (soft Gaussians, measured on simulated scenes), and those
+    points, caught between the pads, would pose as (non-antipodal) contacts."""
+    min_elevation_deg: float = 10.0
+    """Views from below this elevation over the table are not used (they graze it)."""
+
+    def __post_init__(self) -> None:
+        if self.views < 1:
+            raise ValueError(f"SurfaceConfig.views must be >= 1, got {self.views}")
+        if self.resolution_px < 8:
+            raise ValueError(f"SurfaceConfig.resolution_px must be >= 8, got {self.resolution_px}")
+        if self.dense_margin_m < 0:
+            raise ValueError(
+                f"SurfaceConfig.dense_margin_m must be >= 0, got {self.dense_margin_m}"
+            )
+        if not 0.0 < self.min_alpha < 1.0:
+            raise ValueError(f"SurfaceConfig.min_alpha must be in (0, 1), got {self.min_alpha}")
+
+
+# Sampler settings for rendered Gaussian surfaces (measured on 8 built simulated scenes):
+# their normals are off by ~30-50° (median, small parts) from the true ones and their
+# shapes rounded by a few mm, so the 20° cone of dense clouds rejects nearly every hand. A
+# 40° cone (friction coefficient 0.84), hands whose closing region is mostly (50 %) the
+# part, and, where nothing passes even that cone, the best-aligned hands on the part
+# flagged ``antipodal=False``, keep the top grasp on the asked part (see the grasp bench's
+# ``--scene`` rows). 150 samples: the surface is smooth; 100 lost a mug handle of 8.
+SCENE_GRASP_CONFIG = replace(
+    GraspConfig(),
+    friction_deg=40.0,
+    non_antipodal_fallback=True,
+    num_samples=150,
+    min_part_fraction=0.5,
+    weight_purity=0.5,
+)
+
+
+@dataclass(frozen=True)
+class SurfaceCloud:
+    """The cloud ``propose_grasps`` runs on: rendered surface near the part + far centres."""
+
+    points: np.ndarray  # [M, 3] world
+    normals: np.ndarray  # [M, 3] unit, oriented outwards (towards a camera that saw them)
+    is_part: np.ndarray  # [M] bool
+    is_object: np.ndarray  # [M] bool (False everywhere without an object selection)
+    rendered: np.ndarray  # [M] bool: from a depth image (else a Gaussian centre)
+    cameras: np.ndarray  # [V, 3] positions of the rendered views
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def estimate_table_plane(
+    means: np.ndarray,  # [N, 3]
+    up: np.ndarray,  # [3]
+    min_inlier_fraction: float = 0.25,
+) -> np.ndarray | None:  # [4] (n, d) with n·up > 0, or None
+    """The dominant plane of the centres, if it holds enough of them and faces ``up``."""
+    from grasp.cloud import segment_plane
+
+    if len(means) < 50:
+        return None
+    plane, inliers = segment_plane(means, distance_m=0.01, towards=means.mean(0) + 10.0 * up)
+    if inliers.mean() < min_inlier_fraction or plane[:3] @ up < np.cos(np.deg2rad(20.0)):
+        return None
+    return plane
+
+
+def pick_views(
+    centre: np.ndarray,  # [3] the part's centre
+    camera_positions: np.ndarray | None,  # [C, 3]
+    up: np.ndarray,  # [3]
+    config: SurfaceConfig,
+) -> np.ndarray:  # [V, 3] camera positions
+    """Up to ``config.views`` cameras seeing the part from directions far apart.
+
+    Given cameras: farthest-point sampling over their viewing directions, starting with the
+    most top-down one (views from under ``min_elevation_deg`` are skipped). Without any: a
+    ring at 60° elevation plus one from straight above.
+    """
+    sin_min = np.sin(np.deg2rad(config.min_elevation_deg))
+    if camera_positions is not None and len(camera_positions):
+        cams = np.asarray(camera_positions, dtype=np.float64).reshape(-1, 3)
+        dirs = _unit(cams - centre)
+        ok = dirs @ up >= sin_min
+        if ok.any():
+            cams, dirs = cams[ok], dirs[ok]
+        chosen = [int(np.argmax(dirs @ up))]
+        far = np.full(len(cams), np.inf)
+        while len(chosen) < min(config.views, len(cams)):
+            far = np.minimum(far, 1.0 - dirs @ dirs[chosen[-1]])
+            far[chosen] = -np.inf
+            chosen.append(int(np.argmax(far)))
+        return cams[chosen]
+    # No cameras: synthesise them round the part (world up, any azimuth).
+    a = _unit(np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0]))
+    b = np.cross(up, a)
+    n_ring = max(config.views - 1, 0)
+    el = np.deg2rad(60.0)
+    dirs = [up]
+    for k in range(n_ring):
+        az = 2 * np.pi * k / max(n_ring, 1)
+        dirs.append(np.cos(el) * (np.cos(az) * a + np.sin(az) * b) + np.sin(el) * up)
+    return centre + config.view_distance_m * np.stack(dirs)
+
+
+def _view(
+    eye: np.ndarray,  # [3]
+    centre: np.ndarray,  # [3]
+    radius_m: float,
+    up: np.ndarray,  # [3]
+    res: int,
+) -> tuple[np.ndarray, np.ndarray]:  # T_world_cam [4, 4], K [3, 3]
+    from robot_io.geometry import look_at
+
+    T = look_at(eye, centre, up)
+    dist = float(np.linalg.norm(centre - eye))
+    half = np.arctan2(radius_m, max(dist - radius_m, 1e-3))
+    f = (res / 2.0) / np.tan(half)
+    K = np.array([[f, 0.0, res / 2.0], [0.0, f, res / 2.0], [0.0, 0.0, 1.0]])
+    return T, K
+
+
+def _depth_points(
+    depth: np.ndarray,  # [H, W] expected z, 0 where nothing
+    valid: np.ndarray,  # [H, W] bool
+    K: np.ndarray,  # [3, 3]
+    T_world_cam: np.ndarray,  # [4, 4]
+    config: SurfaceConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # points [M,3], normals [M,3], pixel mask [H,W]
+    """Back-projected surface pixels with normals from depth differences (camera-facing)."""
+    H, W = depth.shape
+    v, u = np.mgrid[0:H, 0:W]
+    z = depth
+    P = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], -1)
+    ok = valid & (z > 0)
+    # A depth jump to any 4-neighbour marks an edge pixel (its expected depth mixes two
+    # surfaces): those are not surface.
+    jump = np.zeros_like(ok)
+    tol = config.max_depth_jump * np.where(z > 0, z, np.inf)
+    for axis in (0, 1):
+        d = np.abs(np.diff(z, axis=axis))
+        bad = d > (tol[:-1] if axis == 0 else tol[:, :-1])
+        if axis == 0:
+            jump[:-1] |= bad
+            jump[1:] |= bad
+        else:
+            jump[:, :-1] |= bad
+            jump[:, 1:] |= bad
+    ok &= ~jump
+    s = config.normal_step_px
+    n = np.zeros_like(P)
+    has = np.zeros_like(ok)
+    if 2 * s < H and 2 * s < W:
+        du = P[s:-s, 2 * s :] - P[s:-s, : -2 * s]
+        dv = P[2 * s :, s:-s] - P[: -2 * s, s:-s]
+        c = np.cross(du, dv)
+        nb = ok[s:-s, 2 * s :] & ok[s:-s, : -2 * s] & ok[2 * s :, s:-s] & ok[: -2 * s, s:-s]
+        n[s:-s, s:-s] = c
+        has[s:-s, s:-s] = nb & (np.linalg.norm(c, axis=-1) > 1e-12)
+    keep = ok & has
+    p_cam = P[keep]
+    n_cam = _unit(n[keep])
+    flip = np.einsum("ij,ij->i", n_cam, p_cam) > 0  # must face the camera (at the origin)
+    n_cam[flip] *= -1.0
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    return p_cam @ R.T + t, n_cam @ R.T, keep
+
+
+def surface_cloud(
+    means: np.ndarray,  # [N, 3]
+    quats: np.ndarray,  # [N, 4] wxyz
+    log_scales: np.ndarray,  # [N, 3]
+    opacities: np.ndarray,  # [N] in (0, 1)
+    part_indices: np.ndarray,  # [K] int
+    object_indices: np.ndarray | None,  # [L] int
+    camera_positions: np.ndarray | None,  # [C, 3]
+    table_plane: np.ndarray | None,  # [4]
+    up: np.ndarray,  # [3]
+    config: SurfaceConfig,
+    timings: dict[str, float] | None = None,
+) -> SurfaceCloud:
+    """The dense labelled surface around the part plus far Gaussian centres (collision)."""
+    import torch
+
+    from grasp.normals import normals_from_gaussians
+    from splat.raster import rasterize
+
+    timings = {} if timings is None else timings
+    t = time.perf_counter()
+    n = len(means)
+    is_part_g = np.zeros(n, dtype=bool)
+    is_part_g[part_indices] = True
+    is_obj_g = np.zeros(n, dtype=bool)
+    if object_indices is not None:
+        is_obj_g[object_indices] = True
+    part_pts = means[part_indices]
+    lo = part_pts.min(0) - config.dense_margin_m
+    hi = part_pts.max(0) + config.dense_margin_m
+    centre = (lo + hi) / 2.0
+    radius = float(np.linalg.norm(hi - lo)) / 2.0
+    sigma = np.exp(log_scales.max(1))
+    # Gaussians that can draw into the region (3 σ reach), the ones the views render.
+    near = np.all(
+        (means >= lo[None] - 3 * sigma[:, None]) & (means <= hi[None] + 3 * sigma[:, None]), 1
+    )
+    sel = np.flatnonzero(near)
+    cams = pick_views(centre, camera_positions, up, config)
+    dev = torch.device("cpu")
+    f32 = dict(dtype=torch.float32, device=dev)
+    g_means = torch.as_tensor(means[sel], **f32)
+    g_quats = torch.as_tensor(quats[sel], **f32)
+    g_scales = torch.as_tensor(log_scales[sel], **f32)
+    g_op = torch.as_tensor(opacities[sel], **f32)
+    feats = torch.as_tensor(np.stack([is_part_g[sel], is_obj_g[sel]], 1), **f32)
+    colors = torch.zeros(len(sel), 3, **f32)
+    timings["surface_setup"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    pts, nrm, part, obj = [], [], [], []
+    res = config.resolution_px
+    for eye in cams:
+        T, K = _view(eye, centre, radius, up, res)
+        out = rasterize(
+            g_means,
+            g_quats,
+            g_scales,
+            g_op,
+            colors,
+            torch.as_tensor(K, **f32),
+            torch.as_tensor(np.linalg.inv(T), **f32),
+            res,
+            res,
+            features=feats,
+        )
+        alpha = out.alpha.numpy().astype(np.float64)
+        depth = out.depth.numpy().astype(np.float64)
+        share = out.features.numpy().astype(np.float64) / np.maximum(alpha, 1e-6)[..., None]
+        p, nn, keep = _depth_points(depth, alpha >= config.min_alpha, K, T, config)
+        inside = np.all((p >= lo) & (p <= hi), axis=1)
+        pts.append(p[inside])
+        nrm.append(nn[inside])
+        part.append(share[keep, 0][inside] >= config.part_threshold)
+        obj.append(share[keep, 1][inside] >= config.part_threshold)
+    timings["surface_render"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    far = ~np.all((means >= lo) & (means <= hi), axis=1) & (
+        opacities >= config.collision_min_opacity
+    )
+    far_idx = np.flatnonzero(far)
+    pts.append(means[far_idx])
+    nrm.append(normals_from_gaussians(quats[far_idx], log_scales[far_idx]))
+    part.append(np.zeros(len(far_idx), dtype=bool))
+    obj.append(is_obj_g[far_idx])
+    rendered = np.concatenate(
+        [np.ones(len(p), bool) for p in pts[:-1]] + [np.zeros(len(far_idx), bool)]
+    )
+    P, N = np.concatenate(pts), np.concatenate(nrm)
+    is_part, is_obj = np.concatenate(part), np.concatenate(obj)
+    if table_plane is not None:
+        h = P @ table_plane[:3] + table_plane[3]
+        keep = h > config.table_band_m
+        P, N, is_part, is_obj, rendered = (
+            P[keep],
+            N[keep],
+            is_part[keep],
+            is_obj[keep],
+            rendered[keep],
+        )
+    timings["surface_merge"] = time.perf_counter() - t
+    return SurfaceCloud(P, N, is_part, is_obj, rendered, cams)
+
+
+def propose_on_scene(
+    scene,  # splat.GaussianScene
+    part_indices: np.ndarray,  # [K] int indices of the part's Gaussians
+    *,
+    object_indices: np.ndarray | None = None,  # [L] int, the part's object (labels only)
+    camera_positions: np.ndarray | None = None,  # [C, 3] where the scene was seen from
+    table_plane: np.ndarray | None = None,  # [4] (a, b, c, d), normal up; None = estimate
+    estimate_table: bool = True,  # with table_plane None: find it (False: no table)
+    config: GraspConfig = SCENE_GRASP_CONFIG,
+    surface: SurfaceConfig = SurfaceConfig(),
+    rng: np.random.Generator | None = None,
+) -> GraspResult:
+    """Antipodal grasps on a part of a Gaussian scene; never raises on empty results.
+
+    The part's surface is rendered from the scene (see the module docstring) and
+    ``propose_grasps`` runs on it with every other Gaussian kept for collision.
+    ``object_indices`` only labels the rendered cloud (``surface_cloud``'s ``is_object``);
+    it does not change the grasps. Without ``camera_positions`` the views are synthesised
+    round the part (a top view and a 60° ring), which may show sides the scan never saw.
+    ``timings`` gains the surface stages (``surface_*``); ``counts["part_points"]`` is the
+    number of part Gaussians handed in, ``surface_points`` / ``surface_part_points`` the
+    rendered surface points (all / on the part) the sampler drew from.
+    """
+    t_all = time.perf_counter()
+    timings: dict[str, float] = {}
+    means = _np(scene.means)
+    n = len(means)
+    idx = _indices("part_indices", part_indices, n)
+    obj = None if object_indices is None else _indices("object_indices", object_indices, n)
+    if camera_positions is not None:
+        camera_positions = np.asarray(camera_positions, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(camera_positions)):
+            raise ValueError("camera_positions holds NaN or infinite values")
+    up = np.asarray(config.up, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    counts = {k: 0 for k in STAGES}
+    if len(idx) == 0:
+        timings["total"] = time.perf_counter() - t_all
+        return GraspResult([], "no Gaussians in the part (empty selection)", timings, counts)
+    t = time.perf_counter()
+    if table_plane is None:
+        table_plane = estimate_table_plane(means, up) if estimate_table else None
+    else:
+        table_plane = np.asarray(table_plane, dtype=np.float64).reshape(-1)
+        if table_plane.shape != (4,) or not np.all(np.isfinite(table_plane)):
+            raise ValueError("table_plane must be 4 finite numbers (a, b, c, d)")
+        table_plane = table_plane / np.linalg.norm(table_plane[:3])
+    timings["table"] = time.perf_counter() - t
+    cloud = surface_cloud(
+        means,
+        _np(scene.quats),
+        _np(scene.log_scales),
+        _np(scene.opacities),
+        idx,
+        obj,
+        camera_positions,
+        table_plane,
+        up,
+        surface,
+        timings,
+    )
+    result = propose_grasps(
+        cloud.points,
+        cloud.is_part,
+        normals=cloud.normals,
+        normals_oriented=True,
+        camera_positions=cloud.cameras,
+        table_plane=table_plane,
+        config=config,
+        rng=rng,
+    )
+    timings.update({k: v for k, v in result.timings.items() if k != "total"})
+    counts = dict(result.counts)
+    # The selection handed in (Gaussians), as ``propose_grasps`` counts its input points;
+    # what the sampler drew from is ``surface_part_points``.
+    counts["part_points"] = len(idx)
+    counts["surface_points"] = int(cloud.rendered.sum())
+    counts["surface_part_points"] = int((cloud.rendered & cloud.is_part).sum())
+    reason = result.reason
+    if reason is not None and counts["surface_part_points"] == 0:
+        reason = "the part's Gaussians render no surface (too faint or hidden in every view)"
+    timings["total"] = time.perf_counter() - t_all
+    return GraspResult(result.grasps, reason, timings, counts)
+
+
+def _np(t) -> np.ndarray:
+    if hasattr(t, "detach"):
+        t = t.detach().cpu().numpy()
+    return np.asarray(t, dtype=np.float64)
+
+
+def _indices(name: str, a, n: int) -> np.ndarray:
+    a = _np(a) if hasattr(a, "detach") else np.asarray(a)
+    if a.dtype == bool:
+        if a.shape != (n,):
+            raise ValueError(f"{name}: a bool mask must be [{n}], got {a.shape}")
+        return np.flatnonzero(a)
+    a = np.asarray(a).reshape(-1)
+    if a.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if not np.issubdtype(a.dtype, np.integer):
+        if np.all(a == np.round(a)):
+            a = a.astype(np.int64)
+        else:
+            raise ValueError(f"{name} must be integer indices, got dtype {a.dtype}")
+    if a.min() < 0 or a.max() >= n:
+        raise ValueError(f"{name} must lie in [0, {n}), got [{a.min()}, {a.max()}]")
+    return np.unique(a.astype(np.int64))

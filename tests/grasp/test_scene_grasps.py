@@ -1,0 +1,167 @@
+"""Grasps on a (small, synthetic) Gaussian scene: rendered surface, views, results."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from grasp.scene_grasps import (
+    SCENE_GRASP_CONFIG,
+    SurfaceConfig,
+    estimate_table_plane,
+    pick_views,
+    propose_on_scene,
+    surface_cloud,
+)
+from grasp.sim_check import closes_on_truth
+from grasp.synthetic import HANDLE, TABLE, synthetic_mug
+
+CAMS = np.array(
+    [[0.35, 0.0, 0.35], [0.0, 0.35, 0.35], [0.0, -0.35, 0.35], [0.05, 0.0, 0.5], [-0.3, 0, 0.3]]
+)
+
+
+@pytest.fixture(scope="module")
+def mug():
+    """A synthetic mug as flat, opaque Gaussians (a scene), and its dense truth."""
+    torch = pytest.importorskip("torch")
+    from splat.scene import GaussianScene
+
+    truth = synthetic_mug(20000, seed=1)
+    g = synthetic_mug(4000, seed=2)
+    # Splats (σ 2.5 mm across, 0.8 mm thick) lying on the surface.
+    scene = GaussianScene(
+        torch.as_tensor(g.points, dtype=torch.float32),
+        quats=torch.as_tensor(g.quats, dtype=torch.float32),
+        log_scales=torch.as_tensor(np.tile(np.log([0.0025, 0.0025, 0.0008]), (len(g.points), 1))),
+        opacity_logits=torch.full((len(g.points),), 3.0),
+    )
+    return scene, g, truth
+
+
+def _surface(scene, g, config=SurfaceConfig()):
+    from grasp.scene_grasps import _np
+
+    part = np.flatnonzero(g.labels == HANDLE)
+    return surface_cloud(
+        _np(scene.means),
+        _np(scene.quats),
+        _np(scene.log_scales),
+        _np(scene.opacities),
+        part,
+        None,
+        CAMS,
+        np.array([0.0, 0.0, 1.0, 0.0]),
+        np.array([0.0, 0.0, 1.0]),
+        config,
+    )
+
+
+def test_rendered_surface_lies_on_the_object_with_its_normals(mug):
+    from scipy.spatial import cKDTree
+
+    scene, g, truth = mug
+    sc = _surface(scene, g)
+    r = sc.rendered
+    assert r.sum() > 500
+    d, j = cKDTree(truth.points).query(sc.points[r])
+    # Measured 1.9 mm (expected depth sits ~1.5 mm outside curved surfaces, tangent
+    # splats); a wrong pixel or camera convention puts it centimetres off.
+    assert np.median(d) < 0.003, np.median(d)
+    cos = np.abs(np.einsum("ij,ij->i", sc.normals[r], truth.normals[j]))
+    assert np.median(cos) > np.cos(np.deg2rad(15.0))
+    # The part label comes from the part's Gaussians: rendered part points are the handle.
+    assert sc.is_part[r].sum() > 50
+    assert np.mean(truth.labels[j[sc.is_part[r]]] == HANDLE) > 0.9
+    # Normals face the cameras that saw them: outwards, as the truth's.
+    outward = np.einsum("ij,ij->i", sc.normals[r], truth.normals[j])
+    assert np.mean(outward > 0) > 0.9
+
+
+def test_top_grasps_close_on_the_handle(mug):
+    scene, g, truth = mug
+    part = np.flatnonzero(g.labels == HANDLE)
+    res = propose_on_scene(
+        scene, part, camera_positions=CAMS, table_plane=np.array([0.0, 0.0, 1.0, 0.0])
+    )
+    assert res.grasps, res.reason
+    assert res.counts["surface_part_points"] > 0
+    for k in ("surface_render", "collision", "total"):
+        assert k in res.timings
+    is_handle = truth.labels == HANDLE
+    checks = [
+        closes_on_truth(gr, truth.points, is_handle, SCENE_GRASP_CONFIG) for gr in res.grasps[:3]
+    ]
+    assert checks[0].ok, checks[0]
+    assert sum(c.ok for c in checks) >= 2
+
+
+def test_without_cameras_or_table_it_synthesises_views_and_finds_the_plane(mug):
+    scene, g, _ = mug
+    part = np.flatnonzero(g.labels == HANDLE)
+    res = propose_on_scene(scene, part)
+    assert res.grasps, res.reason
+
+
+def test_empty_and_bad_selections(mug):
+    scene = mug[0]
+    res = propose_on_scene(scene, np.zeros(0, dtype=np.int64))
+    assert not res.grasps and "empty" in res.reason
+    with pytest.raises(ValueError, match="part_indices"):
+        propose_on_scene(scene, np.array([len(scene) + 5]))
+    with pytest.raises(ValueError, match="part_indices"):
+        propose_on_scene(scene, np.array([0.5, 1.5]))
+    with pytest.raises(ValueError, match="table_plane"):
+        propose_on_scene(scene, np.array([0, 1]), table_plane=np.array([0.0, 0.0, np.nan, 0.0]))
+
+
+def test_a_faint_part_renders_nothing_and_says_so(mug):
+    scene, g, _ = mug
+    faint = scene.clone()
+    part = np.flatnonzero(g.labels == HANDLE)
+    faint.opacity_logits[part] = -12.0  # invisible
+    res = propose_on_scene(faint, part, camera_positions=CAMS)
+    assert not res.grasps
+    assert "render" in res.reason or "part" in res.reason
+
+
+def test_pick_views_spreads_directions_and_starts_top_down():
+    centre = np.zeros(3)
+    cams = np.array([[0.3, 0, 0.3], [0.31, 0.01, 0.3], [0, 0.3, 0.3], [0, 0, 0.5], [-0.3, 0, 0.3]])
+    up = np.array([0.0, 0.0, 1.0])
+    v = pick_views(centre, cams, up, SurfaceConfig(views=3))
+    assert len(v) == 3
+    np.testing.assert_allclose(v[0], [0, 0, 0.5])
+    # The near-duplicate of a chosen camera is not picked while far ones are left.
+    assert not (any(np.allclose(x, cams[0]) for x in v) and any(np.allclose(x, cams[1]) for x in v))
+    synth = pick_views(centre, None, up, SurfaceConfig(views=4))
+    assert len(synth) == 4 and np.all(synth[:, 2] > 0)
+
+
+def test_table_plane_is_found_facing_up(mug):
+    _, g, _ = mug
+    plane = estimate_table_plane(g.points, np.array([0.0, 0.0, 1.0]))
+    assert plane is not None
+    assert plane[2] > 0.99 and abs(plane[3]) < 0.002
+    assert estimate_table_plane(g.points[g.labels != TABLE][:40], np.array([0.0, 0.0, 1.0])) is None
+
+
+def test_purity_filter_drops_hands_holding_mostly_other_points():
+    from grasp.sampler import propose_grasps
+
+    sc = synthetic_mug(5000, seed=0)
+    part = sc.labels == HANDLE
+    cams = np.array([[0.4, 0.0, 0.4], [-0.3, 0.3, 0.4], [0.0, -0.4, 0.5]])
+    base = replace(SCENE_GRASP_CONFIG, friction_deg=20.0, min_part_fraction=0.0)
+    loose = propose_grasps(sc.points, part, normals=sc.normals, camera_positions=cams, config=base)
+    strict = propose_grasps(
+        sc.points,
+        part,
+        normals=sc.normals,
+        camera_positions=cams,
+        config=replace(base, min_part_fraction=1.0),
+    )
+    assert strict.counts["enough_points"] <= loose.counts["enough_points"]
+    assert all(g.n_part_points > 0 for g in strict.grasps)
