@@ -34,6 +34,12 @@ class ScanConfig:
     waypoints: int = 7  # waypoints the Bézier curve passes through
     wave_m: float = 0.05  # height wobble between waypoints, for parallax [m]
     settle_s: float = 0.15  # wait after each stop before capturing [s]
+    # Extra wrist views of each cabinet's front (drawer and handle), taken after the arc:
+    # the arc looks down at the workspace and never sees a front that faces the robot. Only
+    # the simulated scan knows where the cabinets are (robot_io.sim.capture); 0 = none.
+    front_views: int = 0
+    front_distance_m: float = 0.28  # camera distance in front of the cabinet front [m]
+    front_height_m: float = 0.16  # camera height above the front's centre [m]
 
 
 def bezier_through(points: np.ndarray, samples: int) -> np.ndarray:

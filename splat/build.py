@@ -18,7 +18,7 @@ import os
 import shutil
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -112,12 +112,15 @@ def build_scene(
     features: Any = None,
     feature_config: Any = None,
     feature_cache: Any = None,
+    on_scene: Callable[[GaussianScene], None] | None = None,
 ) -> BuildResult:
     """Initialise and optimise a scene on the training frames, evaluate the held-out ones.
 
     ``features`` (a :class:`splat.features.FeatureSource`, or None) adds the distillation
     loss of ``feature_config`` (:class:`splat.features.FeatureConfig`), with reference maps
     from ``feature_cache`` (:class:`splat.features.FeatureCache`; memory only if None).
+    ``on_scene`` is called with the scene right after initialisation, so that a view can
+    show it while it is optimised (from the ``progress`` callback, on this thread).
     Frames with simulator labels also give every Gaussian a ground-truth label
     (``scene.metadata["gt_labels"]``). Nothing is written; see :func:`write_build`.
     ``report`` has the keys of ``report.json``.
@@ -129,6 +132,8 @@ def build_scene(
     t0 = time.perf_counter()
     scene = initialise([frames[i] for i in train], config, seed=seed, progress=progress).to(dev)
     t_init = time.perf_counter() - t0
+    if on_scene is not None:
+        on_scene(scene)
     feature_loss, t_feat, feat_report = None, 0.0, None
     if features is not None:
         from splat.features import FeatureConfig, features_metadata

@@ -29,6 +29,13 @@ class SplatConfig:
     """Budget: the voxel size is chosen so that at most this many Gaussians survive."""
     init_voxel_size: float = 0.0
     """Smallest voxel edge [m] used to fuse back-projected points; 0 = only the budget."""
+    init_object_voxel_ratio: float = 1.0
+    """Voxel edge for points above the support plane (objects) as a fraction of the edge
+    used on the plane (table); < 1 moves the budget from the table onto the objects, so
+    small parts get more Gaussians. 1 = one grid for everything."""
+    init_object_min_height: float = 0.005
+    """Points at least this far [m] above the RANSAC support plane count as objects for
+    ``init_object_voxel_ratio``."""
     depth_min: float = 0.05
     """Depth below this [m] is ignored at initialisation."""
     depth_max: float = 8.0
@@ -102,6 +109,8 @@ class SplatConfig:
             "init_stride": self.init_stride >= 1,
             "max_gaussians": self.max_gaussians >= 1,
             "init_voxel_size": self.init_voxel_size >= 0,
+            "init_object_voxel_ratio": 0 < self.init_object_voxel_ratio <= 1,
+            "init_object_min_height": self.init_object_min_height >= 0,
             "depth_min": 0 <= self.depth_min < self.depth_max,
             "init_opacity": 0 < self.init_opacity < 1,
             "init_knn": self.init_knn >= 1,

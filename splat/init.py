@@ -92,6 +92,94 @@ def voxel_fuse(
     return p, c, voxel
 
 
+def above_support(
+    points: np.ndarray,  # [M,3]
+    min_height: float,
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    plane_distance: float = 0.01,
+    iterations: int = 200,
+    seed: int = 0,
+) -> np.ndarray:  # -> [M] bool
+    """Points more than ``min_height`` [m] above the dominant plane (the table): a seeded
+    RANSAC fit on a 5k-point subsample, refined by least squares on its inliers and
+    oriented so that ``up`` points away from it."""
+    rng = np.random.default_rng(seed)
+    fit = points if len(points) <= 5_000 else points[rng.integers(0, len(points), 5_000)]
+    best_n, best_d, best_count = np.asarray(up, dtype=np.float64), 0.0, -1
+    for a, b, c in fit[rng.integers(0, len(fit), (iterations, 3))]:
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-12:
+            continue
+        n = n / norm
+        d = -float(n @ a)
+        count = int((np.abs(fit @ n + d) < plane_distance).sum())
+        if count > best_count:
+            best_n, best_d, best_count = n, d, count
+    inl = fit[np.abs(fit @ best_n + best_d) < plane_distance]
+    if len(inl) >= 3:
+        centre = inl.mean(0)
+        best_n = np.linalg.svd(inl - centre, full_matrices=False)[2][-1]
+        best_d = -float(best_n @ centre)
+    if best_n @ np.asarray(up, dtype=np.float64) < 0:
+        best_n, best_d = -best_n, -best_d
+    return points @ best_n + best_d > min_height
+
+
+def voxel_fuse_split(
+    points: np.ndarray,  # [M,3]
+    colors: np.ndarray,  # [M,3]
+    fine: np.ndarray,  # [M] bool: points fused on the finer grid
+    max_points: int,
+    ratio: float,
+    min_voxel: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`voxel_fuse` with two grids: the ``fine`` points on edge ``ratio·v``, the rest
+    on ``v``, with ``v`` chosen so that both together meet the budget. Returns (points,
+    colours, v); the fine points come first."""
+    if ratio >= 1.0 or not fine.any() or fine.all():
+        return voxel_fuse(points, colors, max_points, min_voxel, seed)
+    import open3d as o3d
+
+    def cloud(m: np.ndarray):
+        pcd = o3d.geometry.PointCloud()
+        pcd.points = o3d.utility.Vector3dVector(points[m])
+        pcd.colors = o3d.utility.Vector3dVector(colors[m])
+        return pcd
+
+    f_pcd, c_pcd = cloud(fine), cloud(~fine)
+
+    def fuse(v: float):
+        a, b = f_pcd.voxel_down_sample(ratio * v), c_pcd.voxel_down_sample(v)
+        return (
+            np.concatenate([np.asarray(a.points), np.asarray(b.points)]),
+            np.concatenate([np.asarray(a.colors), np.asarray(b.colors)]),
+        )
+
+    # The same surface-area start and secant-like growth as voxel_fuse.
+    e = np.sort(points.max(0) - points.min(0))[::-1]
+    voxel = max(min_voxel, 0.8 * math.sqrt(max(e[0] * e[1], 1e-12) / max_points), 1e-6)
+    best = None
+    p, c = fuse(voxel)
+    for _ in range(8):
+        n = len(p)
+        if n <= max_points and (best is None or n > best[0]):
+            best = (n, voxel, p, c)
+        if n <= max_points and (n >= 0.9 * max_points or voxel <= min_voxel):
+            break
+        voxel = max(
+            min_voxel, voxel * math.sqrt(n / max_points) * (1.02 if n > max_points else 1.0)
+        )
+        p, c = fuse(voxel)
+    if best is not None:
+        _, voxel, p, c = best
+    if len(p) > max_points:
+        keep = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
+        p, c = p[keep], c[keep]
+    return p, c, voxel
+
+
 def knn_log_scales(points: np.ndarray, k: int = 3) -> np.ndarray:
     """log of the mean distance to the ``k`` nearest neighbours [M], clipped so that
     isolated points do not become huge blobs and duplicates do not vanish."""
@@ -133,6 +221,12 @@ def initialise(
         p = rng.uniform(lo, hi, size=(config.max_gaussians, 3))
         c = rng.uniform(0.0, 1.0, size=(config.max_gaussians, 3))
         voxel = float("nan")
+    elif config.init_object_voxel_ratio < 1.0:
+        fine = above_support(p, config.init_object_min_height, seed=seed)
+        p, c, voxel = voxel_fuse_split(
+            p, c, fine, config.max_gaussians, config.init_object_voxel_ratio,
+            config.init_voxel_size, seed,
+        )  # fmt: skip
     else:
         p, c, voxel = voxel_fuse(p, c, config.max_gaussians, config.init_voxel_size, seed)
     ok = np.isfinite(p).all(1) & np.isfinite(c).all(1)

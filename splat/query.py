@@ -33,6 +33,22 @@ from splat.scene import GaussianScene
 
 DEFAULT_NEGATIVES = ("object", "things")
 
+# Per feature backend: (object, part) floor on the cosine of each kept Gaussian to the text,
+# used when QueryConfig leaves them None. sim-labels, measured with ``graspsplats bench
+# query`` (floor section) on the seed-0 30-frame scan, 10 absent object words: those that
+# still win the softmax somewhere reach a best cosine of at most 0.57 ("bottle"), while
+# the clusters of the present objects sit at a median of 0.85-0.95; as a per-Gaussian
+# filter 0.65 also drops weak look-alikes (robot, neighbours) before DBSCAN (seed-0 scene:
+# mean object IoU 0.67 -> 0.82, the screwdriver otherwise loses to a robot cluster). Parts
+# are blurrier (pan handle median 0.65), so their floor is lower, 0.5; it does not stop
+# every absent part word ("wheel" on the screwdriver reaches 0.58).
+# maskclip: not measured (no CLIP weights on our machines; CLIP image-text cosines sit
+# near 0.2-0.3, so these values would reject everything): no floor (-1).
+MIN_SIMILARITY: dict[str, tuple[float, float]] = {
+    "sim": (0.65, 0.5),
+    "maskclip": (-1.0, -1.0),
+}
+
 
 class QueryError(ValueError):
     """A query that cannot be run at all (bad text, scene without features, dim mismatch)."""
@@ -69,6 +85,14 @@ class QueryConfig:
     cluster (all mugs), only noise dropped."""
     chunk: int = 131_072
     """Gaussians decoded per chunk (bounds memory on big scenes)."""
+    min_similarity: float | None = None
+    """Absolute floor: a Gaussian is kept only if the cosine of its decoded object feature
+    to the positive text is at least this (before DBSCAN); when none is, the selection is
+    empty with a reason. A word absent from the scene can still win the softmax against the
+    negatives somewhere. None = the feature backend's measured default
+    (:data:`MIN_SIMILARITY`)."""
+    part_min_similarity: float | None = None
+    """The same floor for part queries (part head); None = the backend's default."""
 
     def __post_init__(self) -> None:
         ok = (
@@ -81,6 +105,9 @@ class QueryConfig:
             and self.part_min_samples >= 1
             and self.keep in ("largest", "all")
             and self.chunk >= 1
+            and all(
+                m is None or -1 <= m <= 1 for m in (self.min_similarity, self.part_min_similarity)
+            )
         )
         if not ok:
             raise ValueError(f"QueryConfig: invalid values {self}")
@@ -226,6 +253,17 @@ def check_decoder(scene: GaussianScene, encoder: TextEncoder | None = None) -> F
     return dec
 
 
+def similarity_floors(scene: GaussianScene, config: QueryConfig) -> dict[str, float]:
+    """{"object": floor, "part": floor}: the config's, else the scene's feature backend's
+    default (:data:`MIN_SIMILARITY`; -1 = no floor for an unknown backend)."""
+    backend = (scene.metadata.get("features") or {}).get("backend", "sim")
+    obj, part = MIN_SIMILARITY.get(backend, (-1.0, -1.0))
+    return {
+        "object": obj if config.min_similarity is None else config.min_similarity,
+        "part": part if config.part_min_similarity is None else config.part_min_similarity,
+    }
+
+
 def _clean_text(text: str, what: str) -> str:
     t = " ".join(str(text).split())
     if not t:
@@ -247,6 +285,7 @@ class SceneQuery:
         self.encoder = encoder if encoder is not None else scene_text_encoder(scene)
         self.decoder = check_decoder(scene, self.encoder)
         self.config = config
+        self.floors = similarity_floors(scene, config)
         self._texts: dict[tuple[str, ...], torch.Tensor] = {}
         self._spacing: float | None = None
         self._heads: dict[str, tuple[Any, torch.Tensor, torch.Tensor]] = {}
@@ -324,8 +363,27 @@ class SceneQuery:
             hs, inv = hs[idx], inv[idx]
         cos = hs @ Wt + inv[:, None] * bt  # = head_cosines(...)[idx], see _decoded
         p = relevancy(cos, cfg.temperature)
-        keep = p > threshold
+        # The softmax only ranks the text against the negatives: a word absent from the
+        # scene still wins somewhere, and weakly similar Gaussians elsewhere (the robot,
+        # a neighbour) can outnumber the object in DBSCAN. Each kept Gaussian must also
+        # resemble the text in absolute terms.
+        floor = self.floors[head]
+        similar = cos[:, 0] >= floor
+        keep = (p > threshold) & similar
         best = float(p.max()) if len(p) else 0.0
+        best_cos = float(cos[:, 0].max()) if len(p) else -1.0
+        if not bool(keep.any()) and (not bool(similar.any()) or bool((p > threshold).any())):
+            return Selection.nothing(
+                f"nothing in the scene resembles {text!r}: no Gaussian that beats the "
+                f"negatives has a {head} cosine to it at the floor {floor:.2f} "
+                f"(QueryConfig.min_similarity; best cosine {best_cos:.2f}), so the word is "
+                "probably not in the scene",
+                text,
+                level,
+                best_score=best,
+                similarity=best_cos,
+                seconds=time.perf_counter() - t0,
+            )
         if not bool(keep.any()):
             return Selection.nothing(
                 f"no Gaussian matches {text!r}: best {head} score {best:.2f} <= τ={threshold} "
@@ -362,6 +420,9 @@ class SceneQuery:
                 "eps_m": eps,
                 "min_samples": ms,
                 "best_score": best,
+                "similarity": float(cos[:, 0][keep][ok.to(keep.device)].median()),
+                "best_similarity": best_cos,
+                "min_similarity": floor,
             },
         )
 

@@ -1,12 +1,17 @@
 """Open-vocabulary queries: 3-D / 2-D IoU of object and part selections, latency, ablations.
 
-A simulated scan (``--dataset``, else seed 0 captured here) is built with the sim-labels
+A simulated scan (``--dataset``, else seed 0 captured here: 30 arc frames plus two views of
+the cabinet front, so that drawer/handle is observed and scored) is built with the sim-labels
 feature source ("sim-labels (ground-truth names embedded by all-MiniLM-L6-v2)") for three
 variants: λ_part = 0.5 (released code), λ_part = 2.0 (paper) and without the part branch.
 Built scenes are kept under ``--scenes`` and reused when their configuration matches.
 Per object-part pair present in the ground truth: 3-D IoU against the per-Gaussian majority
 labels and 2-D IoU of the rendered selection on the held-out views. Latency: text -> object
 -> part selection on the main scene replicated to 100k Gaussians, text encodings cached.
+Similarity floor: words absent from the scene (objects, and parts inside each present
+object) must give empty selections, present ones must not; the median cosine of each
+word's selection without the floor is reported, which is how
+:data:`splat.query.MIN_SIMILARITY` was chosen.
 Targets (issue 4): object IoU >= 0.85, part IoU >= 0.65, latency <= 50 ms.
 """
 
@@ -33,6 +38,9 @@ PAIRS = [
     ("drawer", "front"),
 ]
 MIN_PART_GAUSSIANS = 10  # pairs whose part has fewer labelled Gaussians are not scored
+ABSENT_OBJECTS = ("teapot", "banana", "giraffe", "bicycle", "keyboard", "umbrella", "guitar",
+                  "pillow", "hammer", "bottle")  # fmt: skip
+ABSENT_PARTS = ("wheel", "zipper", "lens", "button")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,18 +56,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-gaussians", type=int, default=None, help="override the budget")
     p.add_argument("--rebuild", action="store_true", help="ignore kept scenes")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument(
+        "--before",
+        action="store_true",
+        help="also build the previous defaults (loss on the render grid, one init grid)",
+    )
 
 
 def _dataset(args) -> Path:
     if args.dataset is not None:
         return args.dataset
-    path = args.scenes / "sim-seed0-30"
+    path = args.scenes / "sim-seed0-30-front2"
     if not (path / "dataset.json").exists():
         from robot_io.scan import ScanConfig
         from robot_io.sim.session import capture_dataset
         from robot_io.sim.spec import random_spec
 
-        capture_dataset(random_spec(0), path, scan=replace(ScanConfig(), frames=30), overwrite=True)
+        scan = replace(ScanConfig(), frames=30, front_views=2)
+        capture_dataset(random_spec(0), path, scan=scan, overwrite=True)
     return path
 
 
@@ -154,6 +168,40 @@ def _means(rows) -> dict[str, Any]:
     return out
 
 
+def _floor(scene, qcfg) -> dict[str, Any]:
+    """Absent vs present words with the default floor and without one (counts, cosines)."""
+    from splat.query import SceneQuery, scene_ground_truth
+
+    gt = scene_ground_truth(scene)
+    q = SceneQuery(scene, config=qcfg)
+    loose = SceneQuery(scene, config=replace(qcfg, min_similarity=-1.0, part_min_similarity=-1.0))
+    present = [o for o in gt.object_names if o not in ("table", "robot")]
+    rows = []
+
+    def row(text, level, present_, sel, free, obj=None):
+        rows.append(
+            {
+                "text": text if obj is None else f"{obj}/{text}",
+                "level": level,
+                "present": present_,
+                "count": len(sel),
+                "count_without_floor": len(free),
+                "similarity": free.info.get("similarity"),
+                "reason": sel.reason,
+            }
+        )
+
+    for w in (*ABSENT_OBJECTS, *present):
+        row(w, "object", w in present, q.object(w), loose.object(w))
+    parts = {p.partition("/")[::2] for p in gt.part_names}
+    for obj in present:
+        so = q.object(obj)
+        for w in (*ABSENT_PARTS, *sorted(p for o, p in parts if o == obj)):
+            row(w, "part", (obj, w) in parts, q.part(w, so), loose.part(w, so), obj)
+    ok = [(r["count"] == 0) != r["present"] for r in rows]
+    return {"floors": q.floors, "rows": rows, "correct": sum(ok), "words": len(rows)}
+
+
 def _latency(scene, qcfg, n: int = 100_000, repeats: int = 20) -> dict[str, Any]:
     import torch
 
@@ -205,23 +253,28 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     base = SplatConfig(iterations=300, max_gaussians=10_000) if args.quick else SplatConfig()
     base = base.with_overrides(iterations=args.iterations, max_gaussians=args.max_gaussians)
     variants = [
-        ("λ=0.5 (released)", FeatureConfig(lambda_part=0.5)),
-        ("λ=2.0 (paper)", FeatureConfig(lambda_part=2.0)),
-        ("no part branch", FeatureConfig(part_branch=False)),
+        ("λ=0.5 (released)", base, FeatureConfig(lambda_part=0.5)),
+        ("λ=2.0 (paper)", base, FeatureConfig(lambda_part=2.0)),
+        ("no part branch", base, FeatureConfig(part_branch=False)),
     ]
+    if args.before:
+        old = replace(base, init_object_voxel_ratio=1.0)
+        variants.append(("before (render grid)", old, FeatureConfig(loss_grid="render")))
     qcfg = QueryConfig()
     rows, main_scene = [], None
-    for i, (name, fcfg) in enumerate(variants):
+    for i, (name, scfg, fcfg) in enumerate(variants):
         key = f"{'quick' if args.quick else 'full'}-{i}"
         t0 = time.perf_counter()
-        scene, report = _build(key, ds, base, fcfg, args)
+        scene, report = _build(key, ds, scfg, fcfg, args)
         t_build = time.perf_counter() - t0
-        ev = _evaluate(scene, report, ds.frames, base, qcfg, part_head=fcfg.part_branch)
+        ev = _evaluate(scene, report, ds.frames, scfg, qcfg, part_head=fcfg.part_branch)
         rows.append(
             {
                 "variant": name,
                 "gaussians": len(scene),
-                "iterations": base.iterations,
+                "iterations": scfg.iterations,
+                "loss_grid": fcfg.loss_grid,
+                "init_object_voxel_ratio": scfg.init_object_voxel_ratio,
                 "build_s": report["seconds"]["total"],
                 "features_s": report["seconds"]["features"],
                 "wall_s": t_build,
@@ -232,7 +285,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if i == 0:
             main_scene = scene
     lat = _latency(main_scene, qcfg)
-    _print(rows, lat)
+    floor = _floor(main_scene, qcfg)
+    _print(rows, lat, floor)
     return {
         "quick": args.quick,
         "feature_source": "sim-labels (ground-truth names embedded by all-MiniLM-L6-v2)",
@@ -240,6 +294,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "splat_config": asdict(base),
         "variants": rows,
         "latency": lat,
+        "floor": floor,
+        "dataset": str(ds.path),
         "targets": {"object_iou": 0.85, "part_iou": 0.65, "latency_ms": 50},
     }
 
@@ -248,7 +304,7 @@ def _f(v, fmt="{:.3f}") -> str:
     return "-" if v is None else fmt.format(v)
 
 
-def _print(rows, lat) -> None:
+def _print(rows, lat, floor) -> None:
     print("feature source: sim-labels (ground-truth names embedded by all-MiniLM-L6-v2)")
     print(
         f"{'variant':>18} {'pair':>20} {'obj IoU':>7} {'part IoU':>8} {'obj 2D':>6} "
@@ -274,3 +330,15 @@ def _print(rows, lat) -> None:
         f"part {lat['part_ms_median']:.1f}); targets: object IoU >= 0.85, part IoU >= 0.65, "
         "<= 50 ms"
     )
+    fl = floor["floors"]
+    print(
+        f"similarity floor (object {fl['object']:.2f}, part {fl['part']:.2f}): "
+        f"{floor['correct']}/{floor['words']} words right (absent -> empty, present -> not)"
+    )
+    for r in floor["rows"]:
+        if (r["count"] == 0) == r["present"] or not r["present"]:
+            print(
+                f"  {'present' if r['present'] else 'absent':>7} {r['level']:>6} "
+                f"{r['text']:>22}: {r['count']:>4} selected ({r['count_without_floor']} without "
+                f"the floor), median cosine {_f(r['similarity'], '{:.2f}')}"
+            )

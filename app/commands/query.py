@@ -27,6 +27,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--negatives", nargs="*", default=[], help="extra negative texts")
     p.add_argument("--threshold", type=float, default=None, help="τ for object and part")
     p.add_argument("--temperature", type=float, default=None, help="softmax temperature")
+    p.add_argument(
+        "--min-similarity",
+        type=float,
+        default=None,
+        help="absolute cosine floor to the object/part text (default: the feature backend's "
+        "measured value; -1 turns it off)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
     return p
@@ -38,6 +45,8 @@ def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[s
     out: dict[str, Any] = {"text": sel.text, "count": len(sel), "seconds": round(sel.seconds, 4)}
     if len(sel):
         out["score_mean"] = round(float(sel.scores.mean()), 4)
+    if sel.info.get("similarity") is not None:
+        out["similarity"] = round(float(sel.info["similarity"]), 4)
     if sel.reason:
         out["reason"] = sel.reason
     if gt is not None and truth_name is not None:
@@ -70,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
             kw.update(object_threshold=args.threshold, part_threshold=args.threshold)
         if args.temperature is not None:
             kw["temperature"] = args.temperature
+        if args.min_similarity is not None:
+            kw.update(min_similarity=args.min_similarity, part_min_similarity=args.min_similarity)
         t0 = time.perf_counter()
         q = SceneQuery(scene, config=QueryConfig(**kw))
         result["load_text_model_s"] = round(time.perf_counter() - t0, 3)

@@ -4,8 +4,18 @@ Each Gaussian carries a low-dimensional latent; the rasteriser composites latent
 colours; a shallow MLP (paper: 1x1 convolutions, i.e. per pixel) decodes the rendered latent
 into an object-level and a part-level feature in the reference space. The loss on each view
 is ``λ_feature · (L_obj + λ_part · L_part)`` with ``L = mean(1 - cos)`` over the reference's
-valid pixels; the coarse reference maps are bilinearly resized to the training resolution
-(a zeroed invalid cell only shortens the blended vector, which a cosine ignores).
+valid cells.
+
+Where the loss is taken (``FeatureConfig.loss_grid``): ``"reference"`` (default) area-pools
+the rendered, decoded features down to the coarse reference grid and compares cell with
+cell. That is the forward model of a patch feature (a cell is the average of what lies
+inside it), so a sharp 3-D feature field is the optimum and several views with shifted
+cell boundaries can resolve detail finer than one cell. (The pooling is done on the
+decoder's hidden layer: the heads are affine, so it equals pooling the decoded pixels, and
+the heads then run on the cells only.) ``"render"`` bilinearly upsamples
+the references to the training resolution instead (a zeroed invalid cell only shortens the
+blended vector, which a cosine ignores); there, the blur of the cells is itself the target.
+Measured in ``graspsplats bench query``.
 """
 
 from __future__ import annotations
@@ -87,6 +97,15 @@ def cosine_loss(
     return (1.0 - F.cosine_similarity(p, t, dim=-1, eps=1e-6)).mean()
 
 
+def pool_to_grid(
+    feat: torch.Tensor,  # [H,W,C]
+    size: tuple[int, int],  # (h, w)
+) -> torch.Tensor:  # -> [h,w,C]
+    """Area average of a feature map over the cells of an ``h x w`` grid (cells may span a
+    fractional number of pixels: adaptive average pooling)."""
+    return F.adaptive_avg_pool2d(feat.permute(2, 0, 1)[None], size)[0].permute(1, 2, 0)
+
+
 def resize_reference(
     feat: torch.Tensor,  # [h,w,C]
     valid: torch.Tensor,  # [h,w] bool
@@ -113,10 +132,19 @@ class FeatureConfig:
     """Weight λ of the part term in ``L_obj + λ·L_part`` (paper 2.0, released code 0.5)."""
     latent_init_std: float = 0.1
     """Latents start as N(0, std²) rather than zero so that Gaussians differ from step 1."""
+    loss_grid: str = "reference"
+    """Where the cosine loss is taken (module docstring): ``"reference"``, the rendered
+    features area-pooled to the reference cells (when the render has at least as many
+    pixels per side as the reference; else as ``"render"``), or ``"render"``, the
+    references upsampled to the render (the first implementation)."""
 
     def __post_init__(self) -> None:
         if self.hidden < 1 or self.lambda_feature < 0 or self.lambda_part < 0:
             raise ValueError(f"FeatureConfig: invalid values {self}")
+        if self.loss_grid not in ("reference", "render"):
+            raise ValueError(
+                f"FeatureConfig: loss_grid must be 'reference' or 'render', got {self.loss_grid!r}"
+            )
 
 
 @dataclass
@@ -146,11 +174,24 @@ def make_feature_loss(
                 f"feature loss: no rendered latents / references for frame {frame_index}"
             )
         size = (int(z.shape[0]), int(z.shape[1]))
+        grid = refs.size
+        dev = z.device
+        if config.loss_grid == "reference" and size[0] >= grid[0] and size[1] >= grid[1]:
+            # Pool the hidden layer, then decode the cells: the heads are affine, so this is
+            # the cell average of the decoded pixels, at a fraction of the heads' cost.
+            h = pool_to_grid(decoder.hidden(z), grid)
+            obj = decoder.object_head(h)
+            part = decoder.part_head(h) if decoder.part_head is not None else None
+            total = cosine_loss(obj, refs.object_map.to(dev), refs.object_valid.to(dev))
+            if part is not None and config.lambda_part > 0:
+                lp = cosine_loss(part, refs.part_map.to(dev), refs.part_valid.to(dev))
+                total = total + config.lambda_part * lp
+            return config.lambda_feature * total
         obj, part = decoder(z)
-        t, v = resize_reference(refs.object_map.to(z.device), refs.object_valid.to(z.device), size)
+        t, v = resize_reference(refs.object_map.to(dev), refs.object_valid.to(dev), size)
         total = cosine_loss(obj, t, v)
         if part is not None and config.lambda_part > 0:
-            t, v = resize_reference(refs.part_map.to(z.device), refs.part_valid.to(z.device), size)
+            t, v = resize_reference(refs.part_map.to(dev), refs.part_valid.to(dev), size)
             total = total + config.lambda_part * cosine_loss(part, t, v)
         return config.lambda_feature * total
 

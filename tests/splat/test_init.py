@@ -90,3 +90,29 @@ def test_voxel_fuse_respects_budget() -> None:
     p = rng.uniform(0, 1, (20000, 3))
     q, c, voxel = voxel_fuse(p, np.zeros_like(p), 1000)
     assert len(q) <= 1000 and len(q) == len(c) and voxel > 0
+
+
+def test_objects_above_the_plane_get_a_finer_grid() -> None:
+    from splat.init import above_support, voxel_fuse_split
+
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.5, 0.5, (60_000, 2)), np.zeros(60_000)]
+    box = np.c_[rng.uniform(-0.05, 0.05, (20_000, 2)), rng.uniform(0.02, 0.1, 20_000)]
+    tilt = np.array([[1, 0, 0], [0, 0.96, -0.28], [0, 0.28, 0.96]])  # a tilted "table"
+    pts = np.concatenate([table, box]) @ tilt.T
+    fine = above_support(pts, 0.005, up=tuple(tilt[:, 2]))
+    assert fine[60_000:].all() and not fine[:60_000].any()
+    cols = np.zeros_like(pts)
+    p1, _, v1 = voxel_fuse(pts, cols, 3000)
+    p2, _, v2 = voxel_fuse_split(pts, cols, fine, 3000, 0.5)
+    assert len(p2) <= 3000 and len(p2) > 2000
+
+    def n_box(p):
+        return int((above_support(p, 0.005, up=tuple(tilt[:, 2]))).sum())
+
+    # Half the voxel edge on the box: about four times the density there than on the table.
+    assert n_box(p2) > 2.5 * n_box(p1) * (v1 / v2) ** 2
+    cfg = SplatConfig(max_gaussians=500, init_stride=1, init_object_voxel_ratio=0.5)
+    assert 0 < len(initialise(plane_frames(n=2), cfg)) <= 500  # a bare plane: one grid
+    with pytest.raises(ValueError, match="init_object_voxel_ratio"):
+        SplatConfig(init_object_voxel_ratio=0.0)

@@ -12,6 +12,7 @@ from app.cli import main
 from splat.features.distill import FeatureDecoder, decoder_kwargs
 from splat.ply import save_scene
 from splat.query import (
+    MIN_SIMILARITY,
     GroundTruth,
     ProposalConfig,
     QueryConfig,
@@ -68,7 +69,7 @@ def toy_scene(encode, dim: int, seed: int = 0):
     }
     lat = torch.zeros(len(pts), dim)
     for k, (o, p) in words.items():
-        lat[seg == k] = encode([o])[0] + 0.7 * encode([p])[0]
+        lat[seg == k] = encode([o])[0] + encode([p])[0]
     scene = GaussianScene(
         torch.tensor(pts, dtype=torch.float32),
         latents=lat,
@@ -133,7 +134,10 @@ def test_part_query_is_restricted_to_the_object(toy) -> None:
 def test_empty_results_and_bad_input_have_reasons(toy) -> None:
     scene, _, enc = toy
     q = SceneQuery(scene, enc)
-    nothing = q.object("giraffe")
+    nothing = q.object("giraffe")  # orthogonal to every Gaussian: stopped by the floor
+    assert nothing.empty and "giraffe" in nothing.reason and "floor" in nothing.reason
+    no_floor = SceneQuery(scene, enc, QueryConfig(min_similarity=-1.0))
+    nothing = no_floor.object("giraffe")  # ...and without one, by τ against the negatives
     assert nothing.empty and "giraffe" in nothing.reason and "τ" in nothing.reason
     part = q.part("handle", nothing)
     assert part.empty and "object selection is empty" in part.reason
@@ -152,6 +156,35 @@ def test_empty_results_and_bad_input_have_reasons(toy) -> None:
         SceneQuery(wrong, enc)
     with pytest.raises(QueryError, match="decoder/text dimension mismatch"):
         SceneQuery(scene, TableTextEncoder([*WORDS, "x"]))
+
+
+def test_absent_word_is_stopped_by_the_similarity_floor(toy) -> None:
+    scene, _, enc = toy
+    # An unknown word is equally near every word (cosine ~0.47 to every Gaussian here) and
+    # still beats "object" / "things" (cosine 0) in the softmax: without a floor it selects.
+    loose = SceneQuery(scene, enc, QueryConfig(min_similarity=-1.0, part_min_similarity=-1.0))
+    assert len(loose.object("teapot")) > 100
+    q = SceneQuery(scene, enc)  # no features metadata: the sim-labels default floors
+    assert q.floors == {"object": MIN_SIMILARITY["sim"][0], "part": MIN_SIMILARITY["sim"][1]}
+    teapot = q.object("teapot")
+    assert teapot.empty and teapot.level == "object"
+    assert "not in the scene" in teapot.reason and "floor" in teapot.reason
+    assert teapot.info["similarity"] < q.floors["object"]
+    mug = q.object("mug")  # a present word still selects (cosine ~0.71 on the mug)
+    assert not mug.empty and mug.info["similarity"] >= q.floors["object"]
+    # Every mug Gaussian clears the floor here, so the selection is the floor-free one.
+    assert torch.equal(mug.indices, loose.object("mug").indices)
+    wheel = q.part("teapot", mug)
+    assert wheel.empty and "not in the scene" in wheel.reason and wheel.level == "part"
+    assert not q.part("handle", mug).empty
+    # The floor is the config's when given, else the scene's feature backend's.
+    strict = SceneQuery(scene, enc, QueryConfig(min_similarity=0.9))
+    assert strict.object("mug").empty
+    clip = scene.clone()
+    clip.metadata["features"] = {"backend": "maskclip"}
+    assert SceneQuery(clip, enc).floors["object"] == MIN_SIMILARITY["maskclip"][0]
+    with pytest.raises(ValueError, match="QueryConfig"):
+        QueryConfig(min_similarity=1.5)
 
 
 def test_user_negatives_suppress(toy) -> None:
@@ -227,10 +260,16 @@ def test_cli_query_json_on_a_tiny_scene(tmp_path, capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert out["object"]["count"] > 250 and out["object"]["iou"] > 0.9
     assert 0 < out["part"]["count"] <= out["object"]["count"] and out["part"]["iou"] > 0.8
-    assert out["object"]["seconds"] < 1.0 and "reason" not in out
+    assert out["object"]["seconds"] >= 0 and "reason" not in out  # speed: the query bench
     assert main(["query", str(tmp_path / "s"), "--object", "zebra crossing", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["object"]["count"] == 0 and "zebra crossing" in out["reason"]
+    # The similarity floor from the command line (mug's cluster sits near cosine 0.85).
+    args = ["query", str(tmp_path / "s"), "--object", "mug", "--min-similarity", "0.99"]
+    assert main([*args, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["object"]["count"] == 0 and "not in the scene" in out["reason"]
+    assert 0.5 < out["object"]["similarity"] < 0.99
     # A scene without features: a clear error, exit status 1.
     bare = GaussianScene(scene.means.clone())
     save_scene(bare, tmp_path / "bare")
