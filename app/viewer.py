@@ -5,8 +5,7 @@ handles they create, so the demo and, later, the operator app compose the same p
 Node names form one scene tree: ``/world/robot``, ``/world/table``,
 ``/world/cameras/<camera>/<i>``, ``/world/cloud``.
 
-Nothing here prints. Slow work (a scan) runs on one worker thread owned by
-:class:`ScanViewer`; UI callbacks only enqueue a request and return.
+Nothing here prints. The operator app (``app.ui``) composes these pieces over the engine.
 """
 
 from __future__ import annotations
@@ -14,11 +13,9 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +24,6 @@ import viser.transforms as vtf
 
 from robot_io.frame import Frame
 from robot_io.geometry import backproject
-from robot_io.progress import ProgressFn
 
 # Where a new browser tab looks from: the workspace in front of the robot, seen from the
 # right-front so both the arm and the objects on the table are in view.
@@ -351,161 +347,3 @@ class StatusPanel:
         if fraction is not None:
             self.bar.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
         self.bar.animated = busy
-
-
-# ---------------------------------------------------------------------------- scan view
-ScanFn = Callable[[ProgressFn], list[Frame]]
-
-
-@dataclass
-class ScanViewerState:
-    """What the viewer currently shows (a snapshot; safe to read from any thread)."""
-
-    status: str = "starting"
-    scanning: bool = False
-    scans_done: int = 0
-    frames: int = 0
-    frusta: int = 0
-    points: int = 0
-    robot: bool = False
-    error: str | None = None
-    frusta_names: tuple[str, ...] = field(default_factory=tuple)
-
-
-class ScanViewer:
-    """Robot + table + scan results in a viser scene, with a "Scan" button.
-
-    ``scan`` is called on the viewer's one worker thread with a progress callback and
-    returns the frames to show; the button and :meth:`request_scan` only enqueue it.
-    ``read_q`` (optional) feeds the live robot pose.
-    """
-
-    def __init__(
-        self,
-        server: viser.ViserServer,
-        scan: ScanFn,
-        *,
-        read_q: Callable[[], np.ndarray] | None = None,
-        T_world_base: np.ndarray | None = None,
-        table: dict | None = None,  # keyword arguments of add_table
-        urdf_path: Path | None = None,
-        joint_rate_hz: float = 15.0,
-        cloud_options: dict | None = None,  # keyword arguments of frames_point_cloud
-        on_event: Callable[[str, ScanViewerState], None] | None = None,
-    ):
-        self.server = server
-        self._scan = scan
-        self._cloud_options = cloud_options or {}
-        self._on_event = on_event or (lambda kind, state: None)
-        self._lock = threading.Lock()
-        self._state = ScanViewerState()
-        self._requests: queue.Queue[str | None] = queue.Queue()
-        self.frames: list[Frame] = []
-        self.frusta: list[viser.CameraFrustumHandle] = []
-        self.cloud: viser.PointCloudHandle | None = None
-        self._idle = threading.Event()
-        self._idle.set()
-
-        set_initial_camera(server)
-        self.status = StatusPanel(server)
-        self.scan_button = server.gui.add_button("Scan", icon=viser.Icon.CAMERA)
-        self.scan_button.on_click(lambda _: self.request_scan())
-        self.table = add_table(server, **(table or {}))
-        q0 = read_q() if read_q is not None else None
-        self.robot = add_robot(server, urdf_path, T_world_base=T_world_base, q=q0)
-        self.joints = LiveJoints(self.robot, read_q, rate_hz=joint_rate_hz) if read_q else None
-        self._update(robot=True, status="idle")
-        self.status.set("idle")
-        self._worker = threading.Thread(target=self._work, name="viewer-worker", daemon=True)
-
-    # -- lifecycle
-    def start(self) -> ScanViewer:
-        if self.joints is not None:
-            self.joints.start()
-        self._worker.start()
-        return self
-
-    def close(self, timeout_s: float = 2.0) -> None:
-        """Stop the joint thread and the worker (a scan in flight is abandoned, not joined
-        for longer than ``timeout_s``: stopping its world is what ends it)."""
-        if self.joints is not None:
-            self.joints.stop()
-        self._requests.put(None)
-        if self._worker.is_alive():
-            self._worker.join(timeout_s)
-
-    # -- intent
-    def request_scan(self) -> None:
-        """Queue a scan; ignored while one is queued or running."""
-        with self._lock:
-            if self._state.scanning:
-                return
-            self._state.scanning = True
-        self._idle.clear()
-        self.scan_button.disabled = True
-        self._requests.put("scan")
-
-    # -- observation
-    @property
-    def state(self) -> ScanViewerState:
-        with self._lock:
-            return ScanViewerState(**vars(self._state))
-
-    def wait_idle(self, timeout_s: float | None = None) -> bool:
-        """Block until no scan is queued or running; False on timeout."""
-        return self._idle.wait(timeout_s)
-
-    # -- worker
-    def _update(self, **changes) -> ScanViewerState:
-        with self._lock:
-            for k, v in changes.items():
-                setattr(self._state, k, v)
-            s = ScanViewerState(**vars(self._state))
-        return s
-
-    def _progress(self, stage: str, done: int, total: int) -> None:
-        text = f"{stage}ning {done}/{total}" if stage == "scan" else f"{stage} {done}/{total}"
-        with self._lock:
-            self._state.status = text
-        self.status.set(text, done / max(total, 1), busy=True)
-        self._on_event("progress", self.state)
-
-    def _work(self) -> None:
-        while True:
-            req = self._requests.get()
-            if req is None:
-                return
-            try:
-                self._run_scan()
-            except Exception as e:
-                error = f"{type(e).__name__}: {e}"
-                self._update(scanning=False, error=error, status=f"scan failed: {error}")
-                self.status.set(f"scan failed: {error}", 0.0)
-                self._on_event("error", self.state)
-            finally:
-                self.scan_button.disabled = False
-                self._idle.set()
-
-    def _run_scan(self) -> None:
-        self._update(error=None)
-        self.status.set("scanning", 0.0, busy=True)
-        frames = self._scan(self._progress)
-        self.status.set(f"back-projecting {len(frames)} frames", 1.0, busy=True)
-        points, colors = frames_point_cloud(frames, **self._cloud_options)
-        # Replace, don't append: a rescan may have fewer frames than the last one.
-        for h in self.frusta:
-            h.remove()
-        self.frusta = add_camera_frusta(self.server, frames)
-        self.cloud = add_point_cloud(self.server, points, colors)
-        self.frames = list(frames)
-        text = f"ready: {len(points):,} points from {len(frames)} frames"
-        with self._lock:
-            self._state.scanning = False
-            self._state.scans_done += 1
-            self._state.frames = len(frames)
-            self._state.frusta = len(self.frusta)
-            self._state.frusta_names = tuple(h.name for h in self.frusta)
-            self._state.points = len(points)
-            self._state.status = text
-        self.status.set(text, 1.0, busy=False)
-        self._on_event("ready", self.state)

@@ -36,7 +36,8 @@ class MotionError(RuntimeError):
 
     kind: ``"reflex"`` (the arm's safety reflex or another control error; errors were cleared),
     ``"connection"`` (the link to the arm dropped; franky reconnected when ``recovered``),
-    ``"stopped"`` (``FrankyRobot.stop()`` was called while it ran).
+    ``"stopped"`` (``FrankyRobot.stop()`` was called while it ran),
+    ``"gripper"`` (the hand refused or failed a command; the arm itself is unaffected).
     """
 
     def __init__(self, message: str, kind: str, recovered: bool):
@@ -210,12 +211,19 @@ class FrankyRobot:
             )
         except self._franky.NetworkException as e:
             raise self._motion_error(e) from e
+        except self._franky.CommandException as e:
+            raise self._gripper_error("grasp", e) from e
+
+    def _gripper_error(self, what: str, e: Exception) -> MotionError:
+        return MotionError(f"gripper {what} failed on {self.config.hostname}: {e}", "gripper", True)
 
     def open(self, width_m: float = 0.08) -> None:
         try:
             self._gripper.move(width_m, self.config.gripper_speed_mps)
         except self._franky.NetworkException as e:
             raise self._motion_error(e) from e
+        except self._franky.CommandException as e:
+            raise self._gripper_error("move", e) from e
 
     def stop(self) -> None:
         """Stop the running motion (safe from another thread); the arm holds where it is."""

@@ -84,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
         feature_cache=FeatureCache(default_cache_dir(getattr(ds, "path", None))),
     )
     result.report["dataset"] = str(args.dataset)
+    spec = (getattr(ds, "meta", None) or {}).get("scene")
+    if isinstance(spec, dict):  # a simulated scan: the world it shows, for execute/serve
+        result.scene.metadata["sim_spec"] = {k: v for k, v in spec.items() if k != "ground_truth"}
     write_build(args.out, result.scene, result.report)
     r = result.report
     h = r["heldout"]

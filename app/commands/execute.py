@@ -1,21 +1,24 @@
-"""``graspsplats execute SCENE --object TEXT --part TEXT --robot sim``: propose, approve, grasp.
+"""``graspsplats execute SCENE --object TEXT --part TEXT --robot sim|IP``: plan, approve, grasp.
 
-The text query (object/part on a Gaussian scene) is not wired in yet, so on a simulated
-scene the part comes from ground-truth labels (``--gt-part mug/handle``): a short scan
-through franky, its labelled frames back-projected into a point cloud, ``propose_grasps`` on
-the labelled part. The top grasp becomes a plan, which is printed with an approval token;
-nothing moves until the same command runs again with ``--approve TOKEN`` (or the operator
-types the token at the prompt). A JSON result is printed at the end.
+SCENE is a built Gaussian scene (``graspsplats build``) or, on the simulator, ``seed:N`` /
+a scene spec JSON / a simulated data set, which is scanned and built first. The engine
+queries the text on the Gaussians, proposes grasps on the part, plans the chosen one
+(reach-checked) and prints it with an approval token. Nothing moves until the operator
+approves that exact plan: at the prompt (typing the token), or in a later run with
+``--approve TOKEN``, which re-plans on the same scene and executes only if the plan is
+identical to the one the token approved (the plan file keeps what was shown). A JSON
+result is printed at the end.
 
-Two runs of a simulated scan can differ by a fraction of a millimetre, so the dry run saves
-the exact plan it printed (``--plan-file``) and the approving run executes that file; the
-token binds it to the plan's content hash and the scene's version (the hash of the spec).
+``--robot sim`` runs franky-sim's FR3 on the scene's tabletop (the spec stored with the
+scene, or ``--seed``/``--spec``); ``--robot IP`` drives a real FR3, with the world→base
+transform from ``--calibration``.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import hmac
 import json
 import os
 import sys
@@ -26,22 +29,26 @@ from pathlib import Path
 import numpy as np
 
 # Fixed so that a token printed by a dry run is recomputed by the approving run (another
-# process); see robot_io.approval: the token proves the plan was seen, not who saw it.
+# process): the token proves the plan was seen, not who saw it (see robot_io.approval).
 CLI_SECRET = b"graspsplats-cli-approval"
+TOKEN_CHARS = 12
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("execute", help="propose a grasp, show the plan, execute it when approved")
+    p = sub.add_parser(
+        "execute", help="query a part, show the grasp plan, execute it when approved"
+    )
     p.add_argument(
-        "scene", help="scene spec JSON, a simulated data set folder, or seed:N (random scene)"
+        "scene",
+        help="built scene folder, or (simulator) seed:N, a scene spec JSON or a simulated data set",
     )
     p.add_argument("--object", required=True, help="object to grasp (e.g. mug)")
-    p.add_argument("--part", required=True, help="part to grasp (e.g. handle)")
+    p.add_argument("--part", default="", help="part to grasp (e.g. handle; default: anywhere)")
+    p.add_argument("--negatives", nargs="*", default=[], help="extra negative texts")
     p.add_argument("--robot", default="sim", help="'sim' (franky-sim) or the FR3's IP address")
-    p.add_argument(
-        "--gt-part",
-        help="ground-truth part label OBJECT/PART to grasp (default OBJECT/PART from the query)",
-    )
+    p.add_argument("--seed", type=int, default=None, help="simulated tabletop of this seed")
+    p.add_argument("--spec", default=None, help="simulated tabletop from this spec JSON")
+    p.add_argument("--calibration", default=None, help="calibration file (--robot IP)")
     p.add_argument("--approve", metavar="TOKEN", help="execute the plan this token approves")
     p.add_argument(
         "--plan-file",
@@ -49,7 +56,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=Path("graspsplats-plan.json"),
         help="where the dry run saves the plan it shows (default %(default)s)",
     )
-    p.add_argument("--frames", type=int, default=6, help="wrist frames of the scan (6)")
+    p.add_argument("--frames", type=int, default=30, help="wrist frames when scanning (30)")
+    p.add_argument("--iterations", type=int, default=None, help="optimisation iterations")
     p.add_argument("--rank", type=int, default=0, help="which proposal to plan (0 = top)")
     p.add_argument("--lift", type=float, default=0.10, help="lift height [m] (0.10)")
     p.add_argument("--hold", type=float, default=3.0, help="hold time [s] (3)")
@@ -59,19 +67,20 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 # ---------------------------------------------------------------------------- helpers
 def gt_part_cloud(frames, part: str, stride: int = 2):
-    """Scene points [N, 3], part mask [N] and camera centres [C, 3] from labelled frames.
+    """Scene points [N, 3], part mask [N] and camera centres [C, 3] from labelled frames
+    (the ground-truth comparison of the benchmarks; the command uses the text query).
 
     Pixels of the robot are left out (the arm is not part of the scene to grasp in).
     """
+    from robot_io.geometry import backproject
+
     pts, masks, cams = [], [], []
     for f in frames:
         if f.labels is None:
-            raise ValueError(f"frame of camera {f.camera!r} has no labels; --gt-part needs them")
+            raise ValueError(f"frame of camera {f.camera!r} has no labels")
         names = f.labels.part_names
         if part not in names:
             raise ValueError(f"no part labelled {part!r}; parts: {list(names[1:])}")
-        from robot_io.geometry import backproject
-
         p, uv = backproject(f.depth, f.K, f.T_world_cam, stride=stride)
         pid = f.labels.part_ids[uv[:, 1], uv[:, 0]]
         keep = pid != names.index("robot/arm")
@@ -102,27 +111,91 @@ def propose_sim_grasps(world, robot, part: str, frames: int = 6):
     )
 
 
-def scene_version(spec) -> str:
-    """Version of a simulated scene: the hash of its spec (a fresh world is the same scene)."""
-    text = json.dumps(spec.to_json(), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+def cli_token(plan_hash: str, scene_id: str) -> str:
+    msg = f"{plan_hash}|{scene_id}".encode()
+    return hmac.new(CLI_SECRET, msg, hashlib.sha256).hexdigest()[:TOKEN_CHARS]
 
 
-def load_scene(text: str):
+def _is_scene(path: Path) -> bool:
+    from splat.ply import JSON_NAME
+
+    return path.is_dir() and (path / JSON_NAME).is_file()
+
+
+def _scene_id(path: Path) -> str:
+    """Content hash of a saved scene: same files, same plan, same token."""
+    h = hashlib.sha256()
+    for f in sorted(path.iterdir()):
+        if f.is_file() and f.name != "report.json":
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _sim_spec(args: argparse.Namespace, scene_meta: dict | None):
     from robot_io.sim.spec import load_spec, parse_spec, random_spec
 
+    if args.spec:
+        return load_spec(args.spec)
+    if args.seed is not None:
+        return random_spec(args.seed)
+    text = args.scene
     if text.startswith("seed:"):
         return random_spec(int(text[5:]))
     path = Path(text)
-    if path.is_dir():
+    if scene_meta and isinstance(scene_meta.get("sim_spec"), dict):
+        return parse_spec(scene_meta["sim_spec"], source=f"{path} (scene metadata)")
+    if path.is_dir() and (path / "dataset.json").is_file():
         from robot_io.dataset import load_dataset
 
-        scene = load_dataset(path).meta.get("scene")
-        if not isinstance(scene, dict):
+        spec = load_dataset(path).meta.get("scene")
+        if not isinstance(spec, dict):
             raise ValueError(f"{path}: data set has no simulated scene in its meta")
-        scene = {k: v for k, v in scene.items() if k != "ground_truth"}
-        return parse_spec(scene, source=str(path))
-    return load_spec(path)
+        return parse_spec({k: v for k, v in spec.items() if k != "ground_truth"}, source=str(path))
+    if path.suffix == ".json" and path.is_file():
+        return load_spec(path)
+    raise ValueError(
+        f"{text}: no simulated tabletop known for this scene; pass --seed N or --spec FILE"
+    )
+
+
+class _RobotOnly:
+    """A real FR3 without cameras: executes on a saved scene, posed by a calibration."""
+
+    kind = "robot"
+    table = None
+
+    def __init__(self, ip: str, calibration: str | None):
+        from robot_io.calibration import load_calibration
+        from robot_io.franky_robot import FrankyRobot, RobotConfig
+
+        if not calibration:
+            raise ValueError(
+                f"--robot {ip}: needs --calibration FILE (world->base is never guessed)"
+            )
+        self.T_world_base = np.asarray(load_calibration(calibration).T_world_base, np.float64)
+        self.robot = FrankyRobot(RobotConfig(hostname=ip))
+        self.description = f"FR3 at {ip}"
+
+    def scan(self, progress=None):
+        raise RuntimeError("a robot without cameras cannot scan; pass a built scene")
+
+    def live_frames(self):
+        raise RuntimeError("a robot without cameras has nothing live")
+
+    def read_q(self):
+        return self.robot.state().q
+
+    def object_pose(self, name):
+        return None
+
+    def sleep(self, seconds: float) -> None:
+        import time
+
+        time.sleep(seconds)
+
+    def close(self) -> None:
+        pass
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -135,63 +208,72 @@ def _write_atomic(path: Path, text: str) -> None:
 
 # ---------------------------------------------------------------------------- command
 def run(args: argparse.Namespace) -> int:
-    from robot_io.approval import ApprovalGate
-    from robot_io.execute import Executor
-    from robot_io.franky_robot import FrankyRobot, RobotConfig
-    from robot_io.plans import PlanConfig, grasp_plan, plan_from_dict
+    from app.engine import AppConfig, Engine, VerbRefusedError
+    from app.sources import SimSource, SimSourceConfig
+    from robot_io.plans import PlanConfig
 
-    if args.robot != "sim":
-        raise RuntimeError(
-            f"--robot {args.robot}: executing on a real FR3 needs the text query on a Gaussian "
-            "scene, which is not wired in yet; use --robot sim with --gt-part"
-        )
-    spec = load_scene(args.scene)
-    part = args.gt_part or f"{args.object}/{args.part}"
-    version = scene_version(spec)
-    gate = ApprovalGate(version, secret=CLI_SECRET)
+    scene_path = Path(args.scene)
+    built = _is_scene(scene_path)
+    meta = None
+    if built:
+        meta = json.loads((scene_path / "scene.json").read_text()).get("metadata")
+    if args.robot == "sim":
+        spec = _sim_spec(args, meta)
+        tmp = Path(tempfile.mkdtemp(prefix="graspsplats-spec-"))
+        (tmp / "spec.json").write_text(json.dumps(spec.to_json()))
+        source = SimSource(SimSourceConfig(spec=str(tmp / "spec.json"), scan_frames=args.frames))
+    else:
+        if not built:
+            raise ValueError(f"--robot {args.robot}: pass a built scene of the real workspace")
+        source = _RobotOnly(args.robot, args.calibration)
+    config = AppConfig(plan=replace(PlanConfig(), lift_m=args.lift, hold_s=args.hold))
+    if args.iterations is not None:
+        config = replace(config, splat=replace(config.splat, iterations=args.iterations))
+    with Engine(source, config) as engine:
+        if built:
+            engine.load(scene_path)
+            scene_id = _scene_id(scene_path)
+        else:
+            from app.terminal import terminal_progress
 
-    from robot_io.sim.world import SimWorld
-
-    with SimWorld(spec) as world:
-        robot = FrankyRobot(RobotConfig(hostname=world.hostname))
-        plan = None
-        if args.approve and args.plan_file.is_file():
-            saved = json.loads(args.plan_file.read_text())
-            plan = plan_from_dict(saved["plan"])
-            if saved.get("scene_version") != version:
-                print(
-                    f"graspsplats execute: the plan in {args.plan_file} was made for scene "
-                    f"version {saved.get('scene_version')}, this scene is {version}: stale",
-                    file=sys.stderr,
+            bar = terminal_progress()
+            engine.add_listener(
+                lambda ev: (
+                    bar(ev.data["stage"], ev.data["done"], ev.data["total"])
+                    if ev.kind == "progress"
+                    else None
                 )
-                return 1
-        if plan is None:
-            result = propose_sim_grasps(world, robot, part, frames=args.frames)
-            if not result.grasps:
-                print(json.dumps({"ok": False, "reason": result.reason}))
-                return 1
-            if args.rank >= len(result.grasps):
-                raise ValueError(f"--rank {args.rank}: only {len(result.grasps)} grasps")
-            g = result.grasps[args.rank]
-            plan = grasp_plan(
-                g.T_world_grasp,
-                g.width_m,
-                world.T_world_base,
-                replace(PlanConfig(), lift_m=args.lift, hold_s=args.hold),
-                target=args.object,
-                meta={"part": part, "score": round(float(g.score), 6)},
             )
-        print(plan.describe())
-        executor = Executor(
-            robot, gate, object_pose=world.object_pose, sleep=lambda s: world.wait_sim(s)
-        )
-        token = gate.issue(plan).token
-        executor.reach.check_plan(plan, robot.state().q, robot.state().T_base_ee)
-        print(f"plan hash {plan.content_hash()[:16]}, scene version {version}")
-        if not args.approve:
+            engine.scan()
+            engine.build()
+            # A fresh scan is a new scene: its token only works within this run.
+            scene_id = f"scan-{os.getpid()}-{id(engine):x}"
+        q = engine.query(args.object, args.part, args.negatives)
+        if q.reason:
+            print(json.dumps({"ok": False, "reason": f"query: {q.reason}", "query": q.summary()}))
+            return 1
+        grasps = engine.propose_grasps()
+        if not grasps.grasps:
+            print(json.dumps({"ok": False, "reason": grasps.reason, "query": q.summary()}))
+            return 1
+        if not 0 <= args.rank < len(grasps.grasps):
+            raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
+        prepared = engine.plan_grasp(args.rank)
+        token = cli_token(prepared.plan_hash, scene_id)
+        print(prepared.description)
+        print(f"plan hash {prepared.plan_hash[:16]}, scene {scene_id}")
+        approve = args.approve
+        if not approve:
             _write_atomic(
                 args.plan_file,
-                json.dumps({"plan": plan.to_dict(), "scene_version": version}, indent=1),
+                json.dumps(
+                    {
+                        "plan": prepared.plan.to_dict(),
+                        "plan_hash": prepared.plan_hash,
+                        "scene_id": scene_id,
+                    },
+                    indent=1,
+                ),
             )
             if not sys.stdin.isatty():
                 print(f"approval token: {token}")
@@ -204,13 +286,38 @@ def run(args: argparse.Namespace) -> int:
             if typed.strip() != token:
                 print("not approved; nothing moved")
                 return 1
-            args.approve = typed.strip()
-        from robot_io.approval import ApprovalError
-
+            approve = typed.strip()
+        else:
+            refusal = _check_approval(args.plan_file, approve, prepared.plan_hash, scene_id)
+            if refusal:
+                print(f"graspsplats execute: refused: {refusal}", file=sys.stderr)
+                return 1
         try:
-            res = executor.execute(plan, args.approve)
-        except ApprovalError as e:
+            result = engine.execute(prepared.plan_hash)
+        except VerbRefusedError as e:
             print(f"graspsplats execute: refused: {e}", file=sys.stderr)
             return 1
-        print(json.dumps(res.to_dict(), indent=2))
-        return 0 if res.ok else 1
+        out = {"ok": result.ok, "query": q.summary(), "execution": result.to_dict()}
+        print(json.dumps(out, indent=2))
+        return 0 if result.ok else 1
+
+
+def _check_approval(plan_file: Path, token: str, plan_hash: str, scene_id: str) -> str | None:
+    """Why ``token`` does not approve this plan now (None when it does)."""
+    token = token.strip().lower()
+    if not hmac.compare_digest(token, cli_token(plan_hash, scene_id)):
+        saved = None
+        if plan_file.is_file():
+            saved = json.loads(plan_file.read_text())
+        if saved and hmac.compare_digest(token, cli_token(saved["plan_hash"], saved["scene_id"])):
+            if saved["scene_id"] != scene_id:
+                return (
+                    f"token {token} approved the plan for scene {saved['scene_id']}; the scene "
+                    f"is now {scene_id} (stale): run without --approve and approve again"
+                )
+            return (
+                f"token {token} approved plan {saved['plan_hash'][:12]}, but the plan is now "
+                f"{plan_hash[:12]}: run without --approve to see it, and approve again"
+            )
+        return f"token {token} does not approve this plan (mistyped, or another plan)"
+    return None

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import socket
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +31,23 @@ def _parse(*argv: str) -> argparse.Namespace:
 def test_defaults_bind_loopback() -> None:
     a = _parse()
     assert (a.host, a.port, a.seed, a.frames, a.scene) == ("127.0.0.1", 8080, 0, 30, None)
+    assert a.passcode is None and not a.no_passcode
     assert demo.is_loopback("127.0.0.1") and demo.is_loopback("localhost")
     assert not demo.is_loopback("0.0.0.0")
     with pytest.raises(SystemExit):  # one scene source at a time
         _parse("--seed", "1", "--scene", "x.json")
+
+
+def test_passcode_rules() -> None:
+    from app.commands.serve import resolve_passcode
+
+    code, generated = resolve_passcode(_parse())
+    assert generated and len(code) == 6 and code.isdigit()
+    assert resolve_passcode(_parse("--passcode", "abc")) == ("abc", False)
+    assert resolve_passcode(_parse("--no-passcode")) == (None, False)
+    # Sharing the page with no passcode would let anyone move the robot: refused.
+    with pytest.raises(ValueError, match="anyone on that network could move the robot"):
+        resolve_passcode(_parse("--no-passcode", "--host", "0.0.0.0"))
 
 
 def test_point_cloud_drops_robot_pixels_and_respects_budget() -> None:
@@ -65,66 +76,6 @@ def test_point_cloud_drops_robot_pixels_and_respects_budget() -> None:
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_demo_scene_after_a_small_scan() -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from app.viewer import ScanViewer, make_server, server_url
-    from robot_io.scan import ScanConfig
-    from robot_io.sim.capture import capture_scan
-    from robot_io.sim.spec import random_spec
-    from robot_io.sim.world import SimConfig, SimWorld
-
-    n_wrist = 4
-    events: list[str] = []
-    with SimWorld(random_spec(0), SimConfig()) as world:
-        server = make_server("127.0.0.1", _free_port())
-        viewer = ScanViewer(
-            server,
-            lambda progress: capture_scan(world, ScanConfig(frames=n_wrist), progress=progress),
-            read_q=world.joint_positions,
-            T_world_base=world.T_world_base,
-            on_event=lambda kind, state: events.append(kind),
-        ).start()
-        try:
-            # The robot is there before any scan, and the page is served.
-            assert viewer.state.robot
-            assert len(viewer.robot.joint_names) == 8
-            url = server_url(server)
-            with urllib.request.urlopen(url, timeout=10) as r:
-                assert r.status == 200
-                assert b"<html" in r.read(4096).lower()
-
-            viewer.request_scan()
-            viewer.request_scan()  # a second click while scanning is ignored
-            assert viewer.wait_idle(75.0), "scan did not finish in time"
-            s = viewer.state
-            assert s.error is None, s.error
-            n_frames = len(world.config.fixed_cameras) + n_wrist
-            assert (s.scans_done, s.frames, s.frusta) == (1, n_frames, n_frames)
-            assert s.status.startswith("ready:")
-            assert f"/world/cameras/wrist/{n_wrist - 1}" in s.frusta_names
-            assert "/world/cameras/left/0" in s.frusta_names
-            assert viewer.cloud is not None and viewer.cloud.name == "/world/cloud"
-            assert 1000 < s.points <= 300_000
-            assert len(viewer.cloud.points) == s.points
-            assert events.count("ready") == 1 and "progress" in events
-            # The arm moved during the scan and the live pose followed it.
-            assert viewer.joints is not None and viewer.joints.error is None
-            assert viewer.joints.updates > 1
-
-            if shutil.which("chromium"):
-                from scripts.screenshot import screenshot
-
-                png = screenshot(
-                    url, ARTIFACTS / "demo.png", wait_s=6.0, width=960, height=600, timeout_s=40.0
-                )
-                assert png.stat().st_size > 10_000
-        finally:
-            viewer.close()
-            server.stop()
-
-
-@pytest.mark.sim
-@pytest.mark.slow
 def test_demo_cli_serves_scans_and_exits() -> None:
     import subprocess
     import sys
@@ -132,8 +83,9 @@ def test_demo_cli_serves_scans_and_exits() -> None:
     port = _free_port()
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     cmd = [sys.executable, "-m", "app.cli", "demo", "--port", str(port), "--frames", "2"]
+    fast = ["--features", "none", "--iterations", "20", "--max-gaussians", "2000"]
     r = subprocess.run(
-        [*cmd, "--no-browser-hint", "--exit-after", "0"],
+        [*cmd, *fast, "--no-browser-hint", "--exit-after", "0"],
         capture_output=True,
         text=True,
         timeout=80,
@@ -143,5 +95,7 @@ def test_demo_cli_serves_scans_and_exits() -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stdout.splitlines()
     assert lines[0] == f"serving http://127.0.0.1:{port}"
+    # No passcode given: one is generated and shown to whoever started the demo.
+    assert any(ln.startswith("operator passcode: ") and len(ln) == 25 for ln in lines), r.stdout
     ready = [ln for ln in lines if ln.startswith("ready:")]  # viser adds its own lines
-    assert len(ready) == 1 and ready[0].endswith("from 4 frames"), r.stdout
+    assert len(ready) == 1 and "Gaussians from 4 frames" in ready[0], r.stdout

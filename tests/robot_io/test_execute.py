@@ -157,25 +157,21 @@ def test_a_reflex_is_reported_and_cleared():
     assert e.value.kind == "reflex" and e.value.recovered and robot._robot.recovered == 1
 
 
-@pytest.mark.sim
-def test_cli_dry_run_prints_a_token_and_moves_nothing(tmp_path, capsys):
-    import json
+def test_a_failed_gripper_command_is_a_reported_step_failure():
+    import franky
 
-    from app.cli import main
-    from app.commands.execute import CLI_SECRET, scene_version
-    from robot_io.plans import plan_from_dict
+    from robot_io.franky_robot import FrankyRobot, MotionError, RobotConfig
 
-    scene = tmp_path / "scene.json"
-    scene.write_text(json.dumps(SPEC.to_json()))
-    plan_file = tmp_path / "plan.json"
-    args = ["execute", str(scene), "--object", "mug", "--part", "handle", "--robot", "sim"]
-    assert main([*args, "--frames", "3", "--plan-file", str(plan_file)]) == 0
-    out = capsys.readouterr().out
-    assert "dry run: nothing moved" in out and "grasp plan for mug" in out
-    saved = json.loads(plan_file.read_text())
-    token = ApprovalGate(scene_version(SPEC), secret=CLI_SECRET).issue(
-        plan_from_dict(saved["plan"])
-    )
-    assert f"approval token: {token.token}" in out
-    assert main([*args, "--plan-file", str(plan_file), "--approve", "ffffffffffff"]) == 1
-    assert "refused" in capsys.readouterr().err
+    class Hand:  # franky-sim's gripper answers "Command failed!" like this
+        def grasp(self, *a, **k):
+            raise franky.CommandException("libfranka gripper: Command failed!")
+
+        def move(self, *a, **k):
+            raise franky.CommandException("libfranka gripper: Command failed!")
+
+    robot = FrankyRobot.__new__(FrankyRobot)
+    robot.config, robot._franky, robot._gripper = RobotConfig(), franky, Hand()
+    for call in (lambda: robot.grasp(0.02, 40.0), lambda: robot.open(0.08)):
+        with pytest.raises(MotionError, match=r"gripper .* failed") as e:
+            call()
+        assert e.value.kind == "gripper" and e.value.recovered

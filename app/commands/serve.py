@@ -1,0 +1,249 @@
+"""``graspsplats serve``: the operator's web app over one engine (sim, a data set, RealSense).
+
+    graspsplats serve --source sim --robot sim          # the simulated FR3 tabletop
+    graspsplats serve --source scan0/ --robot none      # inspect a recorded data set
+    graspsplats serve --source realsense --calibration calib.json --robot 172.16.0.2
+
+The page binds 127.0.0.1 unless ``--host`` says otherwise. Moving the robot needs the
+operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or one generated and printed
+at start-up); ``--no-passcode`` lets every client operate and is refused off loopback unless
+``--i-know`` is also given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+import os
+import secrets
+import socket
+import sys
+import threading
+import time
+from dataclasses import replace
+
+LOOPBACK = "127.0.0.1"
+PASSCODE_ENV = "GRASPSPLATS_PASSCODE"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        try:
+            return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+        except (OSError, ValueError):
+            return False
+
+
+def add_app_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``serve`` and ``demo``."""
+    p.add_argument(
+        "--host",
+        default=LOOPBACK,
+        help="address to serve on (127.0.0.1; others are reachable by anyone on that network)",
+    )
+    p.add_argument("--port", type=int, default=8080, help="port to serve on (8080)")
+    p.add_argument(
+        "--passcode",
+        default=None,
+        help=f"operator passcode (default ${PASSCODE_ENV}, else a random one printed at start)",
+    )
+    p.add_argument(
+        "--no-passcode",
+        action="store_true",
+        help="every client may operate the robot (loopback only, unless --i-know)",
+    )
+    p.add_argument("--i-know", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--frames", type=int, default=30, help="wrist frames per simulated scan (30)")
+    p.add_argument(
+        "--features",
+        default="auto",
+        choices=("auto", "sim", "maskclip", "none"),
+        help="reference features to distil (auto: sim-labels on simulated scans, else none)",
+    )
+    p.add_argument("--iterations", type=int, default=None, help="optimisation iterations")
+    p.add_argument("--max-gaussians", type=int, default=None, help="Gaussian budget")
+    p.add_argument("--load", default=None, metavar="SCENE", help="start from a saved scene")
+    p.add_argument(
+        "--exit-after",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="exit this many seconds after start-up work finished (default: until Ctrl+C)",
+    )
+    p.add_argument(
+        "--no-browser-hint", action="store_true", help="don't print the 'open this URL' hint"
+    )
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("serve", help="the operator's web app (sim, a data set, or RealSense)")
+    p.add_argument(
+        "--source",
+        default="sim",
+        help="sim | sim:SEED | sim:SPEC.json | a data-set folder | realsense (default sim)",
+    )
+    p.add_argument(
+        "--robot",
+        default=None,
+        help="sim | none | the FR3's IP (default: sim for --source sim, else none)",
+    )
+    p.add_argument("--calibration", default=None, help="calibration file (RealSense cameras)")
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=[],
+        metavar="NAME=SERIAL",
+        help="a RealSense camera (repeatable; default: every calibrated camera)",
+    )
+    p.add_argument("--auto", action="store_true", help="scan and build at start-up")
+    add_app_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def make_source(args: argparse.Namespace):
+    from app.sources import DatasetSource, RealSource, RealSourceConfig, parse_source
+
+    src = args.source
+    robot = args.robot or ("sim" if src.startswith("sim") else "none")
+    if src.startswith("sim"):
+        if robot not in ("sim", "none"):
+            raise ValueError(f"--robot {robot}: the simulated tabletop drives its own FR3 (sim)")
+        source = parse_source(src, scan_frames=args.frames)
+        if robot == "none":
+            source.robot = None
+        return source
+    if src == "realsense":
+        ip = None if robot == "none" else robot
+        if robot == "sim":
+            raise ValueError("--robot sim needs --source sim")
+        return RealSource(
+            RealSourceConfig(
+                calibration=args.calibration or "", cameras=tuple(args.camera), robot_ip=ip
+            )
+        )
+    if robot != "none":
+        raise ValueError(
+            f"--robot {robot} with a recorded data set: a recording is not the scene in front "
+            "of the arm now; use --source realsense or sim"
+        )
+    source = parse_source(src)
+    assert isinstance(source, DatasetSource)
+    return source
+
+
+def app_config(args: argparse.Namespace):
+    from app.engine import AppConfig
+    from splat.config import SplatConfig
+
+    splat = SplatConfig()
+    if args.iterations is not None:
+        splat = replace(splat, iterations=args.iterations)
+    if args.max_gaussians is not None:
+        splat = replace(splat, max_gaussians=args.max_gaussians)
+    return AppConfig(splat=splat, features=args.features)
+
+
+def resolve_passcode(args: argparse.Namespace) -> tuple[str | None, bool]:
+    """The passcode and whether it was generated here (and must be printed)."""
+    if args.no_passcode:
+        if not is_loopback(args.host) and not args.i_know:
+            raise ValueError(
+                f"--no-passcode on {args.host}: anyone on that network could move the robot; "
+                "set --passcode, or add --i-know"
+            )
+        return None, False
+    given = args.passcode or os.environ.get(PASSCODE_ENV)
+    if given:
+        return given, False
+    return f"{secrets.randbelow(10**6):06d}", True
+
+
+def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
+    """Start the engine and the page; optionally scan and build; serve until Ctrl+C."""
+    if args.frames < 2:
+        raise ValueError(
+            f"--frames must be at least 2 (a scan path needs two ends), got {args.frames}"
+        )
+    if args.exit_after is not None and args.exit_after < 0:
+        raise ValueError(f"--exit-after must be >= 0 seconds, got {args.exit_after}")
+    passcode, generated = resolve_passcode(args)
+    if not is_loopback(args.host):
+        print(
+            f"warning: serving on {args.host}: anyone who can reach it sees the scene"
+            + (" and, with no passcode, can move the robot" if passcode is None else ""),
+            file=sys.stderr,
+        )
+    from app.engine import Engine
+    from app.terminal import terminal_progress
+    from app.ui import OperatorUI, UIConfig
+    from app.viewer import make_server, server_url
+
+    print("starting the engine...", file=sys.stderr, flush=True)
+    source = source_factory()
+    engine = Engine(source, app_config(args))
+    bar = terminal_progress()
+    done = threading.Event()
+    errors: list[str] = []
+
+    def on_event(ev) -> None:
+        if ev.kind == "progress":
+            d = ev.data
+            bar(d["stage"], d["done"], d["total"])
+        elif ev.kind == "failed":
+            errors.append(ev.message)
+            print(ev.message, file=sys.stderr, flush=True)
+        elif ev.kind == "executed":  # one line per motion, for logs and scripts
+            r = ev.data["result"]
+            line = {k: r.to_dict()[k] for k in ("ok", "kind", "target", "lift_m", "held_s")}
+            print(f"executed {json.dumps(line)}", flush=True)
+
+    engine.add_listener(on_event)
+    server = ui = None
+    try:
+        server = make_server(args.host, args.port)
+        ui = OperatorUI(server, engine, UIConfig(passcode=passcode))
+        url = server_url(server)
+        print(f"serving {url}", flush=True)
+        if generated:
+            print(f"operator passcode: {passcode}", flush=True)
+        if not args.no_browser_hint:
+            print(f"open {url} in a browser; Ctrl+C stops", file=sys.stderr, flush=True)
+        try:
+            if args.load:
+                engine.load(args.load)
+            elif auto:
+                engine.scan()
+                engine.build()
+            st = engine.state()
+            if st.gaussians:
+                rep = engine.build_report or {}
+                psnr = (rep.get("heldout") or {}).get("psnr")
+                print(
+                    f"ready: {st.gaussians} Gaussians from {st.frames} frames"
+                    + (f", held-out PSNR {psnr:.1f} dB" if psnr else ""),
+                    flush=True,
+                )
+        except Exception as e:  # shown in the page too; keep serving so it can be read
+            errors.append(str(e))
+        done.set()
+        if args.exit_after is None:
+            while True:
+                time.sleep(1.0)
+        time.sleep(args.exit_after)
+        return 1 if errors else 0
+    finally:
+        if ui is not None:
+            ui.close()
+        engine.close()
+        if server is not None:
+            server.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_app(args, lambda: make_source(args), auto=args.auto)

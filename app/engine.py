@@ -1,0 +1,892 @@
+"""The engine: one object that owns the session's state and runs the operator's verbs.
+
+Verbs: :meth:`Engine.scan`, :meth:`~Engine.build`, :meth:`~Engine.query`,
+:meth:`~Engine.propose_grasps`, :meth:`~Engine.plan_grasp`, :meth:`~Engine.execute`
+(approved plans only), :meth:`~Engine.track_start` / :meth:`~Engine.track_stop`,
+:meth:`~Engine.refine`, :meth:`~Engine.save` / :meth:`~Engine.load`.
+
+Every verb runs on the engine's one worker thread. :meth:`Engine.submit` queues a verb and
+returns a future at once (what UI callbacks call); the verb methods are the same call plus a
+wait, for scripts. A verb that cannot run now (no scene yet, a motion already queued,
+tracking while building) raises :class:`VerbRefusedError` from ``submit`` with the reason, before
+anything is queued. Long verbs report progress through events and stop at the next progress
+report after :meth:`Engine.cancel`.
+
+Tracking is the one continuous activity: it runs on its own thread, reads the source's live
+cameras and moves the tracked object's Gaussians in place under the scene lock; verbs that
+would rebuild or move the robot refuse while it runs.
+
+Safety: the engine moves the robot only in :meth:`execute`, and only for the plan it
+prepared last, when the caller names that plan's hash (what the operator saw) — the
+approval gate then issues and checks the token. Every change of the scene (build, load,
+tracked motion, refine, an execution) bumps the scene version, which makes earlier
+approvals and prepared plans stale.
+
+Nothing here prints: listeners get :class:`Event` values (``add_listener``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
+from robot_io.execute import ExecuteConfig, ExecutionResult
+from robot_io.frame import Frame
+from robot_io.plans import Plan, PlanConfig
+from splat.config import SplatConfig
+from splat.query import QueryConfig, Selection
+from splat.scene import GaussianScene
+from track.config import TrackConfig
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class AppConfig:
+    """Every stage's configuration, gathered (DESIGN.md); the CLI exposes the fields."""
+
+    splat: SplatConfig = field(
+        default_factory=SplatConfig
+    )  # Gaussian initialisation and optimisation
+    # "auto": sim-labels when the frames carry simulator labels, else none; sim | maskclip | none
+    features: str = "auto"
+    lambda_part: float | None = None  # part-loss weight; None: FeatureConfig's default
+    query: QueryConfig = field(default_factory=QueryConfig)  # text -> selection
+    # Antipodal sampler, with the settings for rendered Gaussian surfaces (grasp.scene_grasps).
+    grasp: GraspConfig = field(default_factory=lambda: SCENE_GRASP_CONFIG)
+    plan: PlanConfig = field(default_factory=PlanConfig)  # pre-grasp, lift and hold of grasp plans
+    execute: ExecuteConfig = field(
+        default_factory=ExecuteConfig
+    )  # success criterion of an execution
+    track: TrackConfig = field(default_factory=TrackConfig)  # point tracker and rigid solve
+    device: str = "cpu"  # torch device of the scene ("cuda" uses gsplat)
+    seed: int = 0  # seed of the build
+    preview_every: int = 100  # optimisation iterations between live scene previews (0: none)
+    track_rate_hz: float = 15.0  # most tracking steps per second [Hz]
+    # Grasps (best first) whose plans are reach-checked on the robot at proposal time;
+    # unreachable ones are dropped so the top proposal is one the arm can execute.
+    reach_check_top: int = 10
+
+
+class VerbRefusedError(RuntimeError):
+    """A verb cannot run now; the message says why and what to do instead."""
+
+
+class VerbCancelledError(RuntimeError):
+    """A long verb was cancelled by :meth:`Engine.cancel`."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """What listeners hear. ``kind``: started, progress, finished, failed, cancelled, scene,
+    selection, grasps, plan, executed, track, log."""
+
+    kind: str
+    verb: str | None = None
+    message: str = ""
+    data: dict = field(default_factory=dict)
+    stamp: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """An object selection and, when a part was asked, the part within it."""
+
+    object_text: str
+    part_text: str
+    object: Selection
+    part: Selection | None
+    negatives: tuple[str, ...]
+    scene_version: str
+
+    @property
+    def target(self) -> Selection:
+        """What grasps go on: the part when one was asked, else the object."""
+        return self.part if self.part is not None else self.object
+
+    @property
+    def reason(self) -> str | None:
+        if self.object.empty:
+            return f"object {self.object_text!r}: {self.object.reason}"
+        if self.part is not None and self.part.empty:
+            return f"part {self.part_text!r} of {self.object_text!r}: {self.part.reason}"
+        return None
+
+    def summary(self) -> dict:
+        out = {
+            "object": self.object_text,
+            "part": self.part_text,
+            "object_count": len(self.object),
+            "part_count": None if self.part is None else len(self.part),
+            "seconds": round(
+                self.object.seconds + (self.part.seconds if self.part is not None else 0.0), 4
+            ),
+        }
+        if self.reason:
+            out["reason"] = self.reason
+        return out
+
+
+@dataclass(frozen=True)
+class PreparedPlan:
+    """A plan shown to the operator; executing it needs its ``plan_hash``."""
+
+    plan: Plan
+    plan_hash: str
+    grasp_index: int
+    scene_version: str
+    description: str
+
+
+@dataclass(frozen=True)
+class EngineState:
+    """A snapshot for views (any thread)."""
+
+    source: str
+    busy: str | None
+    queued: tuple[str, ...]
+    progress: tuple[str, int, int] | None
+    frames: int
+    gaussians: int
+    scene_version: str
+    query: dict | None
+    grasps: int
+    grasp_reason: str | None
+    plan_hash: str | None
+    executing: bool
+    last_execution: dict | None
+    tracking: bool
+    track: dict | None
+    status: str
+    error: str | None
+    has_robot: bool
+    has_features: bool
+
+
+_EXCLUSIVE_WITH_TRACKING = {"scan", "build", "load", "refine", "execute"}
+_NEEDS_SCENE = {
+    "query",
+    "propose_grasps",
+    "plan_grasp",
+    "refine",
+    "save",
+    "track_start",
+    "propose_objects",
+    "select_proposal",
+}
+
+
+class Engine:
+    """Owns the frames, the scene, the selection, grasps, plans, the robot and the tracker."""
+
+    def __init__(
+        self,
+        source: Any,  # app.sources.Source
+        config: AppConfig = AppConfig(),
+        *,
+        feature_source: Any = None,  # splat.features.FeatureSource; None: from config.features
+        listeners: Sequence[Callable[[Event], None]] = (),
+    ):
+        from robot_io.approval import ApprovalGate
+
+        self.source = source
+        self.config = config
+        self._feature_source = feature_source
+        self._listeners: list[Callable[[Event], None]] = list(listeners)
+        self._pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="engine-worker")
+        self._lock = threading.RLock()  # engine state
+        self.scene_lock = threading.RLock()  # the Gaussians (tracker and verbs)
+        self._cancel = threading.Event()
+        self._pending: list[str] = []
+        self._busy: str | None = None
+        self._progress: tuple[str, int, int] | None = None
+        self._status = "idle"
+        self._error: str | None = None
+        self._version = 0
+        self.gate = ApprovalGate(self._version)
+        self.frames: list[Frame] = []
+        self.scene: GaussianScene | None = None
+        self.build_report: dict | None = None
+        self.query_result: QueryResult | None = None
+        self.grasps: GraspResult | None = None
+        self.prepared: PreparedPlan | None = None
+        self.last_execution: ExecutionResult | None = None
+        self._executor = None
+        self._used_tokens: set[str] = set()
+        self._query_engine = None
+        self._tracker = None
+        self._track_thread: threading.Thread | None = None
+        self._track_stop = threading.Event()
+        self._track_info: dict | None = None
+        self._track_object_mask: torch.Tensor | None = None
+        self.proposals: list[Selection] = []
+        self._closed = False
+
+    # ------------------------------------------------------------------ listeners
+    def add_listener(self, fn: Callable[[Event], None]) -> None:
+        self._listeners.append(fn)
+
+    def _emit(self, kind: str, verb: str | None = None, message: str = "", **data: Any) -> None:
+        ev = Event(kind, verb, message, data)
+        for fn in list(self._listeners):
+            try:
+                fn(ev)
+            except Exception:  # a broken view must not break the engine
+                log.exception("engine listener failed on %s", kind)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def scene_version(self) -> str:
+        return self.gate.scene_version
+
+    def _scene_changed(self, why: str) -> None:
+        """Every approval and prepared plan is stale from now on."""
+        with self._lock:
+            self._version += 1
+            self.gate.scene_changed(self._version)
+            self.prepared = None
+            self._query_engine = None
+        self._emit("log", message=f"scene version {self._version}: {why}")
+
+    def state(self) -> EngineState:
+        with self._lock:
+            q = self.query_result
+            g = self.grasps
+            return EngineState(
+                source=getattr(self.source, "description", str(self.source)),
+                busy=self._busy,
+                queued=tuple(self._pending),
+                progress=self._progress,
+                frames=len(self.frames),
+                gaussians=0 if self.scene is None else len(self.scene),
+                scene_version=self.scene_version,
+                query=None if q is None else q.summary(),
+                grasps=0 if g is None else len(g.grasps),
+                grasp_reason=None if g is None else g.reason,
+                plan_hash=None if self.prepared is None else self.prepared.plan_hash,
+                executing=self._busy == "execute" or "execute" in self._pending,
+                last_execution=None
+                if self.last_execution is None
+                else self.last_execution.to_dict(),
+                tracking=self.tracking,
+                track=None if self._track_info is None else dict(self._track_info),
+                status=self._status,
+                error=self._error,
+                has_robot=getattr(self.source, "robot", None) is not None,
+                has_features=self.scene is not None and self.scene.decoder is not None,
+            )
+
+    @property
+    def tracking(self) -> bool:
+        t = self._track_thread
+        return t is not None and t.is_alive()
+
+    # ------------------------------------------------------------------ submission
+    def submit(self, verb: str, **kwargs: Any) -> cf.Future:
+        """Queue ``verb`` on the worker; raises :class:`VerbRefusedError` when it cannot run now."""
+        fn = getattr(self, f"_do_{verb}", None)
+        if fn is None:
+            raise VerbRefusedError(f"unknown verb {verb!r}")
+        with self._lock:
+            self._refuse_if_not_now(verb, kwargs)
+            self._pending.append(verb)
+        try:
+            return self._pool.submit(self._run, verb, fn, kwargs)
+        except RuntimeError as e:  # the pool is shut down
+            with self._lock:
+                self._pending.remove(verb)
+            raise VerbRefusedError(f"{verb}: the engine is closed") from e
+
+    def _refuse_if_not_now(self, verb: str, kwargs: dict) -> None:
+        if self._closed:
+            raise VerbRefusedError(f"{verb}: the engine is closed")
+        if verb in _EXCLUSIVE_WITH_TRACKING and self.tracking:
+            raise VerbRefusedError(f"{verb}: tracking is running; stop tracking first")
+        if (
+            verb in _NEEDS_SCENE
+            and self.scene is None
+            and "build"
+            not in [
+                *self._pending,
+                self._busy,
+            ]
+        ):
+            raise VerbRefusedError(f"{verb}: there is no scene yet; scan and build (or load) first")
+        if verb == "build" and not self.frames and "scan" not in [*self._pending, self._busy]:
+            raise VerbRefusedError("build: no frames yet; scan first")
+        if verb == "execute":
+            if getattr(self.source, "robot", None) is None:
+                raise VerbRefusedError(f"execute: {self.source.description} has no robot")
+            if self._busy == "execute" or "execute" in self._pending:
+                raise VerbRefusedError("execute: a motion is already queued or running")
+        if verb == "track_start" and self.tracking:
+            raise VerbRefusedError("track_start: already tracking")
+        if verb == "track_start" and self._busy in ("build", "scan", "refine"):
+            raise VerbRefusedError(f"track_start: wait until {self._busy} finishes")
+        if verb in ("scan", "build") and verb in [*self._pending, self._busy]:
+            raise VerbRefusedError(f"{verb}: already queued or running")
+
+    def _run(self, verb: str, fn: Callable, kwargs: dict) -> Any:
+        with self._lock:
+            self._pending.remove(verb)
+            self._busy = verb
+            self._progress = None
+            self._status = f"{verb}…"
+            self._error = None
+        self._cancel.clear()
+        self._emit("started", verb, f"{verb} started")
+        try:
+            result = fn(**kwargs)
+        except VerbCancelledError:
+            with self._lock:
+                self._status = f"{verb} cancelled"
+            self._emit("cancelled", verb, f"{verb} cancelled")
+            raise
+        except Exception as e:
+            msg = f"{verb} failed: {type(e).__name__}: {e}"
+            with self._lock:
+                self._status, self._error = msg, msg
+            self._emit("failed", verb, msg)
+            raise
+        finally:
+            with self._lock:
+                self._busy = None
+                self._progress = None
+        with self._lock:
+            self._status = _done_message(verb, result)
+        self._emit("finished", verb, self._status)
+        return result
+
+    def _call(self, verb: str, **kwargs: Any) -> Any:
+        return self.submit(verb, **kwargs).result()
+
+    def cancel(self) -> None:
+        """Ask the running long verb to stop at its next progress report; drop queued ones."""
+        self._cancel.set()
+
+    def _progress_fn(self, verb: str) -> Callable[[str, int, int], None]:
+        def report(stage: str, done: int, total: int) -> None:
+            if self._cancel.is_set():
+                raise VerbCancelledError(f"{verb} cancelled")
+            with self._lock:
+                self._progress = (stage, int(done), int(total))
+                self._status = f"{stage} {done}/{total}"
+            self._emit(
+                "progress", verb, f"{stage} {done}/{total}", stage=stage, done=done, total=total
+            )
+
+        return report
+
+    # ------------------------------------------------------------------ public verbs
+    def scan(self) -> list[Frame]:
+        return self._call("scan")
+
+    def build(self) -> GaussianScene:
+        return self._call("build")
+
+    def query(self, object: str, part: str = "", negatives: Sequence[str] = ()) -> QueryResult:
+        return self._call("query", object=object, part=part, negatives=tuple(negatives))
+
+    def propose_grasps(self) -> GraspResult:
+        return self._call("propose_grasps")
+
+    def plan_grasp(self, index: int = 0) -> PreparedPlan:
+        return self._call("plan_grasp", index=index)
+
+    def execute(self, plan_hash: str) -> ExecutionResult:
+        return self._call("execute", plan_hash=plan_hash)
+
+    def refine(self) -> dict:
+        return self._call("refine")
+
+    def save(self, path: str | Path) -> Path:
+        return self._call("save", path=str(path))
+
+    def load(self, path: str | Path) -> GaussianScene:
+        return self._call("load", path=str(path))
+
+    def track_start(self) -> dict:
+        return self._call("track_start")
+
+    def track_stop(self) -> dict | None:
+        """Stop tracking (not queued: it must work while the worker is busy)."""
+        self._track_stop.set()
+        t = self._track_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(5.0)
+        return self._track_info
+
+    def stop_robot(self) -> None:
+        """Stop a running motion now (not queued)."""
+        ex = self._executor
+        if ex is not None:
+            ex.abort()
+
+    def close(self) -> None:
+        """Stop tracking and motions, finish the worker, close the source."""
+        self._closed = True
+        self.cancel()
+        self.track_stop()
+        self.stop_robot()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self.source.close()
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ verb bodies
+    def _do_scan(self) -> list[Frame]:
+        frames = self.source.scan(progress=self._progress_fn("scan"))
+        if not frames:
+            raise RuntimeError(f"{self.source.description}: the scan returned no frames")
+        with self._lock:
+            self.frames = list(frames)
+        self._emit("scene", "scan", f"{len(frames)} frames", frames=len(frames))
+        return frames
+
+    def _feature_backend(self) -> Any:
+        if self._feature_source is not None:
+            return self._feature_source
+        kind = self.config.features
+        if kind == "auto":
+            kind = "sim" if any(f.labels is not None for f in self.frames) else "none"
+        from splat.features import make_feature_source
+
+        return make_feature_source(kind)
+
+    def _do_build(self) -> GaussianScene:
+        from splat.build import build_scene
+        from splat.features import FeatureConfig
+
+        frames = list(self.frames)
+        source = self._feature_backend()
+        fcfg = FeatureConfig()
+        if self.config.lambda_part is not None:
+            fcfg = replace(fcfg, lambda_part=self.config.lambda_part)
+        report = self._progress_fn("build")
+        live: dict[str, GaussianScene] = {}
+        every = self.config.preview_every
+
+        def progress(stage: str, done: int, total: int) -> None:
+            report(stage, done, total)
+            if every and stage == "optimise" and done % every == 0 and "scene" in live:
+                self._emit("scene", "build", f"preview {done}/{total}", preview=live["scene"])
+
+        result = build_scene(
+            frames,
+            self.config.splat,
+            device=self.config.device,
+            seed=self.config.seed,
+            progress=progress,
+            features=source,
+            feature_config=fcfg,
+            feature_cache=None,
+            on_scene=lambda s: live.__setitem__("scene", s),
+        )
+        spec = getattr(self.source, "spec", None)
+        if spec is not None:  # the simulated world this scene shows (execute/serve reload it)
+            result.scene.metadata["sim_spec"] = spec.to_json()
+        with self.scene_lock:
+            self.scene = result.scene
+            self.build_report = result.report
+        self._reset_selection()
+        self._scene_changed("built")
+        self._emit("scene", "build", "built", report=result.report)
+        return result.scene
+
+    def _reset_selection(self) -> None:
+        with self._lock:
+            self.query_result = None
+            self.grasps = None
+            self.prepared = None
+        self._emit("selection", None, "cleared", result=None)
+        self._emit("grasps", None, "cleared", result=None)
+
+    def _query_obj(self):
+        from splat.query import SceneQuery
+
+        with self._lock:
+            if self._query_engine is None or self._query_engine.scene is not self.scene:
+                self._query_engine = SceneQuery(self.scene, config=self.config.query)
+            return self._query_engine
+
+    def _do_query(
+        self,
+        object: str,
+        part: str = "",
+        negatives: tuple[str, ...] = (),
+        thresholds: tuple[float, float] | None = None,  # object, part; None: the config's
+    ) -> QueryResult:
+        object, part = (object or "").strip(), (part or "").strip()
+        if not object:
+            raise ValueError("query: the object text is empty; type what to grasp (e.g. mug)")
+        with self.scene_lock:
+            q = self._query_obj()
+            cfg = self.config.query
+            if thresholds is not None:
+                cfg = replace(cfg, object_threshold=thresholds[0], part_threshold=thresholds[1])
+            q.config = cfg
+            obj = q.object(object, negatives)
+            part_sel = q.part(part, obj, negatives) if part and not obj.empty else None
+            if part and obj.empty:
+                part_sel = Selection.nothing("no object selected", text=part, level="part")
+        result = QueryResult(object, part, obj, part_sel, tuple(negatives), self.scene_version)
+        with self._lock:
+            self.query_result = result
+            self.grasps = None
+            self.prepared = None
+        self._emit("selection", "query", result.reason or "selected", result=result)
+        self._emit("grasps", None, "cleared", result=None)
+        return result
+
+    def _do_propose_grasps(self) -> GraspResult:
+        qr = self.query_result
+        if qr is None:
+            raise VerbRefusedError("propose_grasps: query an object (and part) first")
+        if qr.scene_version != self.scene_version:
+            raise VerbRefusedError("propose_grasps: the scene changed since the query; query again")
+        target = qr.target
+        if target.empty:
+            result = GraspResult([], reason=f"query: {qr.reason}")
+        else:
+            result = self._reachable_first(self._grasps_on(target, qr.object))
+        with self._lock:
+            self.grasps = result
+            self.prepared = None
+        self._emit(
+            "grasps",
+            "propose_grasps",
+            result.reason or f"{len(result.grasps)} grasps",
+            result=result,
+        )
+        return result
+
+    def _grasps_on(self, target: Selection, obj: Selection) -> GraspResult:
+        from grasp import propose_on_scene
+
+        table = getattr(self.source, "table", None)
+        cams = np.array([f.T_world_cam[:3, 3] for f in self.frames]) if self.frames else None
+        with self.scene_lock:
+            return propose_on_scene(
+                self.scene,
+                target.indices.cpu().numpy(),
+                object_indices=obj.indices.cpu().numpy(),
+                camera_positions=cams,
+                table_plane=None if table is None else table.plane,
+                config=self.config.grasp,
+            )
+
+    def _make_plan(self, index: int, grasps: GraspResult) -> Plan:
+        from robot_io.plans import grasp_plan
+
+        grasp = grasps.grasps[index]
+        target = self.query_result.object_text if self.query_result else ""
+        return grasp_plan(
+            grasp.T_world_grasp,
+            min(grasp.width_m, self.config.plan.open_width_m),
+            self.source.T_world_base,
+            self.config.plan,
+            target=self._object_name(target),
+            meta={
+                "query": self.query_result.summary() if self.query_result else {},
+                "grasp": index,
+                "score": round(float(grasp.score), 6),
+            },
+        )
+
+    def _reachable_first(self, result: GraspResult) -> GraspResult:
+        """Drop the top grasps whose plans the arm cannot execute (no robot: unchanged)."""
+        from dataclasses import replace as dc_replace
+
+        from robot_io.reach import PlanRefusedError
+
+        robot = getattr(self.source, "robot", None)
+        n = min(len(result.grasps), self.config.reach_check_top)
+        if robot is None or n == 0:
+            return result
+        t0 = time.perf_counter()
+        st = robot.state()
+        reach = self._executor_for(robot).reach
+        keep, first_refusal = [], None
+        for k in range(n):
+            try:
+                reach.check_plan(self._make_plan(k, result), st.q, st.T_base_ee)
+                keep.append(result.grasps[k])
+            except PlanRefusedError as e:
+                first_refusal = first_refusal or str(e)
+        grasps = keep + list(result.grasps[n:])
+        counts = {**result.counts, "reachable": len(keep), "reach_checked": n}
+        timings = {**result.timings, "reach": time.perf_counter() - t0}
+        reason = result.reason
+        if not grasps:
+            reason = f"all {n} grasps are out of the arm's reach; the first: {first_refusal}"
+        return dc_replace(result, grasps=grasps, reason=reason, counts=counts, timings=timings)
+
+    def _do_plan_grasp(self, index: int = 0) -> PreparedPlan:
+        g = self.grasps
+        if g is None or not g.grasps:
+            raise VerbRefusedError("plan_grasp: no grasps proposed; propose grasps first")
+        if not 0 <= index < len(g.grasps):
+            raise ValueError(f"plan_grasp: grasp {index} does not exist (0..{len(g.grasps) - 1})")
+        plan = self._make_plan(index, g)
+        robot = getattr(self.source, "robot", None)
+        if robot is not None:
+            # Refuse out-of-reach plans now, before the operator is asked to approve them.
+            st = robot.state()
+            self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
+        prepared = PreparedPlan(
+            plan, plan.content_hash(), index, self.scene_version, plan.describe()
+        )
+        with self._lock:
+            self.prepared = prepared
+        self._emit("plan", "plan_grasp", f"plan {prepared.plan_hash[:12]}", prepared=prepared)
+        return prepared
+
+    def _object_name(self, text: str) -> str:
+        """The simulator's name of the object the operator asked for (ground truth only judges)."""
+        names = getattr(getattr(self.source, "world", None), "object_names", ())
+        return text if text in names else ""
+
+    def _executor_for(self, robot: Any):
+        if self._executor is None:
+            from robot_io.execute import Executor
+
+            self._executor = Executor(
+                robot,
+                self.gate,
+                config=self.config.execute,
+                object_pose=self.source.object_pose if self.source.kind == "sim" else None,
+                sleep=self.source.sleep,
+                progress=self._progress_fn("execute"),
+            )
+        return self._executor
+
+    def _do_execute(self, plan_hash: str) -> ExecutionResult:
+        robot = self.source.robot
+        prepared = self.prepared
+        if prepared is None:
+            raise VerbRefusedError(
+                "execute: no plan is prepared (or the scene changed); plan a grasp"
+            )
+        if not plan_hash or prepared.plan_hash != plan_hash.strip():
+            raise VerbRefusedError(
+                f"execute: plan {plan_hash[:12] if plan_hash else '(none)'} is not the plan shown "
+                f"({prepared.plan_hash[:12]}); approve the plan on screen"
+            )
+        if prepared.scene_version != self.scene_version:
+            raise VerbRefusedError("execute: the scene changed since the plan was made; plan again")
+        approval = self.gate.issue(prepared.plan)
+        with self._lock:
+            if approval.token in self._used_tokens:
+                raise VerbRefusedError("execute: this plan was already executed; plan again")
+            self._used_tokens.add(approval.token)
+        result = self._executor_for(robot).execute(prepared.plan, approval.token)
+        with self._lock:
+            self.last_execution = result
+        # The world changed (an object was lifted, or the arm stopped somewhere).
+        self._scene_changed(f"executed {prepared.plan.kind} plan")
+        self._emit(
+            "executed",
+            "execute",
+            "succeeded" if result.ok else (result.reason or "failed"),
+            result=result,
+        )
+        return result
+
+    def _do_propose_objects(self) -> list[Selection]:
+        """Geometric object proposals (no language model needed): clusters on the table."""
+        from splat.query import propose_objects
+
+        with self.scene_lock:
+            proposals = propose_objects(self.scene)
+        with self._lock:
+            self.proposals = proposals
+        self._emit(
+            "proposals", "propose_objects", f"{len(proposals)} proposals", proposals=proposals
+        )
+        return proposals
+
+    def _do_select_proposal(self, index: int) -> QueryResult:
+        """Make proposal ``index`` the selected object (what clicking it in the UI does)."""
+        props = getattr(self, "proposals", None) or []
+        if not 0 <= index < len(props):
+            raise VerbRefusedError(f"select_proposal: no proposal {index}; propose objects first")
+        result = QueryResult(f"proposal {index}", "", props[index], None, (), self.scene_version)
+        with self._lock:
+            self.query_result = result
+            self.grasps = None
+            self.prepared = None
+        self._emit("selection", "select_proposal", "selected", result=result)
+        self._emit("grasps", None, "cleared", result=None)
+        return result
+
+    def _do_move_object(self, name: str, T: Any = None, duration_s: float = 2.0) -> np.ndarray:
+        """Simulator only: move object ``name`` as a person would (default: 8 cm, 45°)."""
+        move = getattr(self.source, "move_object", None)
+        if move is None:
+            raise VerbRefusedError(f"move_object: {self.source.description} is not simulated")
+        if T is None:
+            from scipy.spatial.transform import Rotation
+
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_euler("z", 45, degrees=True).as_matrix()
+            T[:3, 3] = (0.0, 0.08, 0.0)
+        move(name, np.asarray(T, dtype=np.float64), duration_s=duration_s)
+        return np.asarray(T)
+
+    def _do_save(self, path: str) -> Path:
+        from splat.ply import save_scene
+
+        with self.scene_lock:
+            return save_scene(self.scene, path)
+
+    def _do_load(self, path: str) -> GaussianScene:
+        from splat.ply import load_scene
+
+        scene = load_scene(path).to(self.config.device)
+        with self.scene_lock:
+            self.scene = scene
+            self.build_report = None
+        self._reset_selection()
+        self._scene_changed(f"loaded {path}")
+        self._emit("scene", "load", f"loaded {path}")
+        return scene
+
+    # ------------------------------------------------------------------ tracking
+    def _do_track_start(self) -> dict:
+        from track.object_tracker import ObjectTracker
+
+        qr = self.query_result
+        if qr is None or qr.object.empty:
+            raise VerbRefusedError("track_start: select an object first (query)")
+        frames = self.source.live_frames()
+        with self.scene_lock:
+            mask = qr.object.mask(len(self.scene))
+            tracker = ObjectTracker(self.scene, mask, self.config.track)
+            points = tracker.start(frames)
+        if sum(points.values()) == 0:
+            raise RuntimeError(
+                f"track_start: no trackable points on {qr.object_text!r} in cameras "
+                f"{list(points)} (is it visible?)"
+            )
+        self._tracker = tracker
+        self._track_object_mask = mask
+        self._track_stop.clear()
+        self._track_info = {
+            "object": qr.object_text,
+            "points": points,
+            "steps": 0,
+            "lost_steps": 0,
+            "status": "started",
+            "rate_hz": 0.0,
+            "inliers": 0,
+            "T_total": np.eye(4).tolist(),
+        }
+        # Views split the object off at its pose now, before the first step moves it.
+        self._emit(
+            "track", "track_start", f"tracking {qr.object_text}", info=dict(self._track_info)
+        )
+        self._track_thread = threading.Thread(
+            target=self._track_loop, name="engine-track", daemon=True
+        )
+        self._track_thread.start()
+        return dict(self._track_info)
+
+    def _track_loop(self) -> None:
+        period = 1.0 / max(self.config.track_rate_hz, 1e-3)
+        tracker, info = self._tracker, self._track_info
+        moved = False
+        t_prev = time.perf_counter()
+        while not self._track_stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                frames = self.source.live_frames()
+                with self.scene_lock:
+                    step = tracker.step(frames)
+            except Exception as e:
+                info["status"], info["reason"] = "error", f"{type(e).__name__}: {e}"
+                self._emit("track", None, info["reason"], info=dict(info))
+                break
+            now = time.perf_counter()
+            rate = 1.0 / max(now - t_prev, 1e-6)
+            t_prev = now
+            info.update(
+                steps=info["steps"] + 1,
+                status=step.status,
+                reason=step.reason,
+                inliers=step.inliers,
+                points=step.points,
+                rate_hz=round(0.8 * info["rate_hz"] + 0.2 * rate if info["steps"] else rate, 2),
+                T_total=np.round(step.T_total, 6).tolist(),
+                lost_steps=tracker.lost_steps,
+            )
+            if step.status == "ok" and not np.allclose(step.T_step, np.eye(4), atol=1e-4):
+                moved = True
+                with self._lock:  # old plans point at where the object was
+                    self.prepared = None
+            self._emit("track", None, step.status, info=dict(info), moved=step.status == "ok")
+            self._track_stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+        if moved:
+            self._scene_changed(f"tracked {info['object']} moved")
+            with self._lock:
+                self.grasps = None
+        info["status"] = "stopped" if info.get("status") != "error" else "error"
+        self._emit("track", None, "tracking stopped", info=dict(info))
+
+    def _do_refine(self) -> dict:
+        from track.refine import refine_after_move
+
+        info = self._track_info
+        if info is None or self._track_object_mask is None:
+            raise VerbRefusedError("refine: nothing was tracked; track a moved object first")
+        T_total = np.asarray(info["T_total"])
+        frames = self.source.live_frames()
+        with self.scene_lock:
+            n0 = len(self.scene)
+            mask = self._track_object_mask
+            if len(mask) != n0:
+                raise VerbRefusedError("refine: the scene changed since tracking; track again")
+            report = refine_after_move(
+                self.scene, mask, T_total, frames, self.config.track, self.config.splat
+            )
+        self._reset_selection()
+        self._scene_changed("refined the moved region")
+        out = asdict(report) if hasattr(report, "__dataclass_fields__") else dict(report)
+        self._emit("scene", "refine", "refined", report=out)
+        return out
+
+
+def _done_message(verb: str, result: Any) -> str:
+    if verb == "scan":
+        return f"scanned {len(result)} frames"
+    if verb == "build" and isinstance(result, GaussianScene):
+        return f"built {len(result):,} Gaussians"
+    if verb == "query" and isinstance(result, QueryResult):
+        s = result.summary()
+        if result.reason:
+            return f"query: {result.reason}"
+        part = f", part {s['part_count']}" if s["part_count"] is not None else ""
+        return f"selected {s['object_count']} Gaussians of {s['object']!r}{part}"
+    if verb == "propose_grasps" and isinstance(result, GraspResult):
+        return f"{len(result.grasps)} grasps" if result.grasps else f"no grasp: {result.reason}"
+    if verb == "plan_grasp" and isinstance(result, PreparedPlan):
+        return f"plan {result.plan_hash[:12]} ready: approve to execute"
+    if verb == "execute" and isinstance(result, ExecutionResult):
+        if result.ok:
+            return f"executed: lifted {result.lift_m or 0:.3f} m and held {result.held_s:.1f} s"
+        return f"execution failed: {result.reason}"
+    return f"{verb} done"

@@ -1,0 +1,605 @@
+"""The operator's web app: a thin viser view over one :class:`app.engine.Engine`.
+
+Everything a browser shows lives in one scene tree (``/world/robot``, ``/world/cameras``,
+``/world/splats``, ``/world/objects/<name>/splats`` while tracked, ``/world/selection/...``,
+``/world/grasps/<k>``) and one shared panel, so that every client sees the same state. The
+one per-client piece is the operator unlock: the passcode field is drawn in each client's
+own panel and checked here, on the server; a client that has not unlocked is a viewer and
+any button that would move the robot refuses it.
+
+UI callbacks only record intent: they call :meth:`Engine.submit`, which queues a verb on
+the engine's worker and returns at once (or refuses with a reason, shown to that client).
+The engine's events come back on its worker or tracker thread and update the handles;
+big data (the Gaussians) is sent once per change, tracking then only moves a node's pose.
+"""
+
+from __future__ import annotations
+
+import hmac
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.engine import Engine, Event, VerbRefusedError
+from app.viewer import (
+    LiveJoints,
+    StatusPanel,
+    add_camera_frusta,
+    add_robot,
+    add_table,
+    set_initial_camera,
+)
+
+log = logging.getLogger(__name__)
+
+OBJECT_TINT = np.array([0.15, 0.55, 1.0])  # selected object's Gaussians, blended in
+PART_TINT = np.array([1.0, 0.35, 0.05])  # the selected part
+
+
+@dataclass(frozen=True)
+class UIConfig:
+    """What the operator page shows and who may act."""
+
+    # The operator passcode; None = every client is an operator (only sensible on loopback).
+    passcode: str | None = None
+    title: str = "GraspSplats"
+    max_grasps_drawn: int = 10  # grasps drawn as grippers (best first)
+    splat_opacity_min: float = 0.02  # Gaussians fainter than this are not sent
+    joint_rate_hz: float = 15.0  # robot pose updates [Hz]
+    track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
+
+
+# ---------------------------------------------------------------------------- data
+def splat_arrays(
+    scene: Any,  # splat.GaussianScene
+    *,
+    mask: np.ndarray | None = None,  # [N] bool: which Gaussians (None: all)
+    colors: np.ndarray | None = None,  # [N, 3] in [0, 1] instead of the scene's
+    min_opacity: float = 0.0,
+) -> dict[str, np.ndarray]:
+    """viser's Gaussian arrays of a scene: centers [M,3], covariances [M,3,3], rgbs [M,3],
+    opacities [M,1], and ``index`` [M] into the scene."""
+    import torch
+
+    from splat.raster.project import covariance_from_quat_scale
+
+    with torch.no_grad():
+        op = scene.opacities.detach().cpu().numpy()
+        keep = op >= min_opacity
+        if mask is not None:
+            keep &= np.asarray(mask, bool)
+        idx = np.nonzero(keep)[0]
+        t = torch.from_numpy(idx)
+        cov = covariance_from_quat_scale(
+            scene.quats.detach().cpu()[t], scene.log_scales.detach().cpu()[t]
+        ).numpy()
+        rgb = scene.colors.detach().cpu().numpy()[idx] if colors is None else colors[idx]
+        return {
+            "centers": scene.means.detach().cpu().numpy()[idx].astype(np.float32),
+            "covariances": cov.astype(np.float32),
+            "rgbs": np.clip(rgb, 0.0, 1.0).astype(np.float32),
+            "opacities": op[idx, None].astype(np.float32),
+            "index": idx,
+        }
+
+
+def score_color(score: float) -> tuple[int, int, int]:
+    """Red (0) → yellow → green (1)."""
+    s = float(np.clip(score, 0.0, 1.0))
+    return (int(255 * min(1.0, 2 * (1 - s))), int(255 * min(1.0, 2 * s)), 40)
+
+
+def gripper_mesh(
+    T_world_grasp: np.ndarray,  # [4, 4]
+    opening_m: float,
+    gripper: Any,  # grasp.GripperConfig
+) -> tuple[np.ndarray, np.ndarray]:  # vertices [V, 3] world, faces [F, 3]
+    """The gripper's boxes as one triangle mesh at a grasp pose."""
+    from grasp.gripper import box_corners, gripper_boxes
+
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    verts, faces = [], []
+    opening = float(np.clip(opening_m, 0.0, gripper.max_opening_m))
+    for c, h in gripper_boxes(gripper, opening):
+        base = 8 * len(verts)
+        pw = box_corners(c, h) @ T_world_grasp[:3, :3].T + T_world_grasp[:3, 3]
+        verts.append(pw)
+        for a, b, cc, d in quads:
+            faces.append((base + a, base + b, base + cc))
+            faces.append((base + a, base + cc, base + d))
+    return np.concatenate(verts).astype(np.float32), np.asarray(faces, np.int32)
+
+
+# ---------------------------------------------------------------------------- the app
+class OperatorUI:
+    """The operator page for ``engine`` on ``server``; see the module docstring."""
+
+    def __init__(self, server: viser.ViserServer, engine: Engine, config: UIConfig = UIConfig()):
+        self.server = server
+        self.engine = engine
+        self.config = config
+        self._lock = threading.RLock()
+        self._operators: set[int] = set()
+        self._client_panels: dict[int, dict[str, Any]] = {}
+        self._splats = None
+        self._splat_index: np.ndarray | None = None
+        self._tracked_node = None
+        self._selection_nodes: list[Any] = []
+        self._grasp_nodes: list[Any] = []
+        self._frusta: list[Any] = []
+        self._proposal_nodes: list[Any] = []
+        self._last_track_draw = 0.0
+        self._closed = False
+
+        set_initial_camera(server)
+        gui = server.gui
+        self.status = StatusPanel(server, title=config.title)
+        self.source_md = gui.add_markdown(f"source: {engine.source.description}")
+        self.role_note = gui.add_markdown(self._role_text())
+
+        with gui.add_folder("Scene"):
+            self.scan_button = gui.add_button("Scan", icon=viser.Icon.CAMERA)
+            self.build_button = gui.add_button("Build Gaussians", icon=viser.Icon.CUBE)
+            self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.X)
+            self.show_splats = gui.add_checkbox("Show Gaussians", True)
+            self.pca_view = gui.add_checkbox("PCA feature view", False)
+            self.scene_path = gui.add_text("Scene folder", "graspsplats-scene")
+            self.save_button = gui.add_button("Save scene", icon=viser.Icon.DEVICE_FLOPPY)
+            self.load_button = gui.add_button("Load scene", icon=viser.Icon.FOLDER_OPEN)
+        with gui.add_folder("Query"):
+            self.object_text = gui.add_text("Object", "", hint="what to grasp, e.g. mug")
+            self.part_text = gui.add_text("Part", "", hint="which part, e.g. handle (optional)")
+            self.negatives_text = gui.add_text(
+                "Negatives", "", hint="comma-separated words that must not match"
+            )
+            q = engine.config.query
+            self.object_threshold = gui.add_slider(
+                "Object threshold", 0.0, 1.0, 0.01, q.object_threshold
+            )
+            self.part_threshold = gui.add_slider("Part threshold", 0.0, 1.0, 0.01, q.part_threshold)
+            self.query_button = gui.add_button("Query", icon=viser.Icon.SEARCH)
+            self.proposals_button = gui.add_button("Object proposals (click one)")
+            self.selection_md = gui.add_markdown("selection: none")
+        with gui.add_folder("Grasps"):
+            self.propose_button = gui.add_button("Propose grasps", icon=viser.Icon.HAND_GRAB)
+            self.grasp_choice = gui.add_dropdown("Grasp", ["(none)"], initial_value="(none)")
+            self.plan_md = gui.add_markdown("plan: none")
+            self.execute_button = gui.add_button(
+                "Approve & execute", icon=viser.Icon.PLAYER_PLAY, color="red", disabled=True
+            )
+            self.stop_button = gui.add_button("Stop robot", icon=viser.Icon.HAND_STOP)
+            self.execution_md = gui.add_markdown("execution: none")
+        with gui.add_folder("Tracking"):
+            self.track_toggle = gui.add_checkbox("Track displacements", False)
+            self.track_md = gui.add_markdown("tracking: off")
+            self.refine_button = gui.add_button("Re-optimise changed region")
+            if hasattr(engine.source, "move_object"):
+                names = list(engine.source.world.object_names)
+                self.move_object = gui.add_dropdown("Object to move (sim)", names)
+                self.move_button = gui.add_button("Move it like a person would (sim)")
+                self.move_button.on_click(self._on_move)
+
+        self._wire()
+        self.table = None
+        table = getattr(engine.source, "table", None)
+        if table is not None:
+            self.table = add_table(
+                server,
+                center_xy_m=table.center_xy_m,
+                size_xy_m=table.size_xy_m,
+                height_m=table.height_m,
+                color=table.color,
+            )
+        self.robot = self.joints = None
+        if engine.source.read_q() is not None:
+            self.robot = add_robot(
+                server, T_world_base=engine.source.T_world_base, q=engine.source.read_q()
+            )
+            self.joints = LiveJoints(
+                self.robot, engine.source.read_q, rate_hz=config.joint_rate_hz
+            ).start()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        engine.add_listener(self._on_event)
+        self.status.set("idle")
+
+    # ------------------------------------------------------------------ roles
+    def _role_text(self) -> str:
+        if self.config.passcode is None:
+            return "every client may operate the robot (no passcode set)"
+        return "viewers may inspect; moving the robot needs the operator passcode"
+
+    def is_operator(self, client_id: int | None) -> bool:
+        if self.config.passcode is None:
+            return True
+        with self._lock:
+            return client_id is not None and client_id in self._operators
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self.config.passcode is None:
+            return
+        with client.gui.add_folder("Operator", order=-1):
+            field = client.gui.add_text("Operator passcode", "")
+            button = client.gui.add_button("Unlock operator controls", icon=viser.Icon.LOCK_OPEN)
+            role = client.gui.add_markdown("role: viewer")
+
+        def unlock(_event) -> None:
+            typed = field.value.encode()
+            if hmac.compare_digest(typed, self.config.passcode.encode()):
+                with self._lock:
+                    self._operators.add(client.client_id)
+                role.content = "role: **operator**"
+                field.value = ""
+                client.add_notification("Operator", "operator controls unlocked", auto_close=3000)
+            else:
+                role.content = "role: viewer (wrong passcode)"
+                client.add_notification("Operator", "wrong passcode", color="red", auto_close=4000)
+
+        button.on_click(unlock)
+        with self._lock:
+            self._client_panels[client.client_id] = {"field": field, "role": role}
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._operators.discard(client.client_id)
+            self._client_panels.pop(client.client_id, None)
+
+    # ------------------------------------------------------------------ intents
+    def _submit(self, event: Any, verb: str, *, operator: bool = False, **kwargs: Any) -> bool:
+        """Queue ``verb``; tell the clicking client why not when it cannot run."""
+        client = getattr(event, "client", None)
+        if operator and not self.is_operator(getattr(event, "client_id", None)):
+            self._tell(
+                client,
+                "Not allowed",
+                f"{verb}: only the operator may do this; unlock "
+                "operator controls with the passcode",
+            )
+            return False
+        try:
+            self.engine.submit(verb, **kwargs)
+        except (VerbRefusedError, ValueError) as e:
+            self._tell(client, "Refused", str(e))
+            return False
+        return True
+
+    def _tell(self, client: Any, title: str, body: str) -> None:
+        self.status.set(body)
+        if client is not None:
+            client.add_notification(title, body, color="red", auto_close=6000)
+
+    def _wire(self) -> None:
+        self.scan_button.on_click(lambda e: self._submit(e, "scan", operator=self._scan_moves()))
+        self.build_button.on_click(lambda e: self._submit(e, "build"))
+        self.cancel_button.on_click(lambda e: self.engine.cancel())
+        self.save_button.on_click(lambda e: self._submit(e, "save", path=self.scene_path.value))
+        self.load_button.on_click(lambda e: self._submit(e, "load", path=self.scene_path.value))
+        self.query_button.on_click(self._on_query)
+        self.proposals_button.on_click(lambda e: self._submit(e, "propose_objects"))
+        self.propose_button.on_click(lambda e: self._submit(e, "propose_grasps"))
+        self.grasp_choice.on_update(self._on_grasp_choice)
+        self.execute_button.on_click(self._on_execute)
+        self.stop_button.on_click(lambda e: self.engine.stop_robot())
+        self.track_toggle.on_update(self._on_track_toggle)
+        self.refine_button.on_click(lambda e: self._submit(e, "refine", operator=False))
+        self.pca_view.on_update(lambda e: self._redraw_splats())
+        self.show_splats.on_update(self._on_show_splats)
+
+    def _scan_moves(self) -> bool:
+        return getattr(self.engine.source, "robot", None) is not None
+
+    def _on_query(self, event: Any) -> None:
+        negatives = tuple(w.strip() for w in self.negatives_text.value.split(",") if w.strip())
+        self._submit(
+            event,
+            "query",
+            object=self.object_text.value,
+            part=self.part_text.value,
+            negatives=negatives,
+            thresholds=(float(self.object_threshold.value), float(self.part_threshold.value)),
+        )
+
+    def _on_grasp_choice(self, event: Any) -> None:
+        value = self.grasp_choice.value
+        if not value.startswith("#"):
+            return
+        index = int(value[1:].split()[0])
+        self._highlight_grasp(index)
+        self._submit(event, "plan_grasp", index=index)
+
+    def _on_execute(self, event: Any) -> None:
+        plan = self.engine.prepared
+        if plan is None:
+            self._tell(
+                getattr(event, "client", None), "Refused", "no plan to approve: pick a grasp"
+            )
+            return
+        self._submit(event, "execute", operator=True, plan_hash=plan.plan_hash)
+
+    def _on_track_toggle(self, event: Any) -> None:
+        if self.track_toggle.value:
+            if not self.engine.tracking and not self._submit(event, "track_start"):
+                self.track_toggle.value = False
+        elif self.engine.tracking:
+            threading.Thread(target=self.engine.track_stop, daemon=True).start()
+
+    def _on_move(self, event: Any) -> None:
+        if not self.is_operator(getattr(event, "client_id", None)):
+            self._tell(event.client, "Not allowed", "only the operator may move objects")
+            return
+        self._submit(event, "move_object", name=self.move_object.value)
+
+    def _on_show_splats(self, _event: Any) -> None:
+        if self._splats is not None:
+            self._splats.visible = bool(self.show_splats.value)
+
+    # ------------------------------------------------------------------ engine events
+    def _on_event(self, ev: Event) -> None:
+        if self._closed:
+            return
+        kind = ev.kind
+        if kind == "progress":
+            d = ev.data
+            self.status.set(ev.message, d["done"] / max(d["total"], 1), busy=True)
+        elif kind in ("started", "finished", "failed", "cancelled"):
+            self.status.set(
+                self.engine.state().status,
+                1.0 if kind == "finished" else None,
+                busy=kind == "started",
+            )
+            self._set_busy(kind == "started")
+            if kind == "failed":
+                for c in self.server.get_clients().values():
+                    c.add_notification(
+                        f"{ev.verb} failed", ev.message, color="red", auto_close=8000
+                    )
+        elif kind == "scene":
+            if ev.verb == "scan":
+                self._draw_frusta()
+            elif "preview" in ev.data:
+                self._draw_splats(ev.data["preview"])
+            else:
+                self._redraw_splats()
+        elif kind == "selection":
+            self._draw_selection(ev.data.get("result"))
+        elif kind == "proposals":
+            self._draw_proposals(ev.data.get("proposals") or [])
+        elif kind == "grasps":
+            self._draw_grasps(ev.data.get("result"))
+        elif kind == "plan":
+            p = ev.data["prepared"]
+            self.plan_md.content = (
+                f"plan `{p.plan_hash[:12]}` (grasp #{p.grasp_index}); approve to execute:\n\n```\n"
+                f"{p.description}\n```"
+            )
+            self.execute_button.disabled = False
+        elif kind == "executed":
+            r = ev.data["result"]
+            self.execution_md.content = (
+                f"execution: **{'success' if r.ok else 'failed'}**"
+                + (f" — lifted {r.lift_m:.3f} m, held {r.held_s:.1f} s" if r.lift_m else "")
+                + (f" — {r.reason}" if r.reason else "")
+            )
+            self.execute_button.disabled = True
+            self.plan_md.content = "plan: none (the scene changed)"
+        elif kind == "track":
+            self._on_track(ev)
+        elif kind == "log" and "scene version" in ev.message and self.engine.prepared is None:
+            self.execute_button.disabled = True
+
+    def _set_busy(self, busy: bool) -> None:
+        for b in (self.scan_button, self.build_button, self.query_button, self.propose_button):
+            b.disabled = busy
+
+    # ------------------------------------------------------------------ drawing
+    def _draw_frusta(self) -> None:
+        for h in self._frusta:
+            h.remove()
+        self._frusta = add_camera_frusta(self.server, self.engine.frames, thumbnail_width=96)
+
+    def _colors(self, scene: Any) -> np.ndarray | None:
+        if not self.pca_view.value or scene.decoder is None:
+            return None
+        from splat.query import decode_features, pca_colors
+
+        return pca_colors(decode_features(scene, "object")).numpy()
+
+    def _draw_splats(self, scene: Any, *, mask: np.ndarray | None = None) -> None:
+        a = splat_arrays(
+            scene, mask=mask, colors=self._colors(scene), min_opacity=self.config.splat_opacity_min
+        )
+        with self._lock:
+            if self._splats is not None:
+                self._splats.remove()
+            self._splats = self.server.scene.add_gaussian_splats(
+                "/world/splats",
+                centers=a["centers"],
+                covariances=a["covariances"],
+                rgbs=a["rgbs"],
+                opacities=a["opacities"],
+                visible=bool(self.show_splats.value),
+            )
+            self._splat_index = a["index"]
+
+    def _redraw_splats(self) -> None:
+        with self.engine.scene_lock:
+            scene = self.engine.scene
+            if scene is None:
+                return
+            self._draw_splats(scene)
+
+    def _draw_selection(self, result: Any) -> None:
+        for h in self._selection_nodes:
+            h.remove()
+        self._selection_nodes = []
+        if result is None:
+            self.selection_md.content = "selection: none"
+            return
+        s = result.summary()
+        text = f"selection: **{s['object_count']}** Gaussians of '{s['object']}'"
+        if s["part_count"] is not None:
+            text += f", **{s['part_count']}** of part '{s['part']}'"
+        if result.reason:
+            text += f" — {result.reason}"
+        self.selection_md.content = text
+        scene = self.engine.scene
+        if scene is None:
+            return
+        means = scene.means.detach().cpu().numpy()
+        for name, sel, tint, size in (
+            ("object", result.object, OBJECT_TINT, 0.006),
+            ("part", result.part, PART_TINT, 0.008),
+        ):
+            if sel is None or sel.empty:
+                continue
+            idx = sel.indices.cpu().numpy()
+            colors = np.tile((255 * tint).astype(np.uint8), (len(idx), 1))
+            self._selection_nodes.append(
+                self.server.scene.add_point_cloud(
+                    f"/world/selection/{name}",
+                    means[idx],
+                    colors,
+                    point_size=size,
+                    point_shading="flat",
+                )
+            )
+
+    def _draw_proposals(self, proposals: list) -> None:
+        for h in self._proposal_nodes:
+            h.remove()
+        self._proposal_nodes = []
+        scene = self.engine.scene
+        if scene is None:
+            return
+        means = scene.means.detach().cpu().numpy()
+        for k, sel in enumerate(proposals):
+            p = means[sel.indices.cpu().numpy()]
+            lo, hi = p.min(0), p.max(0)
+            box = self.server.scene.add_box(
+                f"/world/proposals/{k}",
+                color=(60, 200, 255),
+                dimensions=tuple(np.maximum(hi - lo, 0.01)),
+                position=tuple((lo + hi) / 2),
+                opacity=0.25,
+            )
+            box.on_click(lambda e, k=k: self._submit(e, "select_proposal", index=k))
+            self._proposal_nodes.append(box)
+        self.selection_md.content = f"{len(proposals)} object proposals: click one in the 3-D view"
+
+    def _draw_grasps(self, result: Any) -> None:
+        for h in self._grasp_nodes:
+            h.remove()
+        self._grasp_nodes = []
+        self.execute_button.disabled = True
+        self.plan_md.content = "plan: none"
+        if result is None or not result.grasps:
+            self.grasp_choice.options = ["(none)"]
+            self.grasp_choice.value = "(none)"
+            if result is not None:
+                self.plan_md.content = f"no grasp: {result.reason}"
+            return
+        gripper = self.engine.config.grasp.gripper
+        options = ["(none)"]
+        for k, g in enumerate(result.grasps[: self.config.max_grasps_drawn]):
+            v, f = gripper_mesh(g.T_world_grasp, g.width_m + 0.01, gripper)
+            node = self.server.scene.add_mesh_simple(
+                f"/world/grasps/{k}",
+                v,
+                f,
+                color=score_color(g.score),
+                opacity=0.8,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            node.on_click(lambda e, k=k: self._pick_grasp(e, k))
+            self._grasp_nodes.append(node)
+            options.append(f"#{k} score {g.score:.2f} width {1000 * g.width_m:.0f} mm")
+        self.grasp_choice.options = options
+        self.grasp_choice.value = "(none)"
+        self.plan_md.content = f"{len(result.grasps)} grasps: pick one (list or click a gripper)"
+
+    def _pick_grasp(self, event: Any, k: int) -> None:
+        options = self.grasp_choice.options
+        if k + 1 < len(options):
+            self.grasp_choice.value = options[k + 1]  # on_update plans it
+
+    def _highlight_grasp(self, k: int) -> None:
+        g = self.engine.grasps
+        for i, node in enumerate(self._grasp_nodes):
+            node.opacity = 0.95 if i == k else 0.2
+            if i == k:
+                node.color = (40, 120, 255)
+            elif g is not None and i < len(g.grasps):
+                node.color = score_color(g.grasps[i].score)
+
+    def _on_track(self, ev: Event) -> None:
+        import time
+
+        info = ev.data.get("info") or {}
+        status = info.get("status", ev.message)
+        self.track_md.content = (
+            f"tracking **{info.get('object', '?')}**: {status}"
+            + (f" ({info.get('reason')})" if info.get("reason") else "")
+            + f" · inliers {info.get('inliers', 0)} · {info.get('rate_hz', 0):.1f} Hz"
+            + f" · lost steps {info.get('lost_steps', 0)}"
+        )
+        if status in ("stopped", "error"):
+            self.track_toggle.value = False
+            self._end_tracked_node()
+            return
+        if ev.verb == "track_start":
+            self._start_tracked_node()
+            return
+        now = time.monotonic()
+        if self._tracked_node is not None and (
+            now - self._last_track_draw >= 1.0 / self.config.track_draw_hz
+        ):
+            self._last_track_draw = now
+            T = np.asarray(info.get("T_total", np.eye(4)))
+            import viser.transforms as vtf
+
+            self._tracked_node.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
+            self._tracked_node.position = T[:3, 3]
+
+    def _start_tracked_node(self) -> None:
+        """Split the tracked object off into its own node; tracking then only moves it."""
+        eng = self.engine
+        qr = eng.query_result
+        if qr is None or eng.scene is None:
+            return
+        with eng.scene_lock:
+            mask = qr.object.mask(len(eng.scene)).cpu().numpy()
+            self._draw_splats(eng.scene, mask=~mask)
+            a = splat_arrays(eng.scene, mask=mask, colors=self._colors(eng.scene))
+        self._tracked_node = self.server.scene.add_gaussian_splats(
+            f"/world/objects/{_node_name(qr.object_text)}/splats",
+            centers=a["centers"],
+            covariances=a["covariances"],
+            rgbs=a["rgbs"],
+            opacities=a["opacities"],
+        )
+
+    def _end_tracked_node(self) -> None:
+        if self._tracked_node is not None:
+            self._tracked_node.remove()
+            self._tracked_node = None
+            self._redraw_splats()
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        self._closed = True
+        if self.joints is not None:
+            self.joints.stop()
+
+
+def _node_name(text: str) -> str:
+    out = "".join(c if c.isalnum() else "_" for c in text.strip().lower())
+    return out or "object"
+
+
+OnEvent = Callable[[Event], None]

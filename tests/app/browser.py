@@ -1,0 +1,159 @@
+"""Drive the viser page in headless Chromium (Debian's ``chromium``, no browser download).
+
+viser's labels are not tied to their inputs, so fields are found by their visible label:
+the nearest ancestor of the label's text that also holds an input. Each action is one
+page script (React may replace a DOM node between two calls), and events are dispatched
+from it rather than through Playwright's pointer actions: those wait for stable animation
+frames, and software WebGL on a loaded 2-core machine can take seconds per frame. React's
+handlers see the same input and click events either way.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+
+CHROMIUM_ARGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+)
+
+_FIND_INPUT = """(label) => {
+  const leaves = [...document.querySelectorAll('label, div, span, p')].filter(
+    e => e.children.length === 0 && e.textContent.trim() === label && e.offsetParent !== null);
+  for (const leaf of leaves) {
+    let p = leaf.parentElement;
+    for (let k = 0; k < 5 && p; k++, p = p.parentElement) {
+      const inp = [...p.querySelectorAll('input')].find(
+        i => i.type !== 'hidden' && i.offsetParent !== null);
+      if (inp) return inp;
+    }
+  }
+  return null;
+}"""
+
+_SET_VALUE = """([label, value]) => {
+  const el = (FIND)(label);
+  if (!el) return false;
+  const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set;
+  el.focus();
+  setter.call(el, value);
+  el.dispatchEvent(new Event('input', {bubbles: true}));
+  el.dispatchEvent(new Event('change', {bubbles: true}));
+  el.blur();
+  return true;
+}""".replace("FIND", _FIND_INPUT)
+
+_OPEN_DROPDOWN = """(label) => {
+  const el = (FIND)(label);
+  if (!el) return false;
+  el.focus();
+  el.click();
+  return true;
+}""".replace("FIND", _FIND_INPUT)
+
+_CLICK_BUTTON = """(name) => {
+  const b = [...document.querySelectorAll('button')].find(
+    b => b.innerText.trim() === name && b.offsetParent !== null);
+  if (!b || b.disabled) return false;
+  b.click();
+  return true;
+}"""
+
+_CLICK_OPTION = """(prefix) => {
+  const o = [...document.querySelectorAll('[role=option]')].find(
+    o => o.innerText.trim().startsWith(prefix));
+  if (!o) return false;
+  o.dispatchEvent(new MouseEvent('mousedown', {bubbles: true}));
+  o.click();
+  return true;
+}"""
+
+
+# Software WebGL redraws the scene every animation frame, about one core per page; at 4
+# frames per second the page still draws everything and two pages leave the CPU to the
+# engine under test.
+_SLOW_FRAMES = """(() => {
+  const fps = 4;
+  window.requestAnimationFrame = cb => setTimeout(() => cb(performance.now()), 1000 / fps);
+})();"""
+
+
+def open_page(browser, url: str, *, width: int = 900, height: int = 800, timeout_s: float = 60):
+    """A new page on ``url`` with throttled animation frames (wait for its text to be ready)."""
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.add_init_script(_SLOW_FRAMES)
+    page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
+    return page
+
+
+def chromium_path() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def _retry(page, script: str, arg, what: str, timeout_s: float) -> None:
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            if page.evaluate(script, arg):
+                return
+        except Exception:  # the page was busy re-rendering; try again
+            pass
+        if time.monotonic() > t_end:
+            raise TimeoutError(f"{what} within {timeout_s:.0f} s")
+        time.sleep(0.25)
+
+
+def fill(page, label: str, value: str, timeout_s: float = 30.0) -> None:
+    """Type ``value`` into the input labelled ``label``."""
+    _retry(page, _SET_VALUE, [label, value], f"no visible input labelled {label!r}", timeout_s)
+
+
+def click(page, name: str, timeout_s: float = 30.0) -> None:
+    """Click the visible, enabled button whose text is ``name``."""
+    _retry(page, _CLICK_BUTTON, name, f"no enabled button {name!r}", timeout_s)
+
+
+def choose(page, label: str, option_prefix: str, timeout_s: float = 30.0) -> None:
+    """Pick the first option starting with ``option_prefix`` of a viser (Mantine) dropdown."""
+    _retry(page, _OPEN_DROPDOWN, label, f"no visible dropdown labelled {label!r}", timeout_s)
+    _retry(page, _CLICK_OPTION, option_prefix, f"no option {option_prefix!r}", timeout_s)
+
+
+def page_text(page) -> str:
+    try:
+        return page.evaluate("document.body.innerText")
+    except Exception:  # a busy page may miss one poll
+        return ""
+
+
+def wait_text(page, predicate: Callable[[str], bool], timeout_s: float, what: str) -> str:
+    """Wait until the page's text satisfies ``predicate``; returns that text."""
+    t_end = time.monotonic() + timeout_s
+    text = ""
+    while time.monotonic() < t_end:
+        text = page_text(page) or text
+        if predicate(text):
+            return text
+        time.sleep(0.25)
+    raise TimeoutError(f"waited {timeout_s:.0f} s for {what}; the page says:\n{text[-3000:]}")
+
+
+def screenshot(page, path, timeout_s: float = 60.0) -> bool:
+    """Save a screenshot artefact; False (no failure) when a starved renderer cannot draw one
+    in time: pictures are artefacts, not assertions."""
+    try:
+        page.screenshot(path=str(path), timeout=timeout_s * 1000)
+        return True
+    except Exception:
+        return False

@@ -1,0 +1,172 @@
+"""The operator's flow in a real browser (headless Chromium + Playwright, the system browser).
+
+``graspsplats serve`` runs the simulated FR3 in its own process (as an operator would start
+it); it scans a tabletop and builds the feature Gaussians. One browser types "mug" /
+"handle", queries, proposes grasps and picks the top one; a second browser without the
+passcode is refused; the first unlocks operator controls and approves twice, and exactly
+one motion runs, whose outcome every page shows. Screenshots go to tests/artifacts/.
+
+Whether the top grasp on a freshly built scene also holds the mug for 3 s is measured by
+``graspsplats bench static`` (issue 9), not asserted here: it is not reliable yet.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.app.browser import (
+    CHROMIUM_ARGS,
+    choose,
+    chromium_path,
+    click,
+    fill,
+    open_page,
+    screenshot,
+    wait_text,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "tests" / "artifacts"
+PASSCODE = "4711"
+# A mug in easy reach of the arm, beside a screwdriver (the part query must tell them apart).
+SPEC = {
+    "name": "browser-test",
+    "objects": [
+        {"type": "mug", "name": "mug", "xy_m": [0.5, 0.12], "yaw_deg": -90},
+        {"type": "screwdriver", "name": "screwdriver", "xy_m": [0.5, -0.15], "yaw_deg": 0},
+    ],
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Server:
+    """``graspsplats serve`` in a subprocess; its stdout lines are collected."""
+
+    def __init__(self, args: list[str]):
+        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_line(self, prefix: str, timeout_s: float) -> str:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            hits = [ln for ln in self.lines if ln.startswith(prefix)]
+            if hits:
+                return hits[0]
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.2)
+        raise TimeoutError(
+            f"no line {prefix!r} from serve; it said:\n" + "\n".join(self.lines[-40:])
+        )
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_operator_flow_in_two_browsers(tmp_path) -> None:
+    if chromium_path() is None:
+        pytest.skip("no chromium on PATH (make test installs Debian's chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps(SPEC))
+    port = _free_port()
+    server = _Server(
+        [
+            f"--source=sim:{spec}",
+            *("--robot", "sim", "--auto", "--frames", "12", "--iterations", "400"),
+            *("--port", str(port), "--passcode", PASSCODE, "--no-browser-hint"),
+        ]
+    )
+    try:
+        url = server.wait_line("serving ", 120).split()[-1]
+        assert url == f"http://127.0.0.1:{port}"
+        server.wait_line("ready: ", 600)
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium_path(), args=list(CHROMIUM_ARGS))
+            try:
+                op = open_page(browser, url, width=1000, height=850)
+                viewer = open_page(browser, url, width=760, height=850)  # a second client
+                # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
+                for page in (op, viewer):
+                    wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
+                fill(op, "Object", "mug")
+                fill(op, "Part", "handle")
+                click(op, "Query")
+                text = wait_text(op, lambda t: "of part 'handle'" in t, 60, "a selection")
+                m = re.search(r"selection: (\d+) Gaussians of 'mug', (\d+) of part", text)
+                assert m and int(m.group(1)) > int(m.group(2)) > 0, text[-800:]
+
+                click(op, "Propose grasps")
+                wait_text(op, lambda t: "grasps: pick one" in t, 60, "grasp proposals")
+                choose(op, "Grasp", "#0 ")
+                text = wait_text(op, lambda t: "approve to execute" in t, 60, "the plan")
+                plan = re.search(r"plan (\w{12}) \(grasp #0\)", text)
+                assert plan, text[-800:]
+                screenshot(op, ARTIFACTS / "operator_plan.png")
+
+                # The second client, without the passcode, sees the same plan but cannot run it.
+                wait_text(viewer, lambda t: plan.group(1) in t, 60, "the plan (viewer)")
+                click(viewer, "Approve & execute")
+                wait_text(viewer, lambda t: "only the operator may" in t, 30, "the refusal")
+                viewer.close()  # software WebGL costs a core; leave it to the simulated arm
+
+                fill(op, "Operator passcode", PASSCODE)
+                click(op, "Unlock operator controls")
+                wait_text(op, lambda t: "role: operator" in t, 30, "the operator role")
+                click(op, "Approve & execute")
+                click(op, "Approve & execute")  # a double press runs one motion
+                done = server.wait_line("executed ", 180)
+                text = wait_text(
+                    op,
+                    lambda t: "execution: success" in t or "execution: failed" in t,
+                    60,
+                    "the execution",
+                )
+                screenshot(op, ARTIFACTS / "operator_executed.png")
+            finally:
+                browser.close()
+        time.sleep(2.0)  # a second motion, had one been queued, would have reported by now
+        executed = [ln for ln in server.lines if ln.startswith("executed ")]
+        assert len(executed) == 1, executed
+        result = json.loads(done[len("executed ") :])
+        assert result["kind"] == "grasp" and result["target"] == "mug"
+        # The page reports what the engine measured.
+        assert ("execution: success" in text) == result["ok"], (result, text[-600:])
+        if result["ok"]:
+            assert result["lift_m"] >= 0.05 and result["held_s"] >= 3.0
+    finally:
+        server.stop()
