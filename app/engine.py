@@ -74,8 +74,9 @@ class AppConfig:
     seed: int = 0  # seed of the build
     preview_every: int = 100  # optimisation iterations between live scene previews (0: none)
     track_rate_hz: float = 15.0  # most tracking steps per second [Hz]
-    # Grasps (best first) whose plans are reach-checked on the robot at proposal time;
-    # unreachable ones are dropped so the top proposal is one the arm can execute.
+    # At proposal time, grasps are reach-checked best first until one is reachable, at most
+    # this many; unreachable ones before it are dropped, so the top proposal is one the arm
+    # can execute (the others are checked when picked).
     reach_check_top: int = 10
 
 
@@ -622,14 +623,17 @@ class Engine:
         st = robot.state()
         reach = self._executor_for(robot).reach
         keep, first_refusal = [], None
+        checked = 0
         for k in range(n):
+            checked += 1
             try:
                 reach.check_plan(self._make_plan(k, result), st.q, st.T_base_ee)
                 keep.append(result.grasps[k])
+                break
             except PlanRefusedError as e:
                 first_refusal = first_refusal or str(e)
-        grasps = keep + list(result.grasps[n:])
-        counts = {**result.counts, "reachable": len(keep), "reach_checked": n}
+        grasps = keep + list(result.grasps[checked:])
+        counts = {**result.counts, "unreachable_dropped": checked - len(keep)}
         timings = {**result.timings, "reach": time.perf_counter() - t0}
         reason = result.reason
         if not grasps:
