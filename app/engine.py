@@ -177,6 +177,7 @@ class EngineState:
 
 _EXCLUSIVE_WITH_TRACKING = {"scan", "build", "load", "refine", "execute"}
 _NEEDS_SCENE = {
+    "adopt_plan",
     "query",
     "propose_grasps",
     "plan_grasp",
@@ -658,6 +659,19 @@ class Engine:
         with self._lock:
             self.prepared = prepared
         self._emit("plan", "plan_grasp", f"plan {prepared.plan_hash[:12]}", prepared=prepared)
+        return prepared
+
+    def _do_adopt_plan(self, plan: Plan) -> PreparedPlan:
+        """Make an already-shown plan (e.g. one a CLI dry run saved) the prepared plan,
+        after the same reach check; executing it still needs its hash."""
+        robot = getattr(self.source, "robot", None)
+        if robot is not None:
+            st = robot.state()
+            self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
+        prepared = PreparedPlan(plan, plan.content_hash(), -1, self.scene_version, plan.describe())
+        with self._lock:
+            self.prepared = prepared
+        self._emit("plan", "adopt_plan", f"plan {prepared.plan_hash[:12]}", prepared=prepared)
         return prepared
 
     def _object_name(self, text: str) -> str:

@@ -399,6 +399,12 @@ class SceneQuery:
         eps = max(eps, cfg.eps_spacing * self.spacing())
         ms = max(1, min(min_samples, len(sel) // 3))
         ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep)).to(sel.device)
+        if not bool(ok.any()) and ms > 3:
+            # A thin part (a handle: about one Gaussian across at ~1 cm spacing) has few
+            # neighbours within eps even where it is solid; density fitted to surfaces
+            # would drop it whole, so try once more at a third of the density.
+            ms = max(3, ms // 3)
+            ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep)).to(sel.device)
         if not bool(ok.any()):
             return Selection.nothing(
                 f"{int(keep.sum())} Gaussian(s) scored above τ={threshold} for {text!r} but "

@@ -5,9 +5,9 @@ a scene spec JSON / a simulated data set, which is scanned and built first. The 
 queries the text on the Gaussians, proposes grasps on the part, plans the chosen one
 (reach-checked) and prints it with an approval token. Nothing moves until the operator
 approves that exact plan: at the prompt (typing the token), or in a later run with
-``--approve TOKEN``, which re-plans on the same scene and executes only if the plan is
-identical to the one the token approved (the plan file keeps what was shown). A JSON
-result is printed at the end.
+``--approve TOKEN``, which executes the plan the dry run saved (``--plan-file``) when the
+token is that plan's and the scene is unchanged (re-planning could differ by float noise in
+the renders, which would need a new approval). A JSON result is printed at the end.
 
 ``--robot sim`` runs franky-sim's FR3 on the scene's tabletop (the spec stored with the
 scene, or ``--seed``/``--spec``); ``--robot IP`` drives a real FR3, with the world→base
@@ -248,22 +248,33 @@ def run(args: argparse.Namespace) -> int:
             engine.build()
             # A fresh scan is a new scene: its token only works within this run.
             scene_id = f"scan-{os.getpid()}-{id(engine):x}"
-        q = engine.query(args.object, args.part, args.negatives)
-        if q.reason:
-            print(json.dumps({"ok": False, "reason": f"query: {q.reason}", "query": q.summary()}))
-            return 1
-        grasps = engine.propose_grasps()
-        if not grasps.grasps:
-            print(json.dumps({"ok": False, "reason": grasps.reason, "query": q.summary()}))
-            return 1
-        if not 0 <= args.rank < len(grasps.grasps):
-            raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
-        prepared = engine.plan_grasp(args.rank)
-        token = cli_token(prepared.plan_hash, scene_id)
-        print(prepared.description)
-        print(f"plan hash {prepared.plan_hash[:16]}, scene {scene_id}")
-        approve = args.approve
-        if not approve:
+        if args.approve:
+            # Execute exactly the plan the token approved (saved by the dry run); re-planning
+            # could differ by float noise in the renders and would need a new approval.
+            refusal, plan = _approved_plan(args.plan_file, args.approve, scene_id)
+            if refusal:
+                print(f"graspsplats execute: refused: {refusal}", file=sys.stderr)
+                return 1
+            prepared = engine.submit("adopt_plan", plan=plan).result()
+            print(prepared.description)
+            q = None
+        else:
+            q = engine.query(args.object, args.part, args.negatives)
+            if q.reason:
+                print(
+                    json.dumps({"ok": False, "reason": f"query: {q.reason}", "query": q.summary()})
+                )
+                return 1
+            grasps = engine.propose_grasps()
+            if not grasps.grasps:
+                print(json.dumps({"ok": False, "reason": grasps.reason, "query": q.summary()}))
+                return 1
+            if not 0 <= args.rank < len(grasps.grasps):
+                raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
+            prepared = engine.plan_grasp(args.rank)
+            token = cli_token(prepared.plan_hash, scene_id)
+            print(prepared.description)
+            print(f"plan hash {prepared.plan_hash[:16]}, scene {scene_id}")
             _write_atomic(
                 args.plan_file,
                 json.dumps(
@@ -286,38 +297,37 @@ def run(args: argparse.Namespace) -> int:
             if typed.strip() != token:
                 print("not approved; nothing moved")
                 return 1
-            approve = typed.strip()
-        else:
-            refusal = _check_approval(args.plan_file, approve, prepared.plan_hash, scene_id)
-            if refusal:
-                print(f"graspsplats execute: refused: {refusal}", file=sys.stderr)
-                return 1
         try:
             result = engine.execute(prepared.plan_hash)
         except VerbRefusedError as e:
             print(f"graspsplats execute: refused: {e}", file=sys.stderr)
             return 1
-        out = {"ok": result.ok, "query": q.summary(), "execution": result.to_dict()}
+        out = {
+            "ok": result.ok,
+            "query": None if q is None else q.summary(),
+            "execution": result.to_dict(),
+        }
         print(json.dumps(out, indent=2))
         return 0 if result.ok else 1
 
 
-def _check_approval(plan_file: Path, token: str, plan_hash: str, scene_id: str) -> str | None:
-    """Why ``token`` does not approve this plan now (None when it does)."""
+def _approved_plan(plan_file: Path, token: str, scene_id: str):
+    """``(None, plan)`` when ``token`` approves the plan saved in ``plan_file`` for this
+    scene, else ``(reason, None)``."""
+    from robot_io.plans import plan_from_dict
+
+    if not plan_file.is_file():
+        return f"no saved plan at {plan_file}: run without --approve first", None
+    saved = json.loads(plan_file.read_text())
+    plan = plan_from_dict(saved["plan"])
     token = token.strip().lower()
-    if not hmac.compare_digest(token, cli_token(plan_hash, scene_id)):
-        saved = None
-        if plan_file.is_file():
-            saved = json.loads(plan_file.read_text())
-        if saved and hmac.compare_digest(token, cli_token(saved["plan_hash"], saved["scene_id"])):
-            if saved["scene_id"] != scene_id:
-                return (
-                    f"token {token} approved the plan for scene {saved['scene_id']}; the scene "
-                    f"is now {scene_id} (stale): run without --approve and approve again"
-                )
-            return (
-                f"token {token} approved plan {saved['plan_hash'][:12]}, but the plan is now "
-                f"{plan_hash[:12]}: run without --approve to see it, and approve again"
-            )
-        return f"token {token} does not approve this plan (mistyped, or another plan)"
-    return None
+    if plan.content_hash() != saved.get("plan_hash"):
+        return f"{plan_file} was edited after the dry run (its plan no longer matches)", None
+    if not hmac.compare_digest(token, cli_token(saved["plan_hash"], saved.get("scene_id", ""))):
+        return f"token {token} does not approve the plan in {plan_file} (mistyped?)", None
+    if saved.get("scene_id") != scene_id:
+        return (
+            f"token {token} approved the plan for scene {saved.get('scene_id')}; the scene is "
+            f"now {scene_id} (stale): run without --approve and approve again"
+        ), None
+    return None, plan

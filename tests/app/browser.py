@@ -14,8 +14,9 @@ import shutil
 import time
 from collections.abc import Callable
 
+# Playwright adds its own headless switch; a second "--headless" turns on a mode that also
+# renders Chromium's own WebUI, a renderer that spins a core by itself.
 CHROMIUM_ARGS = (
-    "--headless",
     "--no-sandbox",
     "--disable-gpu",
     "--disable-background-networking",

@@ -12,11 +12,13 @@ import pytest
 def built_scene(tmp_path_factory):
     os.environ.setdefault("MUJOCO_GL", "egl")
     from app.cli import main
+    from tests.app.test_operator_browser import SPEC  # a mug in easy reach
 
     root = tmp_path_factory.mktemp("execute-cli")
-    scan, scene = root / "scan", root / "scene"
-    assert main(["capture", "--seed", "0", "--frames", "6", "--out", str(scan)]) == 0
-    assert main(["build", str(scan), "--out", str(scene), "--iterations", "200", "--quiet"]) == 0
+    spec, scan, scene = root / "spec.json", root / "scan", root / "scene"
+    spec.write_text(json.dumps(SPEC))
+    assert main(["capture", "--scene", str(spec), "--frames", "12", "--out", str(scan)]) == 0
+    assert main(["build", str(scan), "--out", str(scene), "--iterations", "400", "--quiet"]) == 0
     return scene
 
 
@@ -37,7 +39,7 @@ def test_dry_run_then_only_the_shown_plan_runs(built_scene, tmp_path, capsys):
     assert f"approval token: {token}" in out
 
     assert main([*args, "--approve", "ffffffffffff"]) == 1
-    assert "does not approve this plan" in capsys.readouterr().err
+    assert "does not approve the plan" in capsys.readouterr().err
 
     rc = main([*args, "--approve", token])
     out = capsys.readouterr().out

@@ -277,3 +277,28 @@ def test_cli_query_json_on_a_tiny_scene(tmp_path, capsys) -> None:
     assert "without features" in capsys.readouterr().err
     assert main(["query", str(tmp_path / "bare"), "--json"]) == 0  # proposals still work
     assert "proposals" in json.loads(capsys.readouterr().out)
+
+
+def test_a_thin_part_is_not_dropped_whole_by_the_density_filter() -> None:
+    """A handle two Gaussians across (a ribbon at 4 mm spacing) has ~12 neighbours within
+    eps, below a surface-fitted min_samples of 16; the part must still be found."""
+    enc = TableTextEncoder(WORDS)
+    scene, seg = toy_scene(enc.encode, enc.dim)
+    handle = np.nonzero(seg == 2)[0][:48]
+    rest = np.nonzero(seg == 2)[0][48:]
+    means = scene.means.detach().clone()
+    y = (np.arange(24) - 11.5) * 0.004
+    ribbon = np.concatenate([np.c_[np.full(24, x), y, np.full(24, 0.05)] for x in (0.02, 0.024)])
+    means[handle] = torch.tensor(ribbon, dtype=torch.float32)
+    means[rest] = torch.tensor([0.0, 0.0, 0.05])  # the other handle Gaussians join the body
+    scene.means.data.copy_(means)
+    lat = scene.latents.detach().clone()
+    lat[rest] = lat[np.nonzero(seg == 1)[0][0]].clone()
+    scene.latents.data.copy_(lat)
+    cfg = QueryConfig(part_eps=0.012, part_min_samples=16, eps_spacing=0.0)
+    q = SceneQuery(scene, enc, cfg)
+    part = q.part("handle", q.object("mug"))
+    assert not part.empty, part.reason
+    picked = set(part.indices.tolist())
+    assert len(picked & set(handle.tolist())) >= 0.8 * len(handle)
+    assert picked <= set(handle.tolist())
