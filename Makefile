@@ -21,6 +21,11 @@ test: $(STAMP) system-deps-browser
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest
 
+# The end-to-end browser and execute runs (their outcome depends on the grasps found on a
+# quick scan, so they are not part of make test yet).
+test-e2e: $(STAMP) system-deps-browser
+	$(BIN)/pytest -m e2e
+
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml Makefile

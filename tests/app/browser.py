@@ -14,8 +14,8 @@ import shutil
 import time
 from collections.abc import Callable
 
-# Playwright adds its own headless switch; a second "--headless" turns on a mode that also
-# renders Chromium's own WebUI, a renderer that spins a core by itself.
+# Playwright adds its own headless switch. With a second "--headless" here, a
+# "--top-chrome-webui" renderer was seen spinning a core during the test; leave it out.
 CHROMIUM_ARGS = (
     "--no-sandbox",
     "--disable-gpu",

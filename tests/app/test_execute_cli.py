@@ -24,6 +24,7 @@ def built_scene(tmp_path_factory):
 
 @pytest.mark.sim
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_dry_run_then_only_the_shown_plan_runs(built_scene, tmp_path, capsys):
     from app.cli import main
     from app.commands.execute import cli_token

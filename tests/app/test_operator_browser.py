@@ -97,6 +97,7 @@ class _Server:
 
 @pytest.mark.sim
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_operator_flow_in_two_browsers(tmp_path) -> None:
     if chromium_path() is None:
         pytest.skip("no chromium on PATH (make test installs Debian's chromium)")
