@@ -10,20 +10,24 @@ handlers see the same input and click events either way.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable
 
-# Playwright adds its own headless switch. With a second "--headless" here, a
-# "--top-chrome-webui" renderer was seen spinning a core during the test; leave it out.
-CHROMIUM_ARGS = (
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--use-gl=angle",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-)
+# The screenshot script's launch flags and browser lookup (software WebGL, no sandbox).
+from scripts.screenshot import CHROMIUM_ARGS
+from scripts.screenshot import find_chromium as chromium_path
+
+__all__ = [
+    "CHROMIUM_ARGS",
+    "choose",
+    "chromium_path",
+    "click",
+    "fill",
+    "open_page",
+    "page_text",
+    "screenshot",
+    "wait_text",
+]
 
 _FIND_INPUT = """(label) => {
   const leaves = [...document.querySelectorAll('label, div, span, p')].filter(
@@ -92,14 +96,6 @@ def open_page(browser, url: str, *, width: int = 900, height: int = 800, timeout
     page.add_init_script(_SLOW_FRAMES)
     page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
     return page
-
-
-def chromium_path() -> str | None:
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
 
 
 def _retry(page, script: str, arg, what: str, timeout_s: float) -> None:
