@@ -507,6 +507,7 @@ class Engine:
             self.build_report = result.report
         self._reset_selection()
         self._scene_changed("built")
+        self._warm_query()
         self._emit("scene", "build", "built", report=result.report)
         return result.scene
 
@@ -517,6 +518,17 @@ class Engine:
             self.prepared = None
         self._emit("selection", None, "cleared", result=None)
         self._emit("grasps", None, "cleared", result=None)
+
+    def _warm_query(self) -> None:
+        """Text model and decoded features ready before the operator's first query; a scene
+        without features is left alone (its query says why it cannot run)."""
+        from splat.query import QueryError
+
+        try:
+            with self.scene_lock:
+                self._query_obj().warm_up()
+        except QueryError:
+            pass
 
     def _query_obj(self):
         from splat.query import SceneQuery
@@ -592,13 +604,15 @@ class Engine:
                 config=self.config.grasp,
             )
 
-    def _make_plan(self, index: int, grasps: GraspResult) -> Plan:
+    def _make_plan(
+        self, index: int, grasps: GraspResult, T_world_grasp: np.ndarray | None = None
+    ) -> Plan:
         from robot_io.plans import grasp_plan
 
         grasp = grasps.grasps[index]
         target = self.query_result.object_text if self.query_result else ""
         return grasp_plan(
-            grasp.T_world_grasp,
+            grasp.T_world_grasp if T_world_grasp is None else T_world_grasp,
             min(grasp.width_m, self.config.plan.open_width_m),
             self.source.T_world_base,
             self.config.plan,
@@ -608,6 +622,22 @@ class Engine:
                 "grasp": index,
                 "score": round(float(grasp.score), 6),
             },
+        )
+
+    def _reachable_plan(
+        self, index: int, grasps: GraspResult, robot: Any
+    ) -> tuple[Plan, np.ndarray]:
+        """Grasp ``index``'s plan, or its 180° twin's when only that one is reachable, and
+        the grasp pose it uses."""
+        from robot_io.reach import reachable_plan
+
+        st = robot.state()
+        return reachable_plan(
+            self._executor_for(robot).reach,
+            lambda T: self._make_plan(index, grasps, T),
+            grasps.grasps[index].T_world_grasp,
+            st.q,
+            st.T_base_ee,
         )
 
     def _reachable_first(self, result: GraspResult) -> GraspResult:
@@ -621,18 +651,20 @@ class Engine:
         if robot is None or n == 0:
             return result
         t0 = time.perf_counter()
-        st = robot.state()
-        reach = self._executor_for(robot).reach
         keep, first_refusal = [], None
         checked = 0
         for k in range(n):
             checked += 1
             try:
-                reach.check_plan(self._make_plan(k, result), st.q, st.T_base_ee)
-                keep.append(result.grasps[k])
-                break
+                _, T_used = self._reachable_plan(k, result, robot)
             except PlanRefusedError as e:
                 first_refusal = first_refusal or str(e)
+                continue
+            g = result.grasps[k]
+            if T_used is not g.T_world_grasp:  # the twin: shown and planned as it will run
+                g = dc_replace(g, T_world_grasp=T_used, contacts=g.contacts[::-1].copy())
+            keep.append(g)
+            break
         grasps = keep + list(result.grasps[checked:])
         counts = {**result.counts, "unreachable_dropped": checked - len(keep)}
         timings = {**result.timings, "reach": time.perf_counter() - t0}
@@ -647,12 +679,12 @@ class Engine:
             raise VerbRefusedError("plan_grasp: no grasps proposed; propose grasps first")
         if not 0 <= index < len(g.grasps):
             raise ValueError(f"plan_grasp: grasp {index} does not exist (0..{len(g.grasps) - 1})")
-        plan = self._make_plan(index, g)
         robot = getattr(self.source, "robot", None)
         if robot is not None:
             # Refuse out-of-reach plans now, before the operator is asked to approve them.
-            st = robot.state()
-            self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
+            plan, _ = self._reachable_plan(index, g, robot)
+        else:
+            plan = self._make_plan(index, g)
         prepared = PreparedPlan(
             plan, plan.content_hash(), index, self.scene_version, plan.describe()
         )
@@ -781,6 +813,7 @@ class Engine:
             self.build_report = None
         self._reset_selection()
         self._scene_changed(f"loaded {path}")
+        self._warm_query()
         self._emit("scene", "load", f"loaded {path}")
         return scene
 

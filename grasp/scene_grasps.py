@@ -57,6 +57,13 @@ class SurfaceConfig:
     points, caught between the pads, would pose as (non-antipodal) contacts."""
     min_elevation_deg: float = 10.0
     """Views from below this elevation over the table are not used (they graze it)."""
+    views_from: str = "ring"
+    """Where the views stand: ``"ring"`` (a top view and a 60° ring round the part, whatever
+    cameras are given) or ``"cameras"`` (the given scan cameras, farthest apart). Measured on
+    three built simulated tabletops (static bench, 21 executed top grasps): "ring" lifted
+    17/21 and "cameras" 12/21. The wrist scan sees a part from one side of the table, and
+    its views leave the far side of a handle out of the cloud: widths came out short and
+    hands sat on the near edge; the Gaussians render the far side well enough from a ring."""
 
     def __post_init__(self) -> None:
         if self.views < 1:
@@ -69,6 +76,10 @@ class SurfaceConfig:
             )
         if not 0.0 < self.min_alpha < 1.0:
             raise ValueError(f"SurfaceConfig.min_alpha must be in (0, 1), got {self.min_alpha}")
+        if self.views_from not in ("ring", "cameras"):
+            raise ValueError(
+                f"SurfaceConfig.views_from must be 'ring' or 'cameras', got {self.views_from!r}"
+            )
 
 
 # Sampler settings for rendered Gaussian surfaces (measured on 8 built simulated scenes):
@@ -259,7 +270,9 @@ def surface_cloud(
         (means >= lo[None] - 3 * sigma[:, None]) & (means <= hi[None] + 3 * sigma[:, None]), 1
     )
     sel = np.flatnonzero(near)
-    cams = pick_views(centre, camera_positions, up, config)
+    cams = pick_views(
+        centre, camera_positions if config.views_from == "cameras" else None, up, config
+    )
     dev = torch.device("cpu")
     f32 = dict(dtype=torch.float32, device=dev)
     g_means = torch.as_tensor(means[sel], **f32)
@@ -343,8 +356,9 @@ def propose_on_scene(
     The part's surface is rendered from the scene (see the module docstring) and
     ``propose_grasps`` runs on it with every other Gaussian kept for collision.
     ``object_indices`` only labels the rendered cloud (``surface_cloud``'s ``is_object``);
-    it does not change the grasps. Without ``camera_positions`` the views are synthesised
-    round the part (a top view and a 60° ring), which may show sides the scan never saw.
+    it does not change the grasps. The views are synthesised round the part (a top view and
+    a 60° ring) unless ``surface.views_from`` is ``"cameras"`` and ``camera_positions`` are
+    given (see ``SurfaceConfig.views_from``).
     ``timings`` gains the surface stages (``surface_*``); ``counts["part_points"]`` is the
     number of part Gaussians handed in, ``surface_points`` / ``surface_part_points`` the
     rendered surface points (all / on the part) the sampler drew from.

@@ -6,7 +6,8 @@ A reflex or a connection loss in the middle of a motion is reported in the resul
 robot is left usable (``FrankyRobot`` clears the error or reconnects); the program goes on.
 
 Success of a grasp: the gripper closed on something (the fingers stopped
-``blocked_margin_m`` short of the commanded width, near the proposal's width) and, when the
+at least ``blocked_margin_m`` short of the commanded width, and still there after the hold)
+and, when the
 caller can see the object (the simulator's ground truth), the object rose at least
 ``min_lift_m`` and stayed up for the whole hold: the paper's criterion (≥ 5 cm, ≥ 3 s).
 """
@@ -33,8 +34,10 @@ class ExecuteConfig:
 
     # Closing commands a width narrower than the object; fingers that stopped at least this
     # short of it were stopped by something between them.
-    blocked_margin_m: float = 0.002  # [m]
-    width_tolerance_m: float = 0.015  # held width within this of the proposal's width [m]
+    blocked_margin_m: float = 0.003  # [m]
+    # Held width within this of the proposal's width counts as "as proposed" (reported in
+    # ``ExecutionResult.width_matches``, not a failure) [m]
+    width_tolerance_m: float = 0.015
     min_lift_m: float = 0.05  # object must rise this much to count as lifted (paper: 5 cm) [m]
     min_hold_s: float = 3.0  # and stay up this long (paper: 3 s) [s]
 
@@ -54,6 +57,7 @@ class ExecutionResult:
     recovered: bool = True  # the arm is usable after the failure
     gripper_width_m: float | None = None  # width after closing [m]
     closed_to_m: float | None = None  # width the close step commanded [m]
+    width_matches: bool | None = None  # held width within tolerance of the proposal's
     lift_m: float | None = None  # object rise at the start of the hold (simulation) [m]
     held_lift_m: float | None = None  # object rise at the end of the hold (simulation) [m]
     held_s: float = 0.0  # time the object was held up [s]
@@ -201,17 +205,15 @@ class Executor:
         if plan.kind != "grasp":
             return True
         w = res.gripper_width_m
-        if (
-            w is not None
-            and expected_width is not None
-            and abs(w - expected_width) > cfg.width_tolerance_m
-        ):
-            res.error_kind = "grasp"
-            res.reason = (
-                f"held width {w * 1000:.1f} mm is not the proposal's "
-                f"{expected_width * 1000:.1f} mm: the fingers closed on something else"
-            )
-            return False
+        if w is not None and expected_width is not None:
+            # Not a failure by itself: the fingers close until blocked, and a held object
+            # can be narrower than the proposal's estimate (a mug wall under a floater).
+            res.width_matches = abs(w - expected_width) <= cfg.width_tolerance_m
+            if not res.width_matches:
+                res.log.append(
+                    f"note: held width {w * 1000:.1f} mm differs from the proposal's "
+                    f"{expected_width * 1000:.1f} mm"
+                )
         if res.lift_m is not None and res.held_lift_m is not None:
             low = min(res.lift_m, res.held_lift_m)
             if low < cfg.min_lift_m:

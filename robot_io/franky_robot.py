@@ -26,7 +26,11 @@ class RobotConfig:
     relative_dynamics_factor: float = 0.15  # scales franky's max velocity/acceleration/jerk (0, 1]
     gripper_speed_mps: float = 0.05  # finger speed for open/grasp [m/s]
     grasp_force_n: float = 40.0  # default grasp force [N]
-    grasp_epsilon_m: float = 0.04  # width tolerance for a grasp to count as successful [m]
+    # The grasp is commanded to close until the fingers are blocked (plans command a width
+    # narrower than the object), so the hand's own success test must accept any width up to
+    # the full opening; whether the object is held is judged from the width afterwards.
+    grasp_epsilon_inner_m: float = 0.005  # fingers may end this much inside the command [m]
+    grasp_epsilon_outer_m: float = 0.08  # ... and this much outside it (full opening) [m]
     realtime: str = "auto"  # "enforce" | "ignore" | "auto" (ignore on loopback, enforce otherwise)
     reconnect_timeout_s: float = 10.0  # how long to keep retrying after a connection loss [s]
 
@@ -205,8 +209,8 @@ class FrankyRobot:
                     width_m,
                     cfg.gripper_speed_mps,
                     cfg.grasp_force_n if force_n is None else force_n,
-                    epsilon_outer=cfg.grasp_epsilon_m,
-                    epsilon_inner=cfg.grasp_epsilon_m,
+                    epsilon_outer=cfg.grasp_epsilon_outer_m,
+                    epsilon_inner=cfg.grasp_epsilon_inner_m,
                 )
             )
         except self._franky.NetworkException as e:

@@ -31,7 +31,10 @@ class PlanConfig:
     hold_s: float = 3.0  # hold the lifted object this long: the paper's success test [s]
     settle_s: float = 0.4  # wait at the grasp pose before closing, for the arm to settle [s]
     grasp_force_n: float = 40.0  # gripper force while closing [N]
-    close_margin_m: float = 0.01  # command this much narrower than the grasp width [m]
+    # Command this much narrower than the grasp width. The default closes fully: the fingers
+    # stop where they are blocked, so a width estimated a few mm too wide (Gaussian blur, a
+    # floater on one side) still closes on the object instead of stopping in the air. [m]
+    close_margin_m: float = 0.08
     open_width_m: float = 0.08  # opening before the approach and on release [m]
     # Per-move dynamics factors, multiplied with RobotConfig.relative_dynamics_factor: slow
     # near the object so the fingers do not knock it before they close.

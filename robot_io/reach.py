@@ -10,6 +10,7 @@ first motion rather than as a reflex in the middle of one.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -209,3 +210,34 @@ __all__ = [
     "WorkspaceBox",
     "default_urdf",
 ]
+
+
+# A parallel-jaw grasp turned 180° about its approach axis closes on the same contacts.
+_TWIN = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def grasp_twin(T_world_grasp: np.ndarray) -> np.ndarray:  # [4, 4] -> [4, 4]
+    """The same grasp with the hand turned 180° about its approach (fingers swapped)."""
+    return np.asarray(T_world_grasp, dtype=np.float64) @ _TWIN
+
+
+def reachable_plan(
+    checker: ReachChecker,
+    make_plan: Callable[[np.ndarray], Plan],  # T_world_grasp [4, 4] -> Plan
+    T_world_grasp: np.ndarray,  # [4, 4]
+    q_start: np.ndarray,  # [7]
+    T_base_ee_start: np.ndarray | None = None,  # [4, 4]
+) -> tuple[Plan, np.ndarray]:  # the plan and the grasp pose it uses [4, 4]
+    """The plan of ``T_world_grasp`` or, when the arm cannot follow it, of its 180° twin
+    (a wrist at its joint limit often reaches the twin); raises the first refusal if neither.
+    """
+    first: PlanRefusedError | None = None
+    for T in (T_world_grasp, grasp_twin(T_world_grasp)):
+        plan = make_plan(T)
+        try:
+            checker.check_plan(plan, q_start, T_base_ee_start)
+            return plan, T
+        except PlanRefusedError as e:
+            first = first or e
+    assert first is not None
+    raise first

@@ -290,6 +290,14 @@ class SceneQuery:
         self._spacing: float | None = None
         self._heads: dict[str, tuple[Any, torch.Tensor, torch.Tensor]] = {}
 
+    def warm_up(self) -> None:
+        """Load the text model and decode the per-Gaussian features now, so that the first
+        query costs what every later one does (the engine calls this after build / load)."""
+        self.texts("object", ())
+        for head in ("object", "part"):
+            self._decoded(head)
+        self.spacing()
+
     def texts(self, positive: str, negatives: Sequence[str]) -> torch.Tensor:  # -> [T,C]
         key = (positive, *self.config.negatives, *negatives)
         if key not in self._texts:

@@ -23,7 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "--json",
             type=Path,
             default=None,
-            help="where to write the figures (default: bench-results/<target>.json)",
+            help="figures JSON (default: <target>.json in --report, else bench-results/)",
         )
         module.add_arguments(tp)
         tp.set_defaults(func=_runner(info.name, module))
@@ -40,7 +40,8 @@ def _runner(name: str, module):
             "wall_s": round(time.time() - t0, 3),
             **result,
         }
-        out = args.json or Path("bench-results") / f"{name}.json"
+        folder = getattr(args, "report", None) or Path("bench-results")
+        out = args.json or Path(folder) / f"{name}.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_suffix(out.suffix + ".tmp")
         tmp.write_text(json.dumps(result, indent=2, default=float))

@@ -93,13 +93,16 @@ def gt_part_cloud(frames, part: str, stride: int = 2):
     return points, mask, np.stack(cams)
 
 
-def propose_sim_grasps(world, robot, part: str, frames: int = 6):
-    """Scan ``world`` through ``robot`` and propose grasps on the ground-truth ``part``."""
+def propose_sim_grasps(world, robot, part: str, frames: int = 6, front_views: int = 0, config=None):
+    """Scan ``world`` through ``robot`` and propose grasps on the ground-truth ``part``
+    (``front_views``: extra views of cabinet fronts, which the scan arc does not see;
+    ``config``: a ``GraspConfig``, default ``GraspConfig()``)."""
     from grasp import GraspConfig, propose_grasps
     from robot_io.scan import ScanConfig
     from robot_io.sim.capture import capture_scan
 
-    scan = capture_scan(world, replace(ScanConfig(), frames=frames), robot=robot)
+    scan_config = replace(ScanConfig(), frames=frames, front_views=front_views)
+    scan = capture_scan(world, scan_config, robot=robot)
     points, mask, cams = gt_part_cloud(scan, part)
     z = world.spec.table.height_m
     return propose_grasps(
@@ -107,7 +110,7 @@ def propose_sim_grasps(world, robot, part: str, frames: int = 6):
         mask,
         camera_positions=cams,
         table_plane=np.array([0.0, 0.0, 1.0, -z]),
-        config=GraspConfig(),
+        config=GraspConfig() if config is None else config,
     )
 
 

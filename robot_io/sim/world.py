@@ -83,6 +83,13 @@ class SimConfig:
     friction_cone: str = "elliptic"  # "elliptic" | "pyramidal"
     impratio: float = 10.0  # ratio of frictional to normal constraint impedance
     board: BoardSpec | None = None  # optional calibration board on the table
+    # franky-sim drives each finger with a PD clipped at the commanded force, so its squeeze
+    # is gain × the finger's position error: with its gain of 1000 N/m a grasp commanded to
+    # close fully pinches a 16 mm handle with 8 N, where the real hand applies the commanded
+    # force (40 N). A stiffer gain makes the commanded force the squeeze, as on the hardware;
+    # with the fingers' 0.195 kg armature it stays stable at the 1 ms step. None keeps
+    # franky-sim's own.
+    finger_kp_n_per_m: float | None = 10000.0  # [N/m]
 
 
 @dataclass
@@ -180,6 +187,13 @@ class SimWorld:
         sim = _LockedSimulator()
         sim.init()
         self._robot = sim.add_robot(position=(0.0, 0.0, self.spec.table.height_m))
+        if self.config.finger_kp_n_per_m is not None:
+            if not hasattr(self._robot, "_kp_hand"):
+                raise RuntimeError(
+                    "SimConfig.finger_kp_n_per_m: this franky-sim's robot has no finger gain "
+                    "(_kp_hand); set finger_kp_n_per_m=None"
+                )
+            self._robot._kp_hand = np.full(2, float(self.config.finger_kp_n_per_m))
         self._build_mjcf(sim)
         # Fall back to the next free loopback address when another simulator holds this one.
         candidates = itertools.chain(

@@ -42,7 +42,10 @@ def test_grasp_plan_steps_follow_the_approach_axis():
     np.testing.assert_allclose(approach, T)
     np.testing.assert_allclose(lift[:3, 3], T[:3, 3] + [0, 0, 0.10])
     close = plan.steps[4]
-    assert close.width_m == pytest.approx(0.01) and close.expected_width_m == 0.02
+    # The default closes fully (the fingers stop where the object blocks them).
+    assert close.width_m == 0.0 and close.expected_width_m == 0.02
+    narrow = grasp_plan(T, 0.02, T_WORLD_BASE, PlanConfig(close_margin_m=0.005))
+    assert narrow.steps[4].width_m == pytest.approx(0.015)
     hold = plan.steps[-1]
     assert hold.hold and hold.duration_s == 3.0
     assert "close" in plan.describe() and "mug" in plan.describe()
