@@ -21,8 +21,9 @@ test: $(STAMP) system-deps-browser
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest
 
-# The end-to-end browser and execute runs (their outcome depends on the grasps found on a
-# quick scan, so they are not part of make test yet).
+# The two-browser operator flow (headless Chromium); not part of make test: in 2 of 4 runs on
+# the 2-core machine its software-WebGL renderers climbed to ~80% CPU each and the flow
+# stalled (load ~110), in the others it passed (see tests/app/test_operator_browser.py).
 test-e2e: $(STAMP) system-deps-browser
 	$(BIN)/pytest -m e2e
 

@@ -67,6 +67,11 @@ class GraspConfig:
     """Score weight of the approach being close to 'down' (0 = no preference)."""
     weight_purity: float = 0.0
     """Score weight of the part's share of the points between the pads (0 = ignored)."""
+    recentre: bool = True
+    """Move each returned hand along its closing axis so that what lies between the pads is
+    centred (when the moved hand is still collision-free and above the table): the sampled
+    placements are ~7 mm apart, and a hand whose object sits against one pad pushes it away
+    as the fingers close (GPG likewise centres the hand on the object)."""
     nms_distance_m: float = 0.01
     """Grasps closer than this (centres) and ``nms_angle_deg`` count as the same grasp."""
     nms_angle_deg: float = 20.0

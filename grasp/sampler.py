@@ -541,6 +541,52 @@ def table_distances(
     return (n_hand @ corners.T).min(1) + base
 
 
+def hands_collide(
+    problem: Problem,
+    T_world_grasp: np.ndarray,  # [H, 4, 4]
+) -> np.ndarray:  # [H] bool: some box holds a scene point
+    """Collision of arbitrary hand poses with the problem's clouds (each gripper box against
+    its tier's cloud, as in the push): for the few re-centred hands, not the search grid."""
+    from scipy.spatial import cKDTree
+
+    pb = problem
+    out = np.zeros(len(T_world_grasp), dtype=bool)
+    for tier, cloud in ((0, pb.points), (1, pb.palm_points)):
+        boxes = np.flatnonzero(pb.box_tier == tier)
+        if len(boxes) == 0 or len(cloud) == 0 or len(T_world_grasp) == 0:
+            continue
+        lo, hi = pb.box_lo[boxes], pb.box_hi[boxes]
+        reach = float(np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi)), axis=1).max())
+        tree = cKDTree(cloud)
+        near = tree.query_ball_point(T_world_grasp[:, :3, 3], reach)
+        for h, idx in enumerate(near):
+            if out[h] or not idx:
+                continue
+            p = (cloud[idx] - T_world_grasp[h, :3, 3]) @ T_world_grasp[h, :3, :3]
+            inside = np.all((p[:, None, :] > lo[None]) & (p[:, None, :] < hi[None]), axis=2)
+            out[h] = bool(inside.any())
+    return out
+
+
+def _recentre(
+    problem: Problem,
+    T: np.ndarray,  # [K, 4, 4] chosen hands
+    y_mid: np.ndarray,  # [K] centre of what lies between the pads, hand y [m]
+    table_plane: np.ndarray | None,
+    config: GraspConfig,
+) -> np.ndarray:  # [K, 4, 4]
+    """Each hand moved along its closing axis onto ``y_mid`` where that is collision-free."""
+    moved = T.copy()
+    moved[:, :3, 3] += y_mid[:, None] * T[:, :3, 1]
+    ok = ~hands_collide(problem, moved)
+    if config.workspace_min is not None:
+        c = moved[:, :3, 3]
+        ok &= np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+    if table_plane is not None:
+        ok &= table_distances(moved, table_plane, config) >= config.table_clearance_m
+    return np.where(ok[:, None, None], moved, T)
+
+
 def _nms(T: np.ndarray, order: np.ndarray, config: GraspConfig) -> list[int]:
     """Greedy suppression of grasps near an already kept, better one (180° about z alike)."""
     cos_max = np.cos(np.deg2rad(config.nms_angle_deg))
@@ -583,11 +629,22 @@ def evaluate(
     t = time.perf_counter()
     T = hand_poses(pb, hands, hadv)
     keep = np.ones(len(hands), dtype=bool)
+    if table_plane is not None:
+        # The table stops the push like any obstacle: a hand that went below it backs off
+        # along its approach until its lowest corner clears it (every pose between the start
+        # and the push's end is collision-free); one that would have to back past its start
+        # is dropped.
+        n = np.asarray(table_plane[:3], dtype=np.float64)
+        lack = config.table_clearance_m - table_distances(T, table_plane, config)
+        down = -(T[:, :3, 2] @ n) / np.linalg.norm(n)  # > 0: the approach descends
+        low = lack > 0
+        back = np.where(low, lack / np.maximum(down, 1e-9), 0.0)
+        keep &= ~low | ((down > 1e-3) & (back <= hadv))
+        hadv = hadv - back
+        T = hand_poses(pb, hands, hadv)
     if config.workspace_min is not None:
         c = T[:, :3, 3]
         keep &= np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
-    if table_plane is not None:
-        keep &= table_distances(T, table_plane, config) >= config.table_clearance_m
     hands, hadv, T = hands[keep], hadv[keep], T[keep]
     counts["above_table"] = len(hands)
     if len(hands) == 0:
@@ -674,9 +731,12 @@ def evaluate(
     order = cand[np.argsort(-np.round(score[cand], 12), kind="stable")]
     kept = _nms(T, order, config)
     width = np.minimum(st.y_max - st.y_min, g.max_opening_m)
+    T_out = T.copy()
+    if config.recentre and kept:
+        T_out[kept] = _recentre(pb, T[kept], y_mid[kept], table_plane, config)
     grasps = [
         Grasp(
-            T_world_grasp=T[i],
+            T_world_grasp=T_out[i],
             width_m=float(width[i]),
             score=float(score[i]),
             contacts=np.stack([st.c_left[i], st.c_right[i]]),

@@ -36,6 +36,13 @@ class SurfaceConfig:
     """Most views rendered (picked far apart among the observing directions)."""
     resolution_px: int = 112
     """Side of each square view in pixels (~1.5 mm pixels over the mug-handle region)."""
+    max_pixel_m: float = 0.002
+    """Larger regions (a whole pan) get more pixels, up to ``max_resolution_px``, so that a
+    pixel stays this small: at 112 px a pan's 12 mm handle was 3 pixels, and gone. Measured
+    on the 3 static-bench scenes: the pan (object) got grasps in 1 of 3 at 112 px and 3 of 3
+    with this, and seed 0's mug handle 5 grasps instead of 1 (only 1 was unreachable)."""
+    max_resolution_px: int = 160
+    """Most pixels per side of a view (224 cost the pan twice the time of 160: 226 ms)."""
     view_distance_m: float = 0.45
     """Camera distance from the part for views synthesised without camera positions."""
     min_alpha: float = 0.7
@@ -55,6 +62,10 @@ class SurfaceConfig:
     below the table) covers them exactly. The rendered table lies up to ~6 mm above the
     true plane next to objects (soft Gaussians, measured on simulated scenes), and those
     points, caught between the pads, would pose as (non-antipodal) contacts."""
+    part_band_m: float = 0.002
+    """Rendered pixels of the part itself are kept down to this height over the table (not
+    ``table_band_m``): a pan's base or a handle lying flat is mostly within 8 mm of it, and
+    without those points the hands sank through it to the table."""
     min_elevation_deg: float = 10.0
     """Views from below this elevation over the table are not used (they graze it)."""
     views_from: str = "ring"
@@ -285,7 +296,13 @@ def surface_cloud(
 
     t = time.perf_counter()
     pts, nrm, part, obj = [], [], [], []
-    res = config.resolution_px
+    res = int(
+        np.clip(
+            np.ceil(2.0 * radius / config.max_pixel_m),
+            config.resolution_px,
+            max(config.resolution_px, config.max_resolution_px),
+        )
+    )
     for eye in cams:
         T, K = _view(eye, centre, radius, up, res)
         out = rasterize(
@@ -327,7 +344,7 @@ def surface_cloud(
     is_part, is_obj = np.concatenate(part), np.concatenate(obj)
     if table_plane is not None:
         h = P @ table_plane[:3] + table_plane[3]
-        keep = h > config.table_band_m
+        keep = (h > config.table_band_m) | (is_part & rendered & (h > config.part_band_m))
         P, N, is_part, is_obj, rendered = (
             P[keep],
             N[keep],

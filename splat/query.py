@@ -297,6 +297,7 @@ class SceneQuery:
         for head in ("object", "part"):
             self._decoded(head)
         self.spacing()
+        self.object("object")  # the selection path's first call (DBSCAN) once, result unused
 
     def texts(self, positive: str, negatives: Sequence[str]) -> torch.Tensor:  # -> [T,C]
         key = (positive, *self.config.negatives, *negatives)

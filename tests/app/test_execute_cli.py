@@ -3,35 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
 
-@pytest.fixture(scope="module")
-def built_scene(tmp_path_factory):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from app.cli import main
-    from tests.app.test_operator_browser import SPEC  # a mug in easy reach
-
-    root = tmp_path_factory.mktemp("execute-cli")
-    spec, scan, scene = root / "spec.json", root / "scan", root / "scene"
-    spec.write_text(json.dumps(SPEC))
-    assert main(["capture", "--scene", str(spec), "--frames", "12", "--out", str(scan)]) == 0
-    assert main(["build", str(scan), "--out", str(scene), "--iterations", "400", "--quiet"]) == 0
-    return scene
-
-
 @pytest.mark.sim
 @pytest.mark.slow
-@pytest.mark.e2e
-def test_dry_run_then_only_the_shown_plan_runs(built_scene, tmp_path, capsys):
+def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys):
     from app.cli import main
     from app.commands.execute import cli_token
 
     plan_file = tmp_path / "plan.json"
-    args = ["execute", str(built_scene), "--object", "mug", "--part", "handle"]
-    args += ["--robot", "sim", "--plan-file", str(plan_file), "--hold", "0.5"]
+    args = ["execute", str(built_tabletop.scene), "--object", "mug", "--part", "handle"]
+    args += ["--robot", "sim", "--plan-file", str(plan_file)]
     assert main(args) == 0  # the scene carries its simulated tabletop's spec
     out = capsys.readouterr().out
     assert "dry run: nothing moved" in out and "grasp plan for mug" in out
@@ -46,6 +30,7 @@ def test_dry_run_then_only_the_shown_plan_runs(built_scene, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "{\n" in out, out[-3000:]
     result = json.loads(out[out.index("{\n") :])
-    # The approved plan ran (whether the lift held is the benchmark's business).
+    # The approved plan ran, and the top grasp on the handle lifted the mug.
     assert result["execution"]["approval"] and result["execution"]["steps_done"] > 0
-    assert rc == (0 if result["ok"] else 1)
+    assert result["ok"], result
+    assert result["execution"]["lift_m"] >= 0.05 and rc == 0

@@ -1,13 +1,11 @@
 """The operator's flow in a real browser (headless Chromium + Playwright, the system browser).
 
 ``graspsplats serve`` runs the simulated FR3 in its own process (as an operator would start
-it); it scans a tabletop and builds the feature Gaussians. One browser types "mug" /
-"handle", queries, proposes grasps and picks the top one; a second browser without the
-passcode is refused; the first unlocks operator controls and approves twice, and exactly
-one motion runs, whose outcome every page shows. Screenshots go to tests/artifacts/.
-
-Whether the top grasp on a freshly built scene also holds the mug for 3 s is measured by
-``graspsplats bench static`` (issue 9), not asserted here: it is not reliable yet.
+it) on a tabletop built from a wrist scan (the session's ``built_tabletop``). One browser
+types "mug" / "handle", queries, proposes grasps and picks the top one; a second browser
+without the passcode is refused; the first unlocks operator controls and approves twice,
+exactly one motion runs, and the simulated lift succeeds (the mug rises >= 5 cm and is held
+3 s), which the page shows. Screenshots go to tests/artifacts/.
 """
 
 from __future__ import annotations
@@ -38,14 +36,6 @@ from tests.app.browser import (
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "tests" / "artifacts"
 PASSCODE = "4711"
-# A mug in easy reach of the arm, beside a screwdriver (the part query must tell them apart).
-SPEC = {
-    "name": "browser-test",
-    "objects": [
-        {"type": "mug", "name": "mug", "xy_m": [0.5, 0.12], "yaw_deg": -90},
-        {"type": "screwdriver", "name": "screwdriver", "xy_m": [0.5, -0.15], "yaw_deg": 0},
-    ],
-}
 
 
 def _free_port() -> int:
@@ -98,17 +88,15 @@ class _Server:
 @pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_operator_flow_in_two_browsers(tmp_path) -> None:
+def test_operator_flow_in_two_browsers(built_tabletop) -> None:
     if chromium_path() is None:
         pytest.skip("no chromium on PATH (make test installs Debian's chromium)")
     sync_api = pytest.importorskip("playwright.sync_api")
-    spec = tmp_path / "spec.json"
-    spec.write_text(json.dumps(SPEC))
     port = _free_port()
     server = _Server(
         [
-            f"--source=sim:{spec}",
-            *("--robot", "sim", "--auto", "--frames", "12", "--iterations", "400"),
+            f"--source=sim:{built_tabletop.spec}",
+            *("--robot", "sim", "--load", str(built_tabletop.scene)),
             *("--port", str(port), "--passcode", PASSCODE, "--no-browser-hint"),
         ]
     )
@@ -119,8 +107,8 @@ def test_operator_flow_in_two_browsers(tmp_path) -> None:
         with sync_api.sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium_path(), args=list(CHROMIUM_ARGS))
             try:
-                op = open_page(browser, url, width=1000, height=850)
-                viewer = open_page(browser, url, width=760, height=850)  # a second client
+                op = open_page(browser, url, width=800, height=640)
+                viewer = open_page(browser, url, width=560, height=640)  # a second client
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
                 for page in (op, viewer):
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
@@ -165,9 +153,9 @@ def test_operator_flow_in_two_browsers(tmp_path) -> None:
         assert len(executed) == 1, executed
         result = json.loads(done[len("executed ") :])
         assert result["kind"] == "grasp" and result["target"] == "mug"
-        # The page reports what the engine measured.
-        assert ("execution: success" in text) == result["ok"], (result, text[-600:])
-        if result["ok"]:
-            assert result["lift_m"] >= 0.05 and result["held_s"] >= 3.0
+        # The top grasp held the mug, and the page reports what the engine measured.
+        assert result["ok"], result
+        assert result["lift_m"] >= 0.05 and result["held_s"] >= 3.0
+        assert "execution: success" in text, text[-600:]
     finally:
         server.stop()

@@ -59,6 +59,29 @@ def test_no_box_touches_table_or_body(mug, handle_result):
     assert table_distances(T, np.array([0, 0, 1.0, 0]), GraspConfig()).min() >= 0
 
 
+def test_hands_are_centred_on_what_lies_between_the_pads(mug, handle_result):
+    from dataclasses import replace
+
+    def offsets(result):  # |midpoint of the contacts| along each hand's closing axis [m]
+        return np.array(
+            [
+                abs((g.contacts.mean(0) - g.T_world_grasp[:3, 3]) @ g.T_world_grasp[:3, 1])
+                for g in result.grasps
+            ]
+        )
+
+    raw = propose_grasps(
+        mug.points,
+        mug.labels == HANDLE,
+        normals=mug.normals,
+        table_plane=[0, 0, 1, 0],
+        config=replace(GraspConfig(), recentre=False),
+    )
+    centred, placed = offsets(handle_result), offsets(raw)
+    assert np.median(placed) > 0.002  # the sampled placements are ~7 mm apart
+    assert np.median(centred) < 0.001 and np.mean(centred < 0.001) > 0.8
+
+
 def test_approach_preference_is_honoured(mug):
     for deg in (45.0, 25.0):
         cfg = GraspConfig(max_approach_angle_deg=deg)
