@@ -311,9 +311,13 @@ def _sim_section(args) -> dict:
 
 
 def _scene_dataset(scene_dir: Path) -> Path:
-    """The labelled scan a scene was built from (``report.json``'s ``dataset``)."""
+    """The labelled scan a scene was built from (``report.json``'s ``dataset``, or the
+    ``scan`` folder beside it, as ``bench static`` keeps them)."""
     import json
 
+    beside = scene_dir.parent / "scan"
+    if not (scene_dir / "report.json").is_file() and (beside / "dataset.json").is_file():
+        return beside
     report = json.loads((scene_dir / "report.json").read_text())
     ds = Path(report["dataset"])
     for cand in (ds, scene_dir.parent / ds, scene_dir.parent / ds.name):
