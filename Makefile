@@ -21,9 +21,9 @@ test: $(STAMP) system-deps-browser
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest
 
-# The two-browser operator flow (headless Chromium); not part of make test: in 2 of 4 runs on
-# the 2-core machine its software-WebGL renderers climbed to ~80% CPU each and the flow
-# stalled (load ~110), in the others it passed (see tests/app/test_operator_browser.py).
+# The two-browser operator flow (headless Chromium); not part of make test: run by pytest on
+# the 2-core machine, the operator page's software-WebGL renderer climbed to ~80% CPU and the
+# flow stalled (load ~120) in 4 of 4 runs, while a script driving the same flow passed 3 of 4.
 test-e2e: $(STAMP) system-deps-browser
 	$(BIN)/pytest -m e2e
 
