@@ -45,9 +45,10 @@ def _home(robot, q_home) -> None:
     robot.move_joints(q_home)
 
 
-def _best_plan(world, ex, robot, part: str, make, front_views: int = 0, config=None):
+def _best_plan(world, ex, robot, part: str, make, front_views: int = 0, config=None, approach=None):
     """The plan ``make(T_world_grasp, width_m)`` of the best grasp on the ground-truth
-    ``part`` that the arm can follow (a grasp or its 180° twin), as the engine picks it."""
+    ``part`` that the arm can follow (a grasp or its 180° twin), as the engine picks it;
+    with ``approach`` [3], only grasps approaching within 30° of that direction."""
     from app.commands.execute import propose_sim_grasps
     from robot_io.reach import PlanRefusedError, reachable_plan
 
@@ -55,9 +56,13 @@ def _best_plan(world, ex, robot, part: str, make, front_views: int = 0, config=N
         world, robot, part, frames=5, front_views=front_views, config=config
     )
     assert result.grasps, result.reason
+    grasps = result.grasps
+    if approach is not None:
+        grasps = [g for g in grasps if g.T_world_grasp[:3, 2] @ approach > np.cos(np.pi / 6)]
+        assert grasps, f"no grasp on {part} approaches along {approach}"
     st = robot.state()
     refusals = []
-    for g in result.grasps[:10]:
+    for g in grasps[:10]:
         try:
             plan, _ = reachable_plan(
                 ex.reach, lambda T, w=g.width_m: make(T, w), g.T_world_grasp, st.q, st.T_base_ee
@@ -130,15 +135,16 @@ def test_pulling_the_drawer_handle_opens_the_drawer(sim):
     before = world.drawer_opening("drawer")
     from grasp import GraspConfig
 
-    # The handle stands off the front: it is grasped from in front, not from above, and the
-    # scan arc (looking down) needs views of the front to see it.
+    # The handle stands off the front: it is grasped from in front (straight towards the
+    # front, fingers above and below the bar), not from above, and the scan arc (looking
+    # down) needs views of the front to see it.
     sideways = GraspConfig(max_approach_angle_deg=None)
     n_world = world.object_pose("drawer")[:3, 0]  # the drawer opens along the cabinet's +x
 
     def make(T, w):
         return drawer_plan(T, w, n_world, 0.10, world.T_world_base, FAST, target="drawer")
 
-    plan = _best_plan(world, ex, robot, "drawer/handle", make, front_views=2, config=sideways)
+    plan = _best_plan(world, ex, robot, "drawer/handle", make, 2, sideways, approach=-n_world)
     _run(world, gate, ex, plan)
     _home(robot, q_home)
     assert world.drawer_opening("drawer") - before > 0.08, world.drawer_opening("drawer")
