@@ -8,10 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from robot_io.approval import ApprovalError, ApprovalGate
+from robot_io.approval import ApprovalError
 from robot_io.plans import PlanConfig, grasp_plan
 from robot_io.reach import PlanRefusedError
 from robot_io.sim.spec import ObjectSpec, SceneSpec
+from tests.robot_io.sim_helpers import executor_on, go_home
 
 SPEC = SceneSpec(
     name="execute-test",
@@ -24,25 +25,8 @@ SPEC = SceneSpec(
 
 @pytest.fixture(scope="module")
 def sim():
-    from robot_io.execute import Executor
-    from robot_io.franky_robot import FrankyRobot, RobotConfig
-    from robot_io.sim.world import SimWorld
-
-    with SimWorld(SPEC) as world:
-        robot = FrankyRobot(RobotConfig(hostname=world.hostname))
-        gate = ApprovalGate()
-        ex = Executor(robot, gate, object_pose=world.object_pose, sleep=world.wait_sim)
-        yield world, robot, gate, ex, robot.state().q
-
-
-def _go_home(world, robot, q_home, poses=None):
-    robot.open(0.08)
-    T = robot.state().T_base_ee.copy()
-    T[2, 3] = max(T[2, 3], 0.2)
-    robot.move(T)
-    robot.move_joints(q_home)
-    for name, T_obj in (poses or {}).items():
-        world.set_object_pose(name, T_obj)
+    with executor_on(SPEC) as sim:
+        yield sim
 
 
 @pytest.mark.sim
@@ -58,7 +42,7 @@ def test_top_grasps_on_handles_lift_and_hold(sim):
         plan = grasp_plan(g.T_world_grasp, g.width_m, world.T_world_base, target=obj)
         res = ex.execute(plan, gate.issue(plan).token)
         touching = world.finger_contacts()
-        _go_home(world, robot, q_home, start)
+        go_home(world, robot, q_home, start)
         assert res.ok, (obj, res.reason, res.log)
         assert res.lift_m >= 0.05 and res.held_lift_m >= 0.05 and res.held_s >= 3.0, res
         assert part in touching, touching  # held by the asked part, not the body

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_io.approval import ApprovalGate
 from robot_io.plans import PlanConfig, drawer_plan, place_plan, reset_plan
 from robot_io.sim.spec import ObjectSpec, SceneSpec
+from tests.robot_io.sim_helpers import executor_on, go_home
 
 SPEC = SceneSpec(
     name="task-plans-test",
@@ -26,23 +26,8 @@ FAST = PlanConfig(hold_s=0.2)
 
 @pytest.fixture(scope="module")
 def sim():
-    from robot_io.execute import Executor
-    from robot_io.franky_robot import FrankyRobot, RobotConfig
-    from robot_io.sim.world import SimWorld
-
-    with SimWorld(SPEC) as world:
-        robot = FrankyRobot(RobotConfig(hostname=world.hostname))
-        gate = ApprovalGate()
-        ex = Executor(robot, gate, object_pose=world.object_pose, sleep=world.wait_sim)
-        yield world, robot, gate, ex, robot.state().q
-
-
-def _home(robot, q_home) -> None:
-    robot.open(0.08)
-    T = robot.state().T_base_ee.copy()
-    T[2, 3] = max(T[2, 3], 0.25)
-    robot.move(T)
-    robot.move_joints(q_home)
+    with executor_on(SPEC) as sim:
+        yield sim
 
 
 def _best_plan(world, ex, robot, part: str, make, front_views: int = 0, config=None, approach=None):
@@ -96,7 +81,7 @@ def test_place_carries_the_mug_by_its_handle_and_puts_it_down(sim):
     plan = _best_plan(world, ex, robot, "mug/handle", make)
     _run(world, gate, ex, plan)
     assert not world.finger_contacts()  # released
-    _home(robot, q_home)
+    go_home(world, robot, q_home, min_z_m=0.25)
     end = world.object_pose("mug")
     assert np.linalg.norm(end[:2, 3] - to[:2]) < 0.02, (end[:3, 3], to)
     assert end[2, 2] > 0.97  # standing upright on the table
@@ -120,7 +105,7 @@ def test_reset_puts_a_moved_mug_back_where_it_was(sim):
 
     plan = _best_plan(world, ex, robot, "mug/handle", make)
     _run(world, gate, ex, plan)
-    _home(robot, q_home)
+    go_home(world, robot, q_home, min_z_m=0.25)
     end = world.object_pose("mug")
     assert np.linalg.norm(end[:2, 3] - home[:2, 3]) < 0.02, (end[:3, 3], home[:3, 3])
     dyaw = np.angle(np.exp(1j * (_yaw(end) - _yaw(home))))
@@ -146,5 +131,5 @@ def test_pulling_the_drawer_handle_opens_the_drawer(sim):
 
     plan = _best_plan(world, ex, robot, "drawer/handle", make, 2, sideways, approach=-n_world)
     _run(world, gate, ex, plan)
-    _home(robot, q_home)
+    go_home(world, robot, q_home, min_z_m=0.25)
     assert world.drawer_opening("drawer") - before > 0.08, world.drawer_opening("drawer")
