@@ -21,9 +21,7 @@ test: $(STAMP) system-deps-browser
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest
 
-# The two-browser operator flow (headless Chromium); not part of make test: run by pytest on
-# the 2-core machine, the operator page's software-WebGL renderer climbed to ~80% CPU and the
-# flow stalled (load ~120) in 4 of 4 runs, while a script driving the same flow passed 3 of 4.
+# The two-browser operator flow (headless Chromium) alone; make test runs it too.
 test-e2e: $(STAMP) system-deps-browser
 	$(BIN)/pytest -m e2e
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import ipaddress
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -67,6 +68,35 @@ def _realtime_config(cfg: RobotConfig):
     return franky.RealtimeConfig.Enforce if mode == "enforce" else franky.RealtimeConfig.Ignore
 
 
+@contextlib.contextmanager
+def _scheduling_kept(enforce: bool):
+    """Undo libfranka's real-time promotion of the calling thread once the call returns.
+
+    libfranka moves the thread that connects (and runs a control loop) to SCHED_FIFO 99
+    whenever the process may, even with ``RealtimeConfig.Ignore``; it only stops raising when
+    it may not. Run as root (containers, CI), the caller - often a program's main thread -
+    then stays at the top real-time priority, and every process it starts inherits it: a
+    browser or a solver started afterwards ran its busy threads at FIFO 99 and starved the
+    2-core machine (load over 100, the simulated arm stalled). Without real-time
+    (``ignore``) the thread gets its old policy back; with it (``enforce``, a real arm), the
+    priority stays and only children stop inheriting it (``SCHED_RESET_ON_FORK``).
+    """
+    if not hasattr(os, "sched_getscheduler"):  # not Linux: nothing to keep
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        now = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        with contextlib.suppress(OSError):  # no permission: nothing was promoted either
+            if not enforce:
+                if now != policy:
+                    os.sched_setscheduler(0, policy, param)
+            elif now in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(0, now | os.SCHED_RESET_ON_FORK, os.sched_getparam(0))
+
+
 class FrankyRobot:
     """An FR3 with a Franka Hand, driven through franky."""
 
@@ -84,8 +114,11 @@ class FrankyRobot:
 
     def _connect(self) -> None:
         franky, config = self._franky, self.config
+        realtime = _realtime_config(config)
+        self._enforce_rt = realtime == franky.RealtimeConfig.Enforce
         try:
-            self._robot = franky.Robot(config.hostname, realtime_config=_realtime_config(config))
+            with _scheduling_kept(self._enforce_rt):
+                self._robot = franky.Robot(config.hostname, realtime_config=realtime)
             self._gripper = franky.Gripper(config.hostname)
         except Exception as e:  # franky raises its own types; say where we tried to connect
             raise RuntimeError(f"cannot connect to an FR3 at {config.hostname}: {e}") from e
@@ -160,7 +193,8 @@ class FrankyRobot:
     def _run(self, motion, asynchronous: bool) -> None:
         self._stop_requested.clear()
         try:
-            self._robot.move(motion, asynchronous=asynchronous)
+            with _scheduling_kept(self._enforce_rt):
+                self._robot.move(motion, asynchronous=asynchronous)
         except Exception as e:
             raise self._motion_error(e) from e
 

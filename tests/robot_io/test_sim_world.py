@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -154,6 +156,42 @@ def test_franky_moves_the_simulated_arm_to_a_target(world):
     assert np.allclose(world.joint_positions()[:7], start.q, atol=0.01)
     with pytest.raises(ValueError, match="rigid"):
         robot.move(np.diag([2.0, 1, 1, 1]))
+
+
+def test_franky_leaves_the_callers_scheduling_alone(world):
+    """libfranka promotes the thread that connects and moves to SCHED_FIFO 99 wherever it
+    may (as root); without real-time (loopback) the caller must get its policy back, and a
+    process it starts must not inherit a real-time policy (a browser started after a scan
+    ran at FIFO 99 and starved the machine)."""
+    import subprocess
+    import sys
+    import threading
+
+    from robot_io.franky_robot import FrankyRobot, RobotConfig
+
+    seen: dict = {}
+
+    def drive() -> None:  # a fresh thread: its policy is the default, whatever ran before
+        seen["before"] = os.sched_getscheduler(0)
+        robot = FrankyRobot(RobotConfig(hostname=world.hostname, relative_dynamics_factor=0.3))
+        seen["connected"] = os.sched_getscheduler(0)
+        target = robot.state().T_base_ee.copy()
+        target[2, 3] -= 0.02
+        robot.move(target)
+        seen["moved"] = os.sched_getscheduler(0)
+        child = "import os; print(os.sched_getscheduler(0))"
+        out = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True)
+        seen["child"] = int(out.stdout)
+
+    t = threading.Thread(target=drive)
+    t.start()
+    t.join(60)
+    assert seen == {
+        "before": os.SCHED_OTHER,
+        "connected": os.SCHED_OTHER,
+        "moved": os.SCHED_OTHER,
+        "child": os.SCHED_OTHER,
+    }, seen
 
 
 def test_perturb_moves_an_object_and_the_next_render_shows_it(world):
