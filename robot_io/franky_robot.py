@@ -100,6 +100,8 @@ def _scheduling_kept(enforce: bool):
 class FrankyRobot:
     """An FR3 with a Franka Hand, driven through franky."""
 
+    _enforce_rt = False  # set on connecting: real-time scheduling was asked for (enforce)
+
     def __init__(self, config: RobotConfig = RobotConfig()):
         import franky
 

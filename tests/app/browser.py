@@ -81,19 +81,28 @@ _CLICK_OPTION = """(prefix) => {
 }"""
 
 
-# Software WebGL redraws the scene every animation frame, about one core per page; at 4
-# frames per second the page still draws everything and two pages leave the CPU to the
-# engine under test.
+# Software WebGL redraws the scene every animation frame, and Chromium's GPU process drew
+# the two pages of the ~18k-Gaussian tabletop at 4 frames per second with ~120 % CPU of the
+# 2 cores: the browser test took 362 s. At 1 frame per second it took 170 s (both figures
+# with the tabletop's build); the page still draws everything (see the screenshots).
 _SLOW_FRAMES = """(() => {
-  const fps = 4;
+  const fps = FPS;
   window.requestAnimationFrame = cb => setTimeout(() => cb(performance.now()), 1000 / fps);
 })();"""
 
 
-def open_page(browser, url: str, *, width: int = 900, height: int = 800, timeout_s: float = 60):
-    """A new page on ``url`` with throttled animation frames (wait for its text to be ready)."""
+def open_page(
+    browser,
+    url: str,
+    *,
+    width: int = 900,
+    height: int = 800,
+    fps: float = 1.0,
+    timeout_s: float = 60,
+):
+    """A new page on ``url`` with animation frames throttled to ``fps``."""
     page = browser.new_page(viewport={"width": width, "height": height})
-    page.add_init_script(_SLOW_FRAMES)
+    page.add_init_script(_SLOW_FRAMES.replace("FPS", repr(float(fps))))
     page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
     return page
 

@@ -108,7 +108,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
             browser = pw.chromium.launch(executable_path=chromium_path(), args=list(CHROMIUM_ARGS))
             try:
                 op = open_page(browser, url, width=800, height=640)
-                viewer = open_page(browser, url, width=560, height=640)  # a second client
+                viewer = open_page(browser, url, width=480, height=560)  # a second client
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
                 for page in (op, viewer):
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")

@@ -59,6 +59,9 @@ def _plan_above(world, dx=0.0, z=0.25):
 @pytest.mark.sim
 def test_refusals_come_before_any_motion(sim):
     world, _, gate, ex, _ = sim
+    # The arm may still be settling onto the last test's home pose (15 mrad off it on a
+    # clean-clone CI run, drifting 2 mrad while the refusals ran): let it come to rest first.
+    world.wait_sim(1.0)
     q0 = world.joint_positions()
     plan = _plan_above(world)
     with pytest.raises(ApprovalError, match="not approved"):
