@@ -131,3 +131,23 @@ def propose_grasps_reference(
         _frames_fn=normal_covariances_loop,
         **kwargs,
     )
+
+
+def hands_collide_loop(problem, T_world_grasp: np.ndarray) -> np.ndarray:  # [H, 4, 4] -> [H]
+    """``grasp.sampler.hands_collide`` one hand and one point at a time."""
+    pb = problem
+    out = np.zeros(len(T_world_grasp), dtype=bool)
+    for h, T in enumerate(T_world_grasp):
+        for tier, cloud in ((0, pb.points), (1, pb.palm_points)):
+            for b in np.flatnonzero(pb.box_tier == tier):
+                lo, hi = pb.box_lo[b], pb.box_hi[b]
+                for q in cloud:
+                    p = (q - T[:3, 3]) @ T[:3, :3]
+                    if np.all(p > lo) and np.all(p < hi):
+                        out[h] = True
+                        break
+                if out[h]:
+                    break
+            if out[h]:
+                break
+    return out

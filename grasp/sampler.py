@@ -546,25 +546,33 @@ def hands_collide(
     T_world_grasp: np.ndarray,  # [H, 4, 4]
 ) -> np.ndarray:  # [H] bool: some box holds a scene point
     """Collision of arbitrary hand poses with the problem's clouds (each gripper box against
-    its tier's cloud, as in the push): for the few re-centred hands, not the search grid."""
+    its tier's cloud, as in the push): for the few re-centred hands, not the search grid.
+    All (hand, nearby point) pairs are tested at once; ``grasp.reference.hands_collide_loop``
+    is the per-hand twin a test holds it against."""
     from scipy.spatial import cKDTree
 
     pb = problem
-    out = np.zeros(len(T_world_grasp), dtype=bool)
+    H = len(T_world_grasp)
+    out = np.zeros(H, dtype=bool)
     for tier, cloud in ((0, pb.points), (1, pb.palm_points)):
         boxes = np.flatnonzero(pb.box_tier == tier)
-        if len(boxes) == 0 or len(cloud) == 0 or len(T_world_grasp) == 0:
+        if len(boxes) == 0 or len(cloud) == 0 or H == 0:
             continue
-        lo, hi = pb.box_lo[boxes], pb.box_hi[boxes]
-        reach = float(np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi)), axis=1).max())
         tree = cKDTree(cloud)
-        near = tree.query_ball_point(T_world_grasp[:, :3, 3], reach)
-        for h, idx in enumerate(near):
-            if out[h] or not idx:
+        for b in boxes:
+            # Candidates: the points within the box's half-diagonal of its centre.
+            lo, hi = pb.box_lo[b], pb.box_hi[b]
+            c_box = T_world_grasp[:, :3, :3] @ ((lo + hi) / 2) + T_world_grasp[:, :3, 3]
+            near = tree.query_ball_point(c_box, float(np.linalg.norm(hi - lo)) / 2)
+            lens = np.fromiter(map(len, near), dtype=np.int64, count=H)
+            if lens.sum() == 0:
                 continue
-            p = (cloud[idx] - T_world_grasp[h, :3, 3]) @ T_world_grasp[h, :3, :3]
-            inside = np.all((p[:, None, :] > lo[None]) & (p[:, None, :] < hi[None]), axis=2)
-            out[h] = bool(inside.any())
+            h = np.repeat(np.arange(H), lens)
+            i = np.concatenate([np.asarray(n, dtype=np.int64) for n in near if n])
+            d = cloud[i] - T_world_grasp[h, :3, 3]
+            p = np.einsum("ek,ekj->ej", d, T_world_grasp[h, :3, :3])  # hand-frame coordinates
+            inside = np.all((p > lo) & (p < hi), axis=1)
+            out |= np.bincount(h, weights=inside, minlength=H) > 0
     return out
 
 

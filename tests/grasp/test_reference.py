@@ -100,3 +100,34 @@ def test_pipeline_with_purity_and_fallback_matches_reference():
         sc.points, part, normals=sc.normals, config=replace(cfg, non_antipodal_fallback=False)
     )
     assert not off.grasps and "antipodal" in off.reason
+
+
+def test_hand_collision_of_free_poses_matches_loops():
+    from grasp.reference import hands_collide_loop
+    from grasp.sampler import hand_poses, hands_collide
+
+    sc, part = _scene()
+    pb, _, reason = prepare(
+        sc.points,
+        part,
+        normals=sc.normals,
+        quats=None,
+        log_scales=None,
+        camera_positions=None,
+        config=CFG,
+        rng=np.random.default_rng(0),
+        timings={},
+    )
+    assert reason is None
+    # Every sampled hand, at its start and shifted along its closing axis (as re-centring
+    # does): a mix of free and colliding poses.
+    S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
+    hands = np.stack(np.meshgrid(np.arange(S), np.arange(O), np.arange(P), indexing="ij"), -1)
+    hands = hands.reshape(-1, 3)
+    T = hand_poses(pb, hands, np.zeros(len(hands)))
+    shifted = T.copy()
+    shifted[:, :3, 3] += 0.01 * T[:, :3, 1]
+    T = np.concatenate([T, shifted])
+    fast, slow = hands_collide(pb, T), hands_collide_loop(pb, T)
+    assert 0 < fast.sum() < len(fast)  # the test means something
+    np.testing.assert_array_equal(fast, slow)
