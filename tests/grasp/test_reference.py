@@ -25,15 +25,8 @@ def _scene():
     return sc, sc.labels > 0
 
 
-def test_covariances_match_loops():
-    sc, part = _scene()
-    c = sc.points[part][:20]
-    fast = normal_covariances(sc.points[part], sc.normals[part], c, 0.01)
-    slow = normal_covariances_loop(sc.points[part], sc.normals[part], c, 0.01)
-    np.testing.assert_allclose(fast, slow, atol=1e-12)
-
-
-def test_hand_push_and_closing_region_match_loops():
+def _problem():
+    """The sampler's prepared problem on :func:`_scene` (samples, frames, clouds)."""
     sc, part = _scene()
     pb, _, reason = prepare(
         sc.points,
@@ -47,6 +40,19 @@ def test_hand_push_and_closing_region_match_loops():
         timings={},
     )
     assert reason is None
+    return pb
+
+
+def test_covariances_match_loops():
+    sc, part = _scene()
+    c = sc.points[part][:20]
+    fast = normal_covariances(sc.points[part], sc.normals[part], c, 0.01)
+    slow = normal_covariances_loop(sc.points[part], sc.normals[part], c, 0.01)
+    np.testing.assert_allclose(fast, slow, atol=1e-12)
+
+
+def test_hand_push_and_closing_region_match_loops():
+    pb = _problem()
     fast, slow = FastHands(pb), LoopHands(pb)
     a_fast, a_slow = fast.advance(), slow.advance()
     np.testing.assert_array_equal(np.isnan(a_fast), np.isnan(a_slow))
@@ -106,19 +112,7 @@ def test_hand_collision_of_free_poses_matches_loops():
     from grasp.reference import hands_collide_loop
     from grasp.sampler import hand_poses, hands_collide
 
-    sc, part = _scene()
-    pb, _, reason = prepare(
-        sc.points,
-        part,
-        normals=sc.normals,
-        quats=None,
-        log_scales=None,
-        camera_positions=None,
-        config=CFG,
-        rng=np.random.default_rng(0),
-        timings={},
-    )
-    assert reason is None
+    pb = _problem()
     # Every sampled hand, at its start and shifted along its closing axis (as re-centring
     # does): a mix of free and colliding poses.
     S, O, P = len(pb.samples), len(pb.phis), len(pb.deltas)
