@@ -25,6 +25,7 @@ __all__ = [
     "fill",
     "open_page",
     "page_text",
+    "press_until",
     "screenshot",
     "wait_text",
 ]
@@ -163,3 +164,28 @@ def screenshot(page, path, timeout_s: float = 60.0) -> bool:
         return True
     except Exception:
         return False
+
+
+def press_until(
+    page,
+    name: str,
+    predicate: Callable[[str], bool],
+    what: str,
+    *,
+    timeout_s: float = 30.0,
+    tries: int = 3,
+) -> str:
+    """Click button ``name`` until the page's text satisfies ``predicate`` (each try waits
+    ``timeout_s``); returns that text.
+
+    The page sends a text field's new value a moment after it changes, so a button pressed
+    right after :func:`fill` can reach the server first and act on the old value (a Query
+    pressed so selected the object without its part on a clean-clone CI run)."""
+    for attempt in range(tries):
+        click(page, name)
+        try:
+            return wait_text(page, predicate, timeout_s, what)
+        except TimeoutError:
+            if attempt == tries - 1:
+                raise
+    raise AssertionError("unreachable")

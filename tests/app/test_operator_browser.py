@@ -29,6 +29,7 @@ from tests.app.browser import (
     click,
     fill,
     open_page,
+    press_until,
     screenshot,
     wait_text,
 )
@@ -114,8 +115,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
                 fill(op, "Object", "mug")
                 fill(op, "Part", "handle")
-                click(op, "Query")
-                text = wait_text(op, lambda t: "of part 'handle'" in t, 60, "a selection")
+                text = press_until(op, "Query", lambda t: "of part 'handle'" in t, "a selection")
                 m = re.search(r"selection: (\d+) Gaussians of 'mug', (\d+) of part", text)
                 assert m and int(m.group(1)) > int(m.group(2)) > 0, text[-800:]
 
@@ -134,8 +134,9 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 viewer.close()  # software WebGL costs a core; leave it to the simulated arm
 
                 fill(op, "Operator passcode", PASSCODE)
-                click(op, "Unlock operator controls")
-                wait_text(op, lambda t: "role: operator" in t, 30, "the operator role")
+                press_until(
+                    op, "Unlock operator controls", lambda t: "role: operator" in t, "the role"
+                )
                 click(op, "Approve & execute")
                 click(op, "Approve & execute")  # a double press runs one motion
                 done = server.wait_line("executed ", 180)
