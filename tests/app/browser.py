@@ -49,11 +49,20 @@ _SET_VALUE = """([label, value]) => {
   if (!el) return false;
   const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set;
   el.focus();
+  if (el.value === value) {  // React sends nothing for an unchanged value: change it first
+    setter.call(el, '');
+    el.dispatchEvent(new Event('input', {bubbles: true}));
+  }
   setter.call(el, value);
   el.dispatchEvent(new Event('input', {bubbles: true}));
   el.dispatchEvent(new Event('change', {bubbles: true}));
   el.blur();
   return true;
+}""".replace("FIND", _FIND_INPUT)
+
+_GET_VALUE = """(label) => {
+  const el = (FIND)(label);
+  return el ? el.value : null;
 }""".replace("FIND", _FIND_INPUT)
 
 _OPEN_DROPDOWN = """(label) => {
@@ -122,8 +131,24 @@ def _retry(page, script: str, arg, what: str, timeout_s: float) -> None:
 
 
 def fill(page, label: str, value: str, timeout_s: float = 30.0) -> None:
-    """Type ``value`` into the input labelled ``label``."""
-    _retry(page, _SET_VALUE, [label, value], f"no visible input labelled {label!r}", timeout_s)
+    """Type ``value`` into the input labelled ``label`` and give the page time to send it.
+
+    viser's page sends every GUI update through one sender throttled to 50 ms that keeps
+    only the latest pending message: a button clicked within 50 ms of typing replaced the
+    typed value's update, and the server never had it (on two clean-clone CI runs a Query
+    ran with no part). So this waits 0.5 s, then reads the value back (typing it again if
+    a re-render replaced the input)."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        _retry(page, _SET_VALUE, [label, value], f"no visible input labelled {label!r}", timeout_s)
+        time.sleep(0.5)
+        try:
+            if page.evaluate(_GET_VALUE, label) == value:
+                return
+        except Exception:  # the page was busy re-rendering; type again
+            pass
+        if time.monotonic() > t_end:
+            raise TimeoutError(f"the input labelled {label!r} did not keep {value!r}")
 
 
 def click(page, name: str, timeout_s: float = 30.0) -> None:
@@ -172,16 +197,18 @@ def press_until(
     predicate: Callable[[str], bool],
     what: str,
     *,
+    fields: dict[str, str] | None = None,
     timeout_s: float = 30.0,
     tries: int = 3,
 ) -> str:
-    """Click button ``name`` until the page's text satisfies ``predicate`` (each try waits
-    ``timeout_s``); returns that text.
+    """Fill ``fields`` (label -> value) and click button ``name``, until the page's text
+    satisfies ``predicate`` (each try waits ``timeout_s``); returns that text.
 
-    The page sends a text field's new value a moment after it changes, so a button pressed
-    right after :func:`fill` can reach the server first and act on the old value (a Query
-    pressed so selected the object without its part on a clean-clone CI run)."""
+    Each try types the fields again first (see :func:`fill`: a typed value can be lost
+    on its way to the server, and pressing again alone does not re-send it)."""
     for attempt in range(tries):
+        for label, value in (fields or {}).items():
+            fill(page, label, value)
         click(page, name)
         try:
             return wait_text(page, predicate, timeout_s, what)

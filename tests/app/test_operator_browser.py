@@ -27,7 +27,6 @@ from tests.app.browser import (
     choose,
     chromium_path,
     click,
-    fill,
     open_page,
     press_until,
     screenshot,
@@ -113,9 +112,13 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
                 for page in (op, viewer):
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
-                fill(op, "Object", "mug")
-                fill(op, "Part", "handle")
-                text = press_until(op, "Query", lambda t: "of part 'handle'" in t, "a selection")
+                text = press_until(
+                    op,
+                    "Query",
+                    lambda t: "of part 'handle'" in t,
+                    "a selection",
+                    fields={"Object": "mug", "Part": "handle"},
+                )
                 m = re.search(r"selection: (\d+) Gaussians of 'mug', (\d+) of part", text)
                 assert m and int(m.group(1)) > int(m.group(2)) > 0, text[-800:]
 
@@ -133,9 +136,12 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 wait_text(viewer, lambda t: "only the operator may" in t, 30, "the refusal")
                 viewer.close()  # software WebGL costs a core; leave it to the simulated arm
 
-                fill(op, "Operator passcode", PASSCODE)
                 press_until(
-                    op, "Unlock operator controls", lambda t: "role: operator" in t, "the role"
+                    op,
+                    "Unlock operator controls",
+                    lambda t: "role: operator" in t,
+                    "the operator role",
+                    fields={"Operator passcode": PASSCODE},
                 )
                 click(op, "Approve & execute")
                 click(op, "Approve & execute")  # a double press runs one motion
