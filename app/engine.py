@@ -524,32 +524,14 @@ class Engine:
         the part) ready before the operator's first query; a scene without features is left
         alone (its query says why it cannot run)."""
         from splat.query import QueryError
-        from splat.raster import rasterize
+        from splat.raster import warm_up
 
         try:
             with self.scene_lock:
                 self._query_obj().warm_up()
         except QueryError:
             pass
-        with self.scene_lock:  # a 8×8 view of a few Gaussians: loads the compiled kernels
-            s, k = self.scene, min(len(self.scene), 16)
-            if k == 0:
-                return
-            K = torch.tensor([[8.0, 0.0, 4.0], [0.0, 8.0, 4.0], [0.0, 0.0, 1.0]])
-            T = torch.eye(4)  # looking along world z from 1 m before their centre
-            T[:3, 3] = torch.tensor([0.0, 0.0, 1.0]) - s.means[:k].detach().cpu().mean(0)
-            rasterize(
-                s.means[:k].detach().cpu(),
-                s.quats[:k].detach().cpu(),
-                s.log_scales[:k].detach().cpu(),
-                s.opacities[:k].detach().cpu(),
-                torch.zeros(k, 3),
-                K,
-                T,
-                8,
-                8,
-                features=torch.zeros(k, 2),
-            )
+        warm_up()
 
     def _query_obj(self):
         from splat.query import SceneQuery

@@ -576,6 +576,14 @@ def hands_collide(
     return out
 
 
+def _inside_workspace(T: np.ndarray, config: GraspConfig) -> np.ndarray:  # [H,4,4] -> [H]
+    """Hand centres inside ``config``'s workspace box (all True without one)."""
+    if config.workspace_min is None:
+        return np.ones(len(T), dtype=bool)
+    c = T[:, :3, 3]
+    return np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+
+
 def _recentre(
     problem: Problem,
     T: np.ndarray,  # [K, 4, 4] chosen hands
@@ -586,10 +594,7 @@ def _recentre(
     """Each hand moved along its closing axis onto ``y_mid`` where that is collision-free."""
     moved = T.copy()
     moved[:, :3, 3] += y_mid[:, None] * T[:, :3, 1]
-    ok = ~hands_collide(problem, moved)
-    if config.workspace_min is not None:
-        c = moved[:, :3, 3]
-        ok &= np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+    ok = ~hands_collide(problem, moved) & _inside_workspace(moved, config)
     if table_plane is not None:
         ok &= table_distances(moved, table_plane, config) >= config.table_clearance_m
     return np.where(ok[:, None, None], moved, T)
@@ -649,10 +654,8 @@ def evaluate(
         back = np.where(low, lack / np.maximum(down, 1e-9), 0.0)
         keep &= ~low | ((down > 1e-3) & (back <= hadv))
         hadv = hadv - back
-        T = hand_poses(pb, hands, hadv)
-    if config.workspace_min is not None:
-        c = T[:, :3, 3]
-        keep &= np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+        T[:, :3, 3] -= back[:, None] * T[:, :3, 2]  # = hand_poses(pb, hands, hadv)
+    keep &= _inside_workspace(T, config)
     hands, hadv, T = hands[keep], hadv[keep], T[keep]
     counts["above_table"] = len(hands)
     if len(hands) == 0:

@@ -171,6 +171,29 @@ def rasterize(
     )
 
 
+def warm_up(*, features: int = 2) -> RenderOutput:
+    """Render one 8×8 view of a few Gaussians on the CPU, so that the compiled kernels
+    (numba's, loaded from its cache on first use) are ready before a timed or interactive
+    call; ``features`` channels, as the caller will render them (the grasp sampler: 2)."""
+    k = 4
+    means = torch.zeros(k, 3)
+    means[:, 0] = torch.linspace(-0.05, 0.05, k)  # in front of the camera, 1 m away
+    means[:, 2] = 1.0
+    K = torch.tensor([[8.0, 0.0, 4.0], [0.0, 8.0, 4.0], [0.0, 0.0, 1.0]])
+    return rasterize(
+        means,
+        torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(k, 1),
+        torch.full((k, 3), -3.0),
+        torch.full((k,), 0.5),
+        torch.zeros(k, 3),
+        K,
+        torch.eye(4),
+        8,
+        8,
+        features=torch.zeros(k, features) if features else None,
+    )
+
+
 def _composite_torch(
     proj: Projected,
     opacities: Tensor,  # [N]
@@ -302,4 +325,5 @@ __all__ = [
     "project_gaussians",
     "quat_to_rotmat",
     "rasterize",
+    "warm_up",
 ]

@@ -215,4 +215,4 @@ def press_until(
         except TimeoutError:
             if attempt == tries - 1:
                 raise
-    raise AssertionError("unreachable")
+    raise ValueError(f"press_until: tries must be >= 1, got {tries}")

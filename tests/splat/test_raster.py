@@ -418,3 +418,11 @@ def test_gsplat_matches_torch_on_cuda():
     torch.testing.assert_close(outs["gsplat"].radii, outs["torch"].radii)
     for g_t, g_g in zip(grads["torch"], grads["gsplat"], strict=True):
         torch.testing.assert_close(g_g, g_t, rtol=1e-2, atol=1e-3)
+
+
+def test_warm_up_renders_its_gaussians_with_the_asked_channels():
+    from splat.raster import warm_up
+
+    out = warm_up(features=3)
+    assert out.features.shape == (8, 8, 3)
+    assert float(out.alpha.max()) > 0.5 and float(out.alpha[0, 0]) < 0.05  # drawn, centred
