@@ -80,6 +80,16 @@ class AppConfig:
     reach_check_top: int = 10
 
 
+def feature_config(config: AppConfig) -> Any:
+    """The :class:`splat.features.FeatureConfig` a build with ``config`` uses."""
+    from splat.features import FeatureConfig
+
+    fcfg = FeatureConfig()
+    if config.lambda_part is not None:
+        fcfg = replace(fcfg, lambda_part=config.lambda_part)
+    return fcfg
+
+
 class VerbRefusedError(RuntimeError):
     """A verb cannot run now; the message says why and what to do instead."""
 
@@ -472,13 +482,10 @@ class Engine:
 
     def _do_build(self) -> GaussianScene:
         from splat.build import build_scene
-        from splat.features import FeatureConfig
 
         frames = list(self.frames)
         source = self._feature_backend()
-        fcfg = FeatureConfig()
-        if self.config.lambda_part is not None:
-            fcfg = replace(fcfg, lambda_part=self.config.lambda_part)
+        fcfg = feature_config(self.config)
         report = self._progress_fn("build")
         live: dict[str, GaussianScene] = {}
         every = self.config.preview_every

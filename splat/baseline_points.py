@@ -30,6 +30,7 @@ import torch.nn.functional as F  # noqa: N812
 from robot_io.frame import Frame
 from robot_io.geometry import backproject
 from robot_io.progress import ProgressFn, no_progress
+from splat.features.lift import sample_map_bilinear
 from splat.features.protocols import FeatureSource, TextEncoder
 from splat.query import (
     MIN_SIMILARITY,
@@ -81,32 +82,6 @@ class PointFeatures:
 
     def __len__(self) -> int:
         return len(self.points)
-
-
-def sample_map_bilinear(
-    fmap: torch.Tensor,  # [h,w,C] coarse map covering the whole image
-    valid: torch.Tensor,  # [h,w] bool
-    uv: np.ndarray,  # [M,2] integer pixel coordinates (u = column, v = row)
-    image_hw: tuple[int, int],  # (H, W) of the full image
-) -> tuple[torch.Tensor, torch.Tensor]:  # -> features [M,C] (invalid cells ignored), weight [M]
-    """Each pixel centre's bilinear sample of the valid cells of ``fmap``, and the share of
-    its bilinear weight that fell on valid cells (features are renormalised by that share)."""
-    H, W = image_hw
-    m = len(uv)
-    if m == 0:
-        return torch.zeros(0, fmap.shape[-1]), torch.zeros(0)
-    g = torch.empty(1, 1, m, 2)
-    g[0, 0, :, 0] = torch.from_numpy((uv[:, 0] + 0.5) / W * 2 - 1)
-    g[0, 0, :, 1] = torch.from_numpy((uv[:, 1] + 0.5) / H * 2 - 1)
-    vf = valid.float()
-    x = (fmap.float() * vf[..., None]).permute(2, 0, 1)[None]  # [1,C,h,w]
-    s = F.grid_sample(x, g, mode="bilinear", padding_mode="border", align_corners=False)
-    w = F.grid_sample(
-        vf[None, None], g, mode="bilinear", padding_mode="border", align_corners=False
-    )
-    w = w[0, 0, 0]  # [M]
-    feats = s[0, :, 0].T / w.clamp(min=1e-6)[:, None]  # [M,C]
-    return feats, w
 
 
 def lift_point_features(

@@ -166,6 +166,9 @@ def build_scene(
         seed=seed,
         feature_loss=feature_loss,
     )
+    t_lift, lift_report = 0.0, None
+    if feature_loss is not None and fcfg.lift:
+        t_lift, lift_report = _lift(scene, frames, train, distill.references, fcfg, progress)
     t1 = time.perf_counter()
     quality = evaluate(scene, frames, held, config)
     t_eval = time.perf_counter() - t1
@@ -179,6 +182,7 @@ def build_scene(
             "init": round(t_init, 3),
             "features": round(t_feat, 3),
             "optimise": round(result.seconds, 3),
+            "lift": round(t_lift, 3),
             "evaluate": round(t_eval, 3),
             "total": round(time.perf_counter() - t_start, 3),
         },
@@ -190,6 +194,8 @@ def build_scene(
         "seed": seed,
     }
     scene.metadata["build"] = {k: report[k] for k in ("iterations", "device", "backend", "seed")}
+    if feat_report is not None:
+        feat_report["lift"] = lift_report
     report["features"] = feat_report
     if feat_report is not None:
         scene.metadata["features"] = {k: v for k, v in feat_report.items() if "cache" not in k}
@@ -199,6 +205,36 @@ def build_scene(
         gt = label_gaussians(scene.means, [frames[i] for i in train])
         scene.metadata["gt_labels"] = gt.to_metadata()
     return BuildResult(scene=scene, report=report, optimisation=result)
+
+
+def _lift(scene, frames, train, references, fcfg, progress) -> tuple[float, dict[str, Any]]:
+    """Lift the training views' references onto the Gaussians and fit their latents
+    (:mod:`splat.features.lift`); returns (seconds, report)."""
+    from splat.features.lift import fit_latents, lift_to_gaussians
+
+    t0 = time.perf_counter()
+    lifted = lift_to_gaussians(
+        scene.means,
+        [frames[i] for i in train],
+        [references[i] for i in train],
+        tolerance_m=fcfg.lift_tolerance_m,
+    )
+    scene.latents, fit = fit_latents(
+        scene.latents,
+        scene.decoder,
+        lifted,
+        lambda_part=fcfg.lambda_part,
+        steps=fcfg.lift_steps,
+        lr=fcfg.lift_lr,
+        progress=progress,
+    )
+    seconds = time.perf_counter() - t0
+    return seconds, {
+        "gaussians_fitted": fit.gaussians_fitted,
+        "loss_before": _finite(fit.loss_before),
+        "loss_after": _finite(fit.loss_after),
+        "seconds": round(seconds, 3),
+    }
 
 
 def _train_size(frame: Frame, config: SplatConfig) -> tuple[int, int]:
@@ -241,3 +277,7 @@ def write_build(out_dir: str | os.PathLike[str], scene: GaussianScene, report: d
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+def _finite(x: float) -> float | None:
+    return round(x, 5) if np.isfinite(x) else None

@@ -28,6 +28,7 @@ import torch.nn.functional as F  # noqa: N812
 
 from robot_io.frame import Frame
 from splat.features.distill import FeatureDecoder
+from splat.features.lift import visible_pixels
 from splat.features.protocols import TextEncoder
 from splat.scene import GaussianScene
 
@@ -702,21 +703,12 @@ def label_gaussians(
     pv = np.zeros((n, max(len(part_names), 1)), np.int32)
     for f in frames:
         L = f.labels
-        R, t = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
-        pc = (p - t) @ R  # world -> camera
-        z = pc[:, 2]
-        ok = z > 1e-3
-        uv = (pc[:, :2] / np.where(ok, z, 1.0)[:, None]) * np.diag(f.K)[:2] + f.K[:2, 2]
-        u = np.floor(uv[:, 0] + 0.5).astype(np.int64)
-        v = np.floor(uv[:, 1] + 0.5).astype(np.int64)
-        ok &= (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
-        i = np.nonzero(ok)[0]
-        d = f.depth[v[i], u[i]]
-        i = i[(d > 0) & (np.abs(d - z[i]) < tolerance)]
+        i, uv = visible_pixels(p, f, tolerance)
+        u, v = uv[:, 0], uv[:, 1]
         o_map = np.array([-1] + [obj_names.index(x) for x in L.object_names[1:]])
         p_map = np.array([-1] + [part_names.index(x) for x in L.part_names[1:]])
-        oid = o_map[L.object_ids[v[i], u[i]]]
-        pid = p_map[L.part_ids[v[i], u[i]]]
+        oid = o_map[L.object_ids[v, u]]
+        pid = p_map[L.part_ids[v, u]]
         np.add.at(ov, (i[oid >= 0], oid[oid >= 0]), 1)
         np.add.at(pv, (i[pid >= 0], pid[pid >= 0]), 1)
     oid = np.where(ov.sum(1) > 0, ov.argmax(1), -1).astype(np.int16)

@@ -2,8 +2,9 @@
 
 A simulated scan (``--dataset``, else seed 0 captured here: 30 arc frames plus two views of
 the cabinet front, so that drawer/handle is observed and scored) is built with the sim-labels
-feature source ("sim-labels (ground-truth names embedded by all-MiniLM-L6-v2)") for three
-variants: λ_part = 0.5 (released code), λ_part = 2.0 (paper) and without the part branch.
+feature source ("sim-labels (ground-truth names embedded by all-MiniLM-L6-v2)") for four
+variants: λ_part = 0.5 (released code), λ_part = 2.0 (paper), without the part branch, and
+λ_part = 0.5 without the feature lifting (``FeatureConfig.lift``: distilled latents only).
 Built scenes are kept under ``--scenes`` and reused when their configuration matches.
 Per object-part pair present in the ground truth: 3-D IoU against the per-Gaussian majority
 labels and 2-D IoU of the rendered selection on the held-out views. Latency: text -> object
@@ -256,6 +257,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ("λ=0.5 (released)", base, FeatureConfig(lambda_part=0.5)),
         ("λ=2.0 (paper)", base, FeatureConfig(lambda_part=2.0)),
         ("no part branch", base, FeatureConfig(part_branch=False)),
+        ("λ=0.5, no lift", base, FeatureConfig(lambda_part=0.5, lift=False)),
     ]
     if args.before:
         old = replace(base, init_object_voxel_ratio=1.0)
@@ -277,6 +279,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "init_object_voxel_ratio": scfg.init_object_voxel_ratio,
                 "build_s": report["seconds"]["total"],
                 "features_s": report["seconds"]["features"],
+                "lift_s": report["seconds"].get("lift", 0.0),
+                "lift": fcfg.lift,
                 "wall_s": t_build,
                 "psnr_db": report["heldout"]["psnr"],
                 **ev,

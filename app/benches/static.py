@@ -212,6 +212,18 @@ def scene_key(seed: int, s: Settings) -> str:
     return f"seed{seed}-f{s.scan_frames}-i{s.iterations}-g{s.max_gaussians}"
 
 
+def build_config(config) -> dict:
+    """What a kept scene must have been built with to be reused (JSON-normalised)."""
+    from app.engine import feature_config
+
+    return json.loads(
+        json.dumps(
+            {"splat": asdict(config.splat), "features": asdict(feature_config(config))},
+            default=str,
+        )
+    )
+
+
 def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]) -> SeedScene:
     """Scan and build arrangement ``seed`` through the engine (or reuse the kept ones)."""
     from app.engine import Engine
@@ -220,8 +232,11 @@ def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]
 
     out = s.scenes / scene_key(seed, s)
     info_path = out / "bench.json"
-    if info_path.exists() and not s.rebuild:
-        info = json.loads(info_path.read_text())
+    want = build_config(config)
+    info = json.loads(info_path.read_text()) if info_path.exists() else None
+    if info is not None and not s.rebuild and info.get("build_config") != want:
+        progress(f"seed {seed}: the kept scene {out} was built with other settings; rebuilding")
+    elif info is not None and not s.rebuild:
         frames = list(load_dataset(out / "scan").frames)
         progress(f"seed {seed}: reusing the kept scan and scene {out}")
         return SeedScene(
@@ -254,7 +269,13 @@ def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]
         objects = tuple(src.world.object_names)
         eng.save(out / "scene")
     save_dataset(frames, out / "scan", overwrite=True)
-    info = {"seed": seed, "objects": list(objects), "build": build, "scan_s": round(scan_s, 3)}
+    info = {
+        "seed": seed,
+        "objects": list(objects),
+        "build": build,
+        "scan_s": round(scan_s, 3),
+        "build_config": want,
+    }
     info_path.write_text(json.dumps(info, indent=2))
     return SeedScene(seed, list(frames), out / "scene", objects, build, scan_s)
 

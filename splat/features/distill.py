@@ -137,10 +137,26 @@ class FeatureConfig:
     features area-pooled to the reference cells (when the render has at least as many
     pixels per side as the reference; else as ``"render"``), or ``"render"``, the
     references upsampled to the render (the first implementation)."""
+    lift: bool = True
+    """After the optimisation, fit each seen Gaussian's latent to its reference features
+    lifted from the full-resolution training views (:mod:`splat.features.lift`); False keeps
+    the distilled latents (the ablation)."""
+    lift_tolerance_m: float = 0.01
+    """A view sees a Gaussian when the sensor depth at its centre's pixel is within this of
+    the centre's depth [m]."""
+    lift_steps: int = 200
+    """Adam steps of the latent fit (full batch; about 10 ms each at 20k Gaussians)."""
+    lift_lr: float = 0.01
+    """Adam learning rate of the latent fit."""
 
     def __post_init__(self) -> None:
         if self.hidden < 1 or self.lambda_feature < 0 or self.lambda_part < 0:
             raise ValueError(f"FeatureConfig: invalid values {self}")
+        if self.lift_tolerance_m <= 0 or self.lift_steps < 0 or self.lift_lr <= 0:
+            raise ValueError(
+                f"FeatureConfig: lift_tolerance_m and lift_lr must be > 0 and lift_steps >= 0, "
+                f"got {self.lift_tolerance_m}, {self.lift_lr}, {self.lift_steps}"
+            )
         if self.loss_grid not in ("reference", "render"):
             raise ValueError(
                 f"FeatureConfig: loss_grid must be 'reference' or 'render', got {self.loss_grid!r}"
