@@ -57,6 +57,14 @@ class SurfaceConfig:
     collision_min_opacity: float = 0.05
     """Gaussian centres outside the dense region, at least this opaque, stand in for the
     rest of the scene (collision only)."""
+    table_cull_m: float = 0.008
+    """With a table plane: Gaussians whose centre lies this close above it (or below it),
+    other than the part's, are not rendered but replaced by the opaque plane [m] (-1 =
+    render them all). Rendering 5 views of a pan handle took 40 ms with them, 15 without."""
+    hole_fill_m: float = 0.006
+    """Opaque Gaussians inside the rendered region whose centre has no rendered surface
+    point within this [m] join the cloud as centres (0 = off): thin rims and edges render
+    only as edge pixels, which are dropped."""
     table_band_m: float = 0.008
     """Points this close above the table plane are left out: the plane test (no gripper box
     below the table) covers them exactly. The rendered table lies up to ~6 mm above the
@@ -197,6 +205,67 @@ def _view(
     return T, K
 
 
+def _crop_to_box(
+    T_world_cam: np.ndarray,  # [4, 4]
+    K: np.ndarray,  # [3, 3] of a res x res view
+    res: int,
+    lo: np.ndarray,  # [3] the region's lower corner (world)
+    hi: np.ndarray,  # [3] upper corner
+    pad_px: int,
+) -> tuple[np.ndarray, int, int]:  # K of the crop [3, 3], width, height
+    """The part of a square view that the region's box projects into, plus ``pad_px``
+    pixels on each side (same pixels, shifted principal point). Only points inside the box
+    are kept, so the rest of the square is rendered for nothing: a long part (a pan's
+    handle) fills a third of the square that holds its bounding sphere."""
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    p = (corners - t) @ R
+    if np.any(p[:, 2] <= 1e-6):
+        return K, res, res
+    u = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
+    v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    u0 = int(np.clip(np.floor(u.min()) - pad_px, 0, res))
+    u1 = int(np.clip(np.ceil(u.max()) + pad_px, 0, res))
+    v0 = int(np.clip(np.floor(v.min()) - pad_px, 0, res))
+    v1 = int(np.clip(np.ceil(v.max()) + pad_px, 0, res))
+    if u1 - u0 < 8 or v1 - v0 < 8:
+        return K, res, res
+    Kc = K.copy()
+    Kc[0, 2] -= u0
+    Kc[1, 2] -= v0
+    return Kc, u1 - u0, v1 - v0
+
+
+def _over_table(
+    alpha: np.ndarray,  # [H, W] accumulated opacity of the rendered Gaussians
+    depth: np.ndarray,  # [H, W] their expected depth (normalised by alpha)
+    K: np.ndarray,  # [3, 3]
+    T_world_cam: np.ndarray,  # [4, 4]
+    plane: np.ndarray,  # [4] (n, d), unit normal up
+) -> tuple[np.ndarray, np.ndarray]:  # alpha, depth with an opaque table plane behind
+    """Composite an opaque plane behind a render: where a pixel's ray meets the plane in
+    front of the camera, the remaining transmittance ``1 - alpha`` lands on it, so alpha
+    becomes 1 and the depth the blend a table of Gaussians gave."""
+    H, W = alpha.shape
+    v, u = np.mgrid[0:H, 0:W]
+    ray = np.stack(
+        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones((H, W))], -1
+    )
+    n, d = plane[:3], plane[3]
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    denom = ray @ (R.T @ n)  # n · (R ray)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_table = -(n @ t + d) / denom  # camera depth where the ray meets the plane
+    hit = np.isfinite(z_table) & (z_table > 0)
+    rest = np.where(hit, 1.0 - alpha, 0.0)
+    out_alpha = alpha + rest
+    blended = depth * alpha + rest * np.where(hit, z_table, 0.0)
+    out_depth = np.where(out_alpha > 1e-10, blended / np.maximum(out_alpha, 1e-10), 0.0)
+    return out_alpha, out_depth
+
+
 def _depth_points(
     depth: np.ndarray,  # [H, W] expected z, 0 where nothing
     valid: np.ndarray,  # [H, W] bool
@@ -280,6 +349,14 @@ def surface_cloud(
     near = np.all(
         (means >= lo[None] - 3 * sigma[:, None]) & (means <= hi[None] + 3 * sigma[:, None]), 1
     )
+    culled = table_plane is not None and config.table_cull_m >= 0
+    if culled:
+        # The table's Gaussians were most of the compositing work (large footprints), yet
+        # they only draw pixels that the table band drops. They are replaced by the plane
+        # itself, opaque, behind everything (:func:`_over_table`): the views look down on
+        # the table, so it hides nothing above it.
+        h_g = means @ table_plane[:3] + table_plane[3]
+        near &= (h_g > config.table_cull_m) | is_part_g
     sel = np.flatnonzero(near)
     cams = pick_views(
         centre, camera_positions if config.views_from == "cameras" else None, up, config
@@ -305,6 +382,7 @@ def surface_cloud(
     )
     for eye in cams:
         T, K = _view(eye, centre, radius, up, res)
+        K, w, h = _crop_to_box(T, K, res, lo, hi, config.normal_step_px + 2)
         out = rasterize(
             g_means,
             g_quats,
@@ -313,13 +391,16 @@ def surface_cloud(
             colors,
             torch.as_tensor(K, **f32),
             torch.as_tensor(np.linalg.inv(T), **f32),
-            res,
-            res,
+            w,
+            h,
             features=feats,
         )
         alpha = out.alpha.numpy().astype(np.float64)
         depth = out.depth.numpy().astype(np.float64)
-        share = out.features.numpy().astype(np.float64) / np.maximum(alpha, 1e-6)[..., None]
+        feat = out.features.numpy().astype(np.float64)
+        if culled:
+            alpha, depth = _over_table(alpha, depth, K, T, table_plane)
+        share = feat / np.maximum(alpha, 1e-6)[..., None]
         p, nn, keep = _depth_points(depth, alpha >= config.min_alpha, K, T, config)
         inside = np.all((p >= lo) & (p <= hi), axis=1)
         pts.append(p[inside])
@@ -329,13 +410,25 @@ def surface_cloud(
     timings["surface_render"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    far = ~np.all((means >= lo) & (means <= hi), axis=1) & (
-        opacities >= config.collision_min_opacity
-    )
-    far_idx = np.flatnonzero(far)
+    opaque = opacities >= config.collision_min_opacity
+    inside_g = np.all((means >= lo) & (means <= hi), axis=1)
+    far_idx = np.flatnonzero(~inside_g & opaque)
+    if config.hole_fill_m > 0:
+        # Thin geometry (a mug's rim, a wall seen edge-on) renders as edge pixels that the
+        # depth-jump filter drops, which left holes that hands slid into (seen: the palm
+        # over a mug rim whose nearest surface point was 2 cm away). Gaussians in the region
+        # with no rendered point near them stand in for it, as the far ones do.
+        cand = np.flatnonzero(inside_g & opaque)
+        rendered_pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        if len(cand) and len(rendered_pts):
+            from scipy.spatial import cKDTree
+
+            d, _ = cKDTree(rendered_pts).query(means[cand], distance_upper_bound=config.hole_fill_m)
+            cand = cand[~np.isfinite(d)]
+        far_idx = np.concatenate([far_idx, cand])
     pts.append(means[far_idx])
     nrm.append(normals_from_gaussians(quats[far_idx], log_scales[far_idx]))
-    part.append(np.zeros(len(far_idx), dtype=bool))
+    part.append(is_part_g[far_idx])
     obj.append(is_obj_g[far_idx])
     rendered = np.concatenate(
         [np.ones(len(p), bool) for p in pts[:-1]] + [np.zeros(len(far_idx), bool)]

@@ -165,3 +165,87 @@ def test_purity_filter_drops_hands_holding_mostly_other_points():
     )
     assert strict.counts["enough_points"] <= loose.counts["enough_points"]
     assert all(g.n_part_points > 0 for g in strict.grasps)
+
+
+def test_a_cropped_view_renders_the_pixels_of_the_square_one(mug):
+    import torch
+
+    from grasp.scene_grasps import _crop_to_box, _np, _view
+    from splat.raster import rasterize
+
+    scene, g, _ = mug
+    part = _np(scene.means)[g.labels == HANDLE]
+    lo, hi = part.min(0) - 0.02, part.max(0) + 0.02
+    centre = (lo + hi) / 2
+    radius = float(np.linalg.norm(hi - lo)) / 2
+    T, K = _view(centre + np.array([0.0, 0.0, 0.45]), centre, radius, np.array([0, 0, 1.0]), 96)
+    Kc, w, h = _crop_to_box(T, K, 96, lo, hi, 3)
+    assert w * h < 0.8 * 96 * 96  # the box fills less than the square holding its sphere
+    u0, v0 = round(K[0, 2] - Kc[0, 2]), round(K[1, 2] - Kc[1, 2])
+
+    def render(KK, ww, hh):
+        f32 = dict(dtype=torch.float32)
+        return rasterize(
+            scene.means, scene.quats, scene.log_scales, scene.opacities,
+            torch.zeros(len(scene), 3), torch.as_tensor(KK, **f32),
+            torch.as_tensor(np.linalg.inv(T), **f32), ww, hh,
+        )  # fmt: skip
+
+    full, crop = render(K, 96, 96), render(Kc, w, h)
+    np.testing.assert_allclose(
+        crop.depth.numpy(), full.depth.numpy()[v0 : v0 + h, u0 : u0 + w], atol=1e-4
+    )
+    # Every point of the box that the square view sees lies inside the crop.
+    v, u = np.nonzero(full.alpha.numpy() > 0.5)
+    d = full.depth.numpy()[v, u]
+    p_cam = np.stack([(u + 0.5 - K[0, 2]) * d / K[0, 0], (v + 0.5 - K[1, 2]) * d / K[1, 1], d], 1)
+    p = p_cam @ T[:3, :3].T + T[:3, 3]
+    inside = np.all((p >= lo) & (p <= hi), axis=1)
+    assert inside.any()
+    assert np.all(
+        (u[inside] >= u0) & (u[inside] < u0 + w) & (v[inside] >= v0) & (v[inside] < v0 + h)
+    )
+
+
+def test_unrendered_opaque_gaussians_fill_the_holes_of_the_surface(mug):
+    import torch
+
+    from splat.scene import GaussianScene
+
+    scene, g, _ = mug
+    part = np.flatnonzero(g.labels == HANDLE)
+    top = scene.means[torch.as_tensor(part)].max(0).values
+    lone = top + torch.tensor([0.0, 0.0, 0.02])  # 2 cm over the handle, in free space
+    more = GaussianScene(
+        torch.cat([scene.means, lone[None]]),
+        quats=torch.cat([scene.quats, torch.tensor([[1.0, 0, 0, 0]])]),
+        log_scales=torch.cat([scene.log_scales, torch.full((1, 3), np.log(0.002))]),
+        opacity_logits=torch.cat([scene.opacity_logits, torch.tensor([-0.85])]),  # α 0.3
+    )
+
+    def has_lone(config):
+        sc = _surface(more, g, config)
+        return bool(np.any(np.all(np.abs(sc.points - lone.numpy()) < 1e-6, axis=1)))
+
+    # Too faint to render a surface pixel (min_alpha 0.7), opaque enough to collide with.
+    assert has_lone(SurfaceConfig())
+    assert not has_lone(SurfaceConfig(hole_fill_m=0.0))
+
+
+def test_the_table_plane_takes_the_light_the_gaussians_leave():
+    from grasp.scene_grasps import _over_table, _view
+
+    up = np.array([0.0, 0.0, 1.0])
+    T, K = _view(np.array([0.0, 0.0, 0.45]), np.zeros(3), 0.05, up, 16)
+    alpha = np.zeros((16, 16))
+    alpha[8, 8] = 0.5
+    depth = np.zeros((16, 16))
+    depth[8, 8] = 0.30
+    a, d = _over_table(alpha, depth, K, T, np.array([0.0, 0.0, 1.0, 0.0]))
+    assert np.allclose(a, 1.0)
+    # Looking straight down, the plane is at camera depth 0.45 m in every pixel.
+    assert d[8, 8] == pytest.approx(0.5 * 0.30 + 0.5 * 0.45)
+    assert d[0, 0] == pytest.approx(0.45)
+    # A plane behind the camera takes nothing.
+    a2, d2 = _over_table(alpha, depth, K, T, np.array([0.0, 0.0, 1.0, -1.0]))
+    assert np.array_equal(a2, alpha) and d2[8, 8] == pytest.approx(0.30)
