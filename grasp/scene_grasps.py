@@ -11,7 +11,10 @@ the depth images (oriented towards their camera), and run ``propose_grasps`` on 
 Farther away, where only the palm can touch, the Gaussian centres stand in for the scene.
 
 Views are cheap because they are small: only the Gaussians near the part are drawn, into
-``SurfaceConfig.resolution_px``² images whose field of view just covers the dense region.
+images of about 2 mm pixels cropped to where the dense region projects; the table's own
+Gaussians are replaced by its plane, opaque, behind the render. Gaussians of the region
+that no rendered pixel represents (thin rims, seen only as dropped edge pixels) join the
+cloud as centres, so that hands cannot slide into those holes.
 """
 
 from __future__ import annotations
@@ -60,7 +63,8 @@ class SurfaceConfig:
     table_cull_m: float = 0.008
     """With a table plane: Gaussians whose centre lies this close above it (or below it),
     other than the part's, are not rendered but replaced by the opaque plane [m] (-1 =
-    render them all). Rendering 5 views of a pan handle took 40 ms with them, 15 without."""
+    render them all). Rendering the 5 views of a handle took 36-56 ms with them and 20-28 ms
+    with the plane instead (six simulated scenes, mug / screwdriver / pan handles)."""
     hole_fill_m: float = 0.006
     """Opaque Gaussians inside the rendered region whose centre has no rendered surface
     point within this [m] join the cloud as centres (0 = off): thin rims and edges render
