@@ -62,6 +62,7 @@ class AppConfig:
     # "auto": sim-labels when the frames carry simulator labels, else none; sim | maskclip | none
     features: str = "auto"
     lambda_part: float | None = None  # part-loss weight; None: FeatureConfig's default
+    lift_features: bool = True  # fit latents to features lifted from the views (FeatureConfig.lift)
     query: QueryConfig = field(default_factory=QueryConfig)  # text -> selection
     # Antipodal sampler, with the settings for rendered Gaussian surfaces (grasp.scene_grasps).
     grasp: GraspConfig = field(default_factory=lambda: SCENE_GRASP_CONFIG)
@@ -84,7 +85,7 @@ def feature_config(config: AppConfig) -> Any:
     """The :class:`splat.features.FeatureConfig` a build with ``config`` uses."""
     from splat.features import FeatureConfig
 
-    fcfg = FeatureConfig()
+    fcfg = FeatureConfig(lift=config.lift_features)
     if config.lambda_part is not None:
         fcfg = replace(fcfg, lambda_part=config.lambda_part)
     return fcfg

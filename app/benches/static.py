@@ -48,6 +48,13 @@ from app import bench_report as rep
 OBJECT_PAIRS = ("mug", "screwdriver", "pan", "block")
 PART_PAIRS = ("mug/handle", "screwdriver/handle", "pan/handle")
 QUICK_PAIRS = ("mug", "mug/handle")
+# Build ablations (issue 9): name -> (what changes, AppConfig edit, SplatConfig edit).
+ABLATIONS: dict[str, tuple[str, dict, dict]] = {
+    "init-random": ("Gaussians start at random, not from depth", {}, {"init": "random"}),
+    "lambda-2": ("part-loss weight λ = 2.0 (paper) instead of 0.5", {"lambda_part": 2.0}, {}),
+    "no-depth-loss": ("no depth term in the optimisation (λ_depth = 0)", {}, {"lambda_depth": 0.0}),
+    "no-lift": ("distilled latents only, no feature lifting", {"lift_features": False}, {}),
+}  # fmt: skip
 # Objects that cannot be lifted: a drawer handle is pulled (a different success criterion).
 NOT_LIFTABLE = ("drawer",)
 TARGETS = {"object": 0.95, "part": 0.85, "overall": 0.90}
@@ -89,6 +96,13 @@ def add_common_arguments(p: argparse.ArgumentParser, default_seeds: int) -> None
     p.add_argument("--rebuild", action="store_true", help="ignore kept scans and scenes")
     p.add_argument("--report", type=Path, default=Path("bench-results"), help="report folder")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument(
+        "--ablation",
+        choices=sorted(ABLATIONS),
+        default=None,
+        help="build with one setting changed (scenes kept apart; the default run's scans are "
+        "replayed when kept): " + "; ".join(f"{k}: {v[0]}" for k, v in sorted(ABLATIONS.items())),
+    )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -127,6 +141,7 @@ class Settings:
     scenes: Path
     rebuild: bool
     quick: bool
+    ablation: str | None = None
 
 
 def settings_from(args: argparse.Namespace, default_seeds: int, quick_pairs=QUICK_PAIRS):
@@ -148,6 +163,7 @@ def settings_from(args: argparse.Namespace, default_seeds: int, quick_pairs=QUIC
         scenes=args.scenes,
         rebuild=bool(args.rebuild),
         quick=quick,
+        ablation=getattr(args, "ablation", None),
     )
 
 
@@ -156,7 +172,11 @@ def app_config(s: Settings):
     from splat.config import SplatConfig
 
     splat = replace(SplatConfig(), iterations=s.iterations, max_gaussians=s.max_gaussians)
-    return AppConfig(splat=splat, features="sim", preview_every=0)
+    app_edit: dict = {}
+    if s.ablation is not None:
+        _, app_edit, splat_edit = ABLATIONS[s.ablation]
+        splat = replace(splat, **splat_edit)
+    return AppConfig(splat=splat, features="sim", preview_every=0, **app_edit)
 
 
 # ---------------------------------------------------------------------------- judging
@@ -209,7 +229,8 @@ class SeedScene:
 
 
 def scene_key(seed: int, s: Settings) -> str:
-    return f"seed{seed}-f{s.scan_frames}-i{s.iterations}-g{s.max_gaussians}"
+    key = f"seed{seed}-f{s.scan_frames}-i{s.iterations}-g{s.max_gaussians}"
+    return key if s.ablation is None else f"{key}-{s.ablation}"
 
 
 def build_config(config) -> dict:
@@ -247,8 +268,16 @@ def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]
             {**info["build"], "seed": seed, "key": out.name, "cached": True},
             info.get("scan_s"),
         )
-    progress(f"seed {seed}: scanning {s.scan_frames} frames and building")
     src = SimSource(SimSourceConfig(seed=seed, scan_frames=s.scan_frames))
+    # A scene built with other settings is rebuilt from the same scan when one is kept (this
+    # seed's, or the default run's for an ablation), so variants differ only in the build.
+    kept = [out / "scan", s.scenes / scene_key(seed, replace(s, ablation=None)) / "scan"]
+    kept = [k for k in kept if (k / "dataset.json").exists() and not s.rebuild]
+    if kept:
+        progress(f"seed {seed}: building from the kept scan {kept[0]}")
+        src = ReplayScan(src, load_dataset(kept[0]).frames)
+    else:
+        progress(f"seed {seed}: scanning {s.scan_frames} frames and building")
     with Engine(src, config) as eng:
         t0 = time.perf_counter()
         frames = eng.scan()
@@ -274,6 +303,7 @@ def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]
         "objects": list(objects),
         "build": build,
         "scan_s": round(scan_s, 3),
+        "scan_replayed": str(kept[0]) if kept else None,
         "build_config": want,
     }
     info_path.write_text(json.dumps(info, indent=2))
@@ -641,9 +671,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     lat = latency_summary(trials, builds)
     base = baseline_summary(seg_rows) if seg_rows else {}
     load1 = rep.loadavg()
-    md = render_markdown(
-        "Static grasping (franky-sim)", s, summary, lat, trials, seg_rows, base, load0, load1
-    )
+    title = "Static grasping (franky-sim)"
+    if s.ablation is not None:
+        title += f", ablation {s.ablation}: {ABLATIONS[s.ablation][0]}"
+    md = render_markdown(title, s, summary, lat, trials, seg_rows, base, load0, load1)
     args.report.mkdir(parents=True, exist_ok=True)
     rep.write_markdown(args.report / "static.md", md)
     groups = {"object": summary["object"], "part": summary["part"], "overall": summary["overall"]}

@@ -157,3 +157,29 @@ def test_a_trial_that_raises_is_a_failure_with_the_reason(monkeypatch) -> None:
     assert t.reason == "execute raised RuntimeError: libfranka gripper: Command failed!"
     absent = static.run_trial(ss, "pan", "", None, None)
     assert absent.stage == "setup" and "no 'pan' in arrangement 0" in absent.reason
+
+
+def test_ablations_change_one_build_setting_and_keep_their_scenes_apart() -> None:
+    import argparse
+
+    from app.engine import feature_config
+
+    p = argparse.ArgumentParser()
+    static.add_arguments(p)
+    base = static.settings_from(p.parse_args([]), default_seeds=3)
+    cfg = static.app_config(base)
+    assert feature_config(cfg).lift and cfg.splat.init == "depth"
+    seen = {}
+    for name in static.ABLATIONS:
+        s = static.settings_from(p.parse_args(["--ablation", name]), default_seeds=3)
+        c = static.app_config(s)
+        assert static.scene_key(0, s) == f"{static.scene_key(0, base)}-{name}"
+        # The build differs from the default one, so a kept default scene is not reused.
+        assert static.build_config(c) != static.build_config(cfg), name
+        seen[name] = c
+    assert seen["init-random"].splat.init == "random"
+    assert feature_config(seen["lambda-2"]).lambda_part == 2.0
+    assert seen["no-depth-loss"].splat.lambda_depth == 0.0
+    assert not feature_config(seen["no-lift"]).lift
+    with pytest.raises(SystemExit):
+        p.parse_args(["--ablation", "no-such"])
