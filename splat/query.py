@@ -298,7 +298,10 @@ class SceneQuery:
         for head in ("object", "part"):
             self._decoded(head)
         self.spacing()
-        self.object("object")  # the selection path's first call (DBSCAN) once, result unused
+        self.object("object")  # the selection path once, result unused
+        # That query may stop before its DBSCAN (no Gaussian resembles "object" enough), and
+        # the first DBSCAN imports scikit-learn: about 0.7 s, seen on the operator's first query.
+        dbscan_keep(np.zeros((4, 3)), 0.01, 2)
 
     def texts(self, positive: str, negatives: Sequence[str]) -> torch.Tensor:  # -> [T,C]
         key = (positive, *self.config.negatives, *negatives)

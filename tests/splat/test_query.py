@@ -302,3 +302,17 @@ def test_a_thin_part_is_not_dropped_whole_by_the_density_filter() -> None:
     picked = set(part.indices.tolist())
     assert len(picked & set(handle.tolist())) >= 0.8 * len(handle)
     assert picked <= set(handle.tolist())
+
+
+def test_warm_up_runs_the_clustering_even_when_its_query_finds_nothing(toy, monkeypatch) -> None:
+    import splat.query as sq
+
+    scene, _, enc = toy
+    calls = []
+    real = sq.dbscan_keep
+    monkeypatch.setattr(sq, "dbscan_keep", lambda *a, **k: calls.append(1) or real(*a, **k))
+    q = SceneQuery(scene, enc)
+    assert len(q.object("object")) == 0  # the warm-up's own query stops before DBSCAN here
+    calls.clear()
+    q.warm_up()
+    assert calls  # so the first DBSCAN (scikit-learn's import) is not the operator's query
