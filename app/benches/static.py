@@ -393,10 +393,10 @@ def _trial_body(t: Trial, ss: SeedScene, s: Settings, config, before_grasp) -> N
         gt = scene_ground_truth(eng.scene)
         if gt is not None:
             om = gt.object_mask(obj)
-            if om is not None:
+            if om is not None and (om & gt.known).any():  # else a vacuous 1.0 (see above)
                 t.iou_object = round(selection_iou(qr.object, om, gt.known), 4)
             pm = gt.part_mask(f"{obj}/{part}") if part else None
-            if pm is not None and qr.part is not None:
+            if pm is not None and qr.part is not None and (pm & gt.known).any():
                 t.iou_part = round(selection_iou(qr.part, pm, gt.known), 4)
         if qr.reason:
             t.reason = qr.reason
@@ -455,6 +455,12 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
         cloud = lift_point_features(ss.frames, source)
         pq = PointQuery(cloud, source.text_encoder(), config.query)
     rows = []
+
+    def iou(sel, truth) -> float | None:
+        # With no Gaussian labelled as the target (a scene whose Gaussians missed it: seen
+        # with random initialisation), an empty selection would score a vacuous 1.0.
+        return round(selection_iou(sel, truth, gt.known), 4) if (truth & gt.known).any() else None
+
     for obj, part in pairs:
         om = gt.object_mask(obj)
         if om is None:
@@ -464,7 +470,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
             "seed": ss.seed,
             "pair": f"{obj}/{part}" if part else obj,
             "level": level(part),
-            "gaussians_iou": round(selection_iou(so, om, gt.known), 4),
+            "gaussians_iou": iou(so, om),
             "gaussians_query_s": round(so.seconds, 4),
         }
         if part:
@@ -472,7 +478,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
             if pm is None:
                 continue
             sp = q.part(part, so)
-            row["gaussians_iou"] = round(selection_iou(sp, pm, gt.known), 4)
+            row["gaussians_iou"] = iou(sp, pm)
             row["gaussians_query_s"] = round(so.seconds + sp.seconds, 4)
         if pq is not None and cloud.truth is not None:
             bt = cloud.truth
@@ -602,13 +608,16 @@ def baseline_summary(rows: Sequence[dict]) -> dict[str, Any]:
     out = {}
     for lv in ("object", "part"):
         r = [x for x in rows if x["level"] == lv and x.get("points_iou") is not None]
-        g = [x["gaussians_iou"] for x in r]
+        unscored = sum(x.get("gaussians_iou") is None for x in r)
+        g = [0.0 if x["gaussians_iou"] is None else x["gaussians_iou"] for x in r]
         p = [x["points_iou"] for x in r]
         out[lv] = {
             "pairs": len(r),
             "gaussians_iou_mean": round(float(np.mean(g)), 4) if g else None,
             "points_iou_mean": round(float(np.mean(p)), 4) if p else None,
             "margin": round(float(np.mean(g) - np.mean(p)), 4) if g else None,
+            # Pairs with no Gaussian labelled as the target count as IoU 0 for the Gaussians.
+            "gaussians_unlabelled": unscored,
         }
     return out
 
@@ -621,7 +630,7 @@ def plot_iou(path: Path, seg_rows: Sequence[dict]) -> Path | None:
         return None
 
     def mean(pair: str, key: str) -> float:
-        return float(np.mean([r[key] for r in scored if r["pair"] == pair]))
+        return float(np.mean([r[key] or 0.0 for r in scored if r["pair"] == pair]))
 
     n = {p: sum(r["pair"] == p for r in scored) for p in pairs}
     return rep.plot_paired_bars(
@@ -754,7 +763,7 @@ def render_markdown(title, s, summary, lat, trials, seg_rows, base, load0, load1
                     [
                         r["seed"],
                         r["pair"],
-                        r["gaussians_iou"],
+                        "–" if r["gaussians_iou"] is None else r["gaussians_iou"],
                         r.get("points_iou", "–"),
                         r["gaussians"],
                         r.get("points", "–"),

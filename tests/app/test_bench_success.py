@@ -84,6 +84,12 @@ def test_baseline_summary_margin() -> None:
     b = static.baseline_summary(rows)
     assert b["object"]["pairs"] == 2 and b["object"]["margin"] == pytest.approx(0.2)
     assert b["part"]["pairs"] == 0 and b["part"]["margin"] is None
+    # A pair whose target no Gaussian carries (no ground truth to score against) is an IoU
+    # of 0 for the Gaussians, not the vacuous 1.0 of two empty sets.
+    rows.append({"level": "object", "gaussians_iou": None, "points_iou": 0.9})
+    b = static.baseline_summary(rows)
+    assert b["object"]["gaussians_iou_mean"] == pytest.approx(1.6 / 3, abs=1e-4)
+    assert b["object"]["gaussians_unlabelled"] == 1
 
 
 def test_replay_scan_returns_the_frames_and_delegates_the_rest() -> None:
