@@ -242,6 +242,14 @@ def _crop_to_box(
     return Kc, u1 - u0, v1 - v0
 
 
+def _pixel_rays(K: np.ndarray, H: int, W: int) -> np.ndarray:  # -> [H, W, 3], z = 1
+    """Camera-frame rays through the pixel centres, scaled to unit depth."""
+    v, u = np.mgrid[0:H, 0:W]
+    return np.stack(
+        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones((H, W))], -1
+    )
+
+
 def _over_table(
     alpha: np.ndarray,  # [H, W] accumulated opacity of the rendered Gaussians
     depth: np.ndarray,  # [H, W] their expected depth (normalised by alpha)
@@ -252,11 +260,7 @@ def _over_table(
     """Composite an opaque plane behind a render: where a pixel's ray meets the plane in
     front of the camera, the remaining transmittance ``1 - alpha`` lands on it, so alpha
     becomes 1 and the depth the blend a table of Gaussians gave."""
-    H, W = alpha.shape
-    v, u = np.mgrid[0:H, 0:W]
-    ray = np.stack(
-        [(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones((H, W))], -1
-    )
+    ray = _pixel_rays(K, *alpha.shape)
     n, d = plane[:3], plane[3]
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
     denom = ray @ (R.T @ n)  # n · (R ray)
@@ -279,9 +283,8 @@ def _depth_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # points [M,3], normals [M,3], pixel mask [H,W]
     """Back-projected surface pixels with normals from depth differences (camera-facing)."""
     H, W = depth.shape
-    v, u = np.mgrid[0:H, 0:W]
     z = depth
-    P = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], -1)
+    P = _pixel_rays(K, H, W) * z[..., None]
     ok = valid & (z > 0)
     # A depth jump to any 4-neighbour marks an edge pixel (its expected depth mixes two
     # surfaces): those are not surface.

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from robot_io.frame import Frame
-from splat.features.distill import FeatureDecoder
+from splat.features.distill import FeatureDecoder, head_gram, head_norm_sq
 from splat.features.lift import visible_pixels
 from splat.features.protocols import TextEncoder
 from splat.scene import GaussianScene
@@ -326,13 +326,12 @@ class SceneQuery:
         if hit is not None and hit[0] == key:
             return hit[1], hit[2]
         lin = self.decoder.head(head)
-        W, b = lin.weight, lin.bias
-        G, Wb, bb = W.T @ W, W.T @ b, b @ b
+        W = lin.weight
+        gram = head_gram(lin)
         hs, inv = [], []
         for s in range(0, lat.shape[0], self.config.chunk):
             h = self.decoder.hidden(lat.detach()[s : s + self.config.chunk].to(W))
-            sq = ((h @ G) * h).sum(-1) + 2 * (h @ Wb) + bb
-            r = sq.clamp(min=1e-12).rsqrt()
+            r = head_norm_sq(h, gram).clamp(min=1e-12).rsqrt()
             hs.append(h * r[:, None])
             inv.append(r)
         empty = torch.zeros(0, W.shape[1]), torch.zeros(0)
@@ -727,12 +726,14 @@ def scene_ground_truth(scene: GaussianScene) -> GroundTruth | None:
     return GroundTruth.from_metadata(meta)
 
 
-def selection_iou(selection: Selection, truth: np.ndarray, known: np.ndarray) -> float:
-    """3-D IoU of a selection against a ground-truth mask [N], over observed Gaussians."""
+def selection_iou(selection: Selection, truth: np.ndarray, known: np.ndarray) -> float | None:
+    """3-D IoU of a selection against a ground-truth mask [N], over observed Gaussians; None
+    when neither holds an observed Gaussian (nothing to score: a scene whose Gaussians
+    missed the target, as random initialisation does, is not a perfect 1.0)."""
     sel = selection.mask(len(truth)).numpy() & known
     gt = truth & known
     union = int((sel | gt).sum())
-    return float((sel & gt).sum()) / union if union else 1.0
+    return float((sel & gt).sum()) / union if union else None
 
 
 @torch.no_grad()

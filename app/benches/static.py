@@ -393,11 +393,11 @@ def _trial_body(t: Trial, ss: SeedScene, s: Settings, config, before_grasp) -> N
         gt = scene_ground_truth(eng.scene)
         if gt is not None:
             om = gt.object_mask(obj)
-            if om is not None and (om & gt.known).any():  # else a vacuous 1.0 (see above)
-                t.iou_object = round(selection_iou(qr.object, om, gt.known), 4)
+            if om is not None:
+                t.iou_object = _rounded(selection_iou(qr.object, om, gt.known))
             pm = gt.part_mask(f"{obj}/{part}") if part else None
-            if pm is not None and qr.part is not None and (pm & gt.known).any():
-                t.iou_part = round(selection_iou(qr.part, pm, gt.known), 4)
+            if pm is not None and qr.part is not None:
+                t.iou_part = _rounded(selection_iou(qr.part, pm, gt.known))
         if qr.reason:
             t.reason = qr.reason
             return
@@ -455,12 +455,6 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
         cloud = lift_point_features(ss.frames, source)
         pq = PointQuery(cloud, source.text_encoder(), config.query)
     rows = []
-
-    def iou(sel, truth) -> float | None:
-        # With no Gaussian labelled as the target (a scene whose Gaussians missed it: seen
-        # with random initialisation), an empty selection would score a vacuous 1.0.
-        return round(selection_iou(sel, truth, gt.known), 4) if (truth & gt.known).any() else None
-
     for obj, part in pairs:
         om = gt.object_mask(obj)
         if om is None:
@@ -470,7 +464,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
             "seed": ss.seed,
             "pair": f"{obj}/{part}" if part else obj,
             "level": level(part),
-            "gaussians_iou": iou(so, om),
+            "gaussians_iou": _rounded(selection_iou(so, om, gt.known)),
             "gaussians_query_s": round(so.seconds, 4),
         }
         if part:
@@ -478,7 +472,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
             if pm is None:
                 continue
             sp = q.part(part, so)
-            row["gaussians_iou"] = iou(sp, pm)
+            row["gaussians_iou"] = _rounded(selection_iou(sp, pm, gt.known))
             row["gaussians_query_s"] = round(so.seconds + sp.seconds, 4)
         if pq is not None and cloud.truth is not None:
             bt = cloud.truth
@@ -491,7 +485,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
                 bo = bp
             else:
                 row["points_query_s"] = round(bo.seconds, 4)
-            row["points_iou"] = None if bm is None else round(selection_iou(bo, bm, bt.known), 4)
+            row["points_iou"] = None if bm is None else _rounded(selection_iou(bo, bm, bt.known))
             row["points"] = len(cloud)
             row["points_lift_s"] = round(cloud.seconds, 3)
         row["gaussians"] = len(scene)
@@ -602,6 +596,10 @@ def trial_rows(trials: Sequence[Trial]) -> list[list[Any]]:
 
 
 TRIAL_HEAD = ["seed", "pair", "ok", "IoU", "grasps", "top", "lift cm", "contacts", "reason"]
+
+
+def _rounded(iou: float | None) -> float | None:
+    return None if iou is None else round(iou, 4)
 
 
 def baseline_summary(rows: Sequence[dict]) -> dict[str, Any]:

@@ -52,7 +52,9 @@ def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[s
     if gt is not None and truth_name is not None:
         truth = gt.part_mask(truth_name) if is_part else gt.object_mask(truth_name)
         if truth is not None:
-            out["iou"] = round(selection_iou(sel, truth, gt.known), 4)
+            iou = selection_iou(sel, truth, gt.known)
+            if iou is not None:  # None: neither the selection nor the truth has a Gaussian
+                out["iou"] = round(iou, 4)
             out["truth"] = truth_name
     return out
 

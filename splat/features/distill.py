@@ -85,6 +85,21 @@ def decoder_kwargs(decoder: FeatureDecoder) -> dict[str, Any]:
     }
 
 
+def head_gram(head: nn.Linear) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``WᵀW`` [H,H], ``Wᵀb`` [H] and ``b·b`` [] of an affine head (weights detached):
+    with them, ``|W h + b|`` needs no decoding into the output space (:func:`head_norm_sq`)."""
+    W, b = head.weight.detach(), head.bias.detach()
+    return W.T @ W, W.T @ b, b @ b
+
+
+def head_norm_sq(
+    hidden: torch.Tensor,  # [M,H]
+    gram: tuple[torch.Tensor, torch.Tensor, torch.Tensor],  # head_gram(head)
+) -> torch.Tensor:  # -> [M] |W h + b|²
+    G, Wb, bb = gram
+    return ((hidden @ G) * hidden).sum(-1) + 2 * (hidden @ Wb) + bb
+
+
 def cosine_loss(
     pred: torch.Tensor,  # [h,w,C]
     target: torch.Tensor,  # [h,w,C] (any norm)
@@ -145,7 +160,8 @@ class FeatureConfig:
     """A view sees a Gaussian when the sensor depth at its centre's pixel is within this of
     the centre's depth [m]."""
     lift_steps: int = 200
-    """Adam steps of the latent fit (full batch; about 10 ms each at 20k Gaussians)."""
+    """Adam steps of the latent fit (full batch). Lifting and fit together took 1.3-2.5 s in
+    ``bench query`` and about 5.6 s in the static bench's builds (18.6k Gaussians)."""
     lift_lr: float = 0.01
     """Adam learning rate of the latent fit."""
 

@@ -36,6 +36,7 @@ import torch.nn.functional as F  # noqa: N812
 
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
+from splat.features.distill import cosine_loss, head_gram, head_norm_sq
 from splat.features.protocols import ReferenceFeatures
 
 
@@ -139,9 +140,9 @@ def lift_to_gaussians(
 
 
 def _head_terms(head: torch.nn.Linear, targets: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """``Wᵀt`` [N,H], ``b·t`` [N], ``WᵀW`` [H,H], ``Wᵀb`` [H], ``b·b`` [] of an affine head."""
+    """``Wᵀt`` [N,H], ``b·t`` [N] and :func:`~splat.features.distill.head_gram` of a head."""
     W, b = head.weight.detach(), head.bias.detach()
-    return targets @ W, targets @ b, W.T @ W, W.T @ b, b @ b
+    return targets @ W, targets @ b, head_gram(head)
 
 
 def lifted_loss(
@@ -149,10 +150,9 @@ def lifted_loss(
     terms: tuple[torch.Tensor, ...],  # _head_terms(head, targets) rows of those Gaussians
 ) -> torch.Tensor:  # -> [] mean(1 - cos(head(hidden), targets))
     """The fast form of :func:`lifted_loss_reference` (module docstring)."""
-    a, c, G, Wb, bb = terms
+    a, c, gram = terms
     num = (hidden * a).sum(-1) + c
-    sq = ((hidden @ G) * hidden).sum(-1) + 2 * (hidden @ Wb) + bb
-    return (1.0 - num * sq.clamp(min=1e-12).rsqrt()).mean()
+    return (1.0 - num * head_norm_sq(hidden, gram).clamp(min=1e-12).rsqrt()).mean()
 
 
 def lifted_loss_reference(
@@ -160,8 +160,8 @@ def lifted_loss_reference(
     head: torch.nn.Linear,
     targets: torch.Tensor,  # [M,C] unit rows
 ) -> torch.Tensor:  # -> []
-    """Plain twin of :func:`lifted_loss`: decode, then the mean of ``1 - cos``."""
-    return (1.0 - F.cosine_similarity(head(hidden), targets, dim=-1, eps=1e-6)).mean()
+    """Plain twin of :func:`lifted_loss`: decode, then the distillation's cosine loss."""
+    return cosine_loss(head(hidden), targets, torch.ones(len(targets), dtype=torch.bool))
 
 
 @dataclass(frozen=True)

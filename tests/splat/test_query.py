@@ -236,6 +236,11 @@ def test_ground_truth_round_trip_and_iou(toy) -> None:
 
     sel = Selection(torch.tensor(np.nonzero(seg == 2)[0]), torch.ones(int((seg == 2).sum())))
     assert selection_iou(sel, back.part_mask("mug/handle"), back.known) == 1.0
+    # Nothing selected and nothing true: not a perfect score, no score; a selection where
+    # nothing is true scores 0.
+    nothing = np.zeros(len(seg), dtype=bool)
+    assert selection_iou(Selection.nothing("none", "x", "object"), nothing, back.known) is None
+    assert selection_iou(sel, nothing, back.known) == 0.0
 
 
 @pytest.mark.slow
