@@ -528,9 +528,10 @@ class Engine:
         self._emit("grasps", None, "cleared", result=None)
 
     def _warm_query(self) -> None:
-        """Text model, decoded features and the CPU rasteriser (the grasp sampler renders
-        the part) ready before the operator's first query; a scene without features is left
-        alone (its query says why it cannot run)."""
+        """Text model, decoded features, the CPU rasteriser (the grasp sampler renders the
+        part) and the sampler's compiled loops ready before the operator's first query; a
+        scene without features is left alone (its query says why it cannot run)."""
+        from grasp.kernels import warm_up as warm_grasps
         from splat.query import QueryError
         from splat.raster import warm_up
 
@@ -540,6 +541,7 @@ class Engine:
         except QueryError:
             pass
         warm_up()
+        warm_grasps()
 
     def _query_obj(self):
         from splat.query import SceneQuery

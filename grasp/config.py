@@ -37,6 +37,10 @@ class GraspConfig:
     min_part_fraction: float = 0.0
     """Least share of the points between the pads that must be the part (0 = any): keeps
     hands that would close on the part *and* its neighbour (handle + body) out."""
+    min_contact_part_fraction: float = 0.0
+    """Least share of each pad's contact points (those within ``contact_tolerance_m`` of the
+    outermost point on that side) that must be the part (0 = any): the pads must meet the
+    part first, not the neighbour beside it, even where the part fills the closing region."""
     friction_deg: float = 20.0
     """Half-angle of the friction cone for the antipodal test (released code: 20°)."""
     non_antipodal_fallback: bool = False
@@ -87,6 +91,11 @@ class GraspConfig:
                 raise ValueError(f"GraspConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.min_points < 1:
             raise ValueError(f"GraspConfig.min_points must be >= 1, got {self.min_points}")
+        if not 0.0 <= self.min_contact_part_fraction <= 1.0:
+            raise ValueError(
+                "GraspConfig.min_contact_part_fraction must be in [0, 1], got "
+                f"{self.min_contact_part_fraction}"
+            )
         if not 0.0 <= self.min_part_fraction <= 1.0:
             raise ValueError(
                 f"GraspConfig.min_part_fraction must be in [0, 1], got {self.min_part_fraction}"

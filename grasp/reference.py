@@ -74,6 +74,7 @@ class LoopHands:
         pb = self.pb
         H = len(hands)
         out = {k: np.zeros((H, 3)) for k in ("c_left", "c_right", "n_left", "n_right")}
+        share = {"left": np.zeros(H), "right": np.zeros(H)}
         n_part = np.zeros(H, dtype=np.int64)
         n_all = np.zeros(H, dtype=np.int64)
         y_min, y_max = np.full(H, np.inf), np.full(H, -np.inf)
@@ -100,9 +101,11 @@ class LoopHands:
                     for i, y in inside
                     if test(y)
                 ]
+                on_part = [float(pb.is_part[i]) for i, y in inside if test(y)]
                 if pts:
                     out[f"c_{side}"][h] = np.mean(pts, axis=0)
                     out[f"n_{side}"][h] = np.sum(nrm, axis=0)
+                    share[side][h] = np.mean(on_part)
         return HandStats(
             n_part,
             n_all,
@@ -112,6 +115,8 @@ class LoopHands:
             out["c_right"],
             out["n_left"],
             out["n_right"],
+            share["left"],
+            share["right"],
         )
 
 

@@ -33,6 +33,7 @@ from grasp.frames import (
     placement_offsets,
 )
 from grasp.gripper import BOX_NAMES, box_bounds, box_corners, closing_region, gripper_boxes
+from grasp.kernels import closing_tier, pair_starts, push_tier, tier_entries
 from grasp.normals import compute_normals, orient_normals
 from grasp.types import STAGES, Grasp, GraspResult
 
@@ -72,6 +73,8 @@ class HandStats:
     c_right: np.ndarray  # [H, 3]
     n_left: np.ndarray  # [H, 3] sum of contact normals, each flipped to face +y of the hand
     n_right: np.ndarray  # [H, 3]
+    part_left: np.ndarray  # [H] share of the +y contact points that are the part
+    part_right: np.ndarray  # [H]
 
 
 def _as_points(name: str, a, n: int | None = None) -> np.ndarray:
@@ -314,8 +317,8 @@ class _Entries:
     """(hand pair, point) entries that may touch a box of one tier, in the hand's axes.
 
     A *pair* is one allowed (sample, orientation); pairs are numbered orientation-major and
-    entries are stored grouped by pair (ascending), so per-pair reductions are segment
-    reductions (``np.minimum.reduceat``) instead of scattered ``ufunc.at`` updates.
+    entries are stored grouped by pair (ascending), so the compiled loops of
+    ``grasp.kernels`` read each pair's entries as one segment.
     """
 
     pair: np.ndarray  # [E] pair index, non-decreasing
@@ -336,60 +339,23 @@ def _tier_entries(
     z = np.zeros(0, np.int64)
     if swept is None or len(pair_s) == 0 or len(cloud) == 0:
         return _Entries(z, z, empty, empty, empty)
-    samples = np.unique(pair_s)
-    centres = pb.points[pb.samples[samples]]  # [Sa, 3]
-    a, e1, e2 = (pb.basis[samples, k] for k in range(3))  # [Sa, 3] each
-    # x (the curvature axis) is the same for every orientation of a sample: one float32
-    # product [Sa, Mq] culls the cloud to each sample's slab |x| <= x_max. Its margin
-    # covers float32 rounding (~1e-7 m at workspace scale); the survivors are recomputed
-    # in float64, so every decision below is the exact (reference) one.
-    cull_tol = 1e-5  # [m]
-    x_max = float(max(-swept.lo[0], swept.hi[0])) + cull_tol
-    off = np.einsum("sk,sk->s", a, centres).astype(np.float32)
-    x32 = a.astype(np.float32) @ cloud.astype(np.float32).T - off[:, None]
-    si, qi = np.nonzero(np.abs(x32) <= x_max)  # sample-major
-    d = cloud[qi] - centres[si]  # [Q, 3] float64
-    vx = np.einsum("qk,qk->q", d, a[si])
-    u1 = np.einsum("qk,qk->q", d, e1[si])
-    u2 = np.einsum("qk,qk->q", d, e2[si])
-    tol = 1e-9  # the exact per-box tests decide; these culls only have to keep candidates
-    # A sphere round the sample that holds the swept box in every orientation.
-    r2 = float(np.sum(np.maximum(swept.lo**2, swept.hi**2)))
-    keep = (vx >= swept.lo[0] - tol) & (vx <= swept.hi[0] + tol)
-    keep &= u1 * u1 + u2 * u2 <= r2 - vx * vx + tol
-    si, qi, vx, u1, u2 = si[keep], qi[keep], vx[keep], u1[keep], u2[keep]
-    slot = np.full(len(pb.samples), -1, np.int64)
-    slot[samples] = np.arange(len(samples))
-    pair_id = np.full((len(samples), len(pb.phis)), -1, np.int64)
-    pair_id[slot[pair_s], pair_o] = np.arange(len(pair_s))
-    out: list[tuple[np.ndarray, ...]] = []
-    for o in np.unique(pair_o):  # ascending, as the orientation-major pair numbering
-        keep = np.flatnonzero(pair_id[si, o] >= 0)
-        c, s = np.cos(pb.phis[o]), np.sin(pb.phis[o])
-        vz = c * u1[keep] + s * u2[keep]
-        vy = s * u1[keep] - c * u2[keep]
-        inb = (
-            (vy >= swept.lo[1] - tol)
-            & (vy <= swept.hi[1] + tol)
-            & (vz >= swept.lo[2] - tol)
-            & (vz <= swept.hi[2] + tol)
+    pair_id = np.full((len(pb.samples), len(pb.phis)), -1, np.int64)
+    pair_id[pair_s, pair_o] = np.arange(len(pair_s))
+    return _Entries(
+        *tier_entries(
+            np.ascontiguousarray(cloud, dtype=np.float64),
+            np.ascontiguousarray(pb.points[pb.samples]),
+            np.ascontiguousarray(pb.basis[:, 0]),
+            np.ascontiguousarray(pb.basis[:, 1]),
+            np.ascontiguousarray(pb.basis[:, 2]),
+            pair_id,
+            np.cos(pb.phis),
+            np.sin(pb.phis),
+            swept.lo,
+            swept.hi,
+            1e-9,  # the exact per-box tests decide; these culls only have to keep candidates
         )
-        k = keep[inb]
-        out.append((pair_id[si[k], o], qi[k], vx[k], vy[inb], vz[inb]))
-    return _Entries(*(np.concatenate(col) for col in zip(*out, strict=True)))
-
-
-def _segment_min(
-    pair: np.ndarray,  # [E] non-decreasing pair index
-    values: np.ndarray,  # [E, P]
-    n_pairs: int,
-) -> np.ndarray:  # [A, P], +inf where a pair has no entry
-    out = np.full((n_pairs, values.shape[1]), np.inf)
-    if len(pair) == 0:
-        return out
-    starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
-    out[pair[starts]] = np.minimum.reduceat(values, starts, axis=0)
-    return out
+    )
 
 
 class FastHands:
@@ -397,7 +363,8 @@ class FastHands:
 
     Per tier (fine cloud: fingers + closing region; coarse cloud: palm) the points are culled
     once, per sample, to the slab and sphere the hand can sweep, then expressed in each
-    allowed orientation's axes; each box then needs one dense [entries, placements] test.
+    allowed orientation's axes; the push then tests each entry against its tier's boxes at every
+    placement in one compiled loop (``grasp.kernels.push_tier``).
     """
 
     def __init__(self, problem: Problem) -> None:
@@ -416,29 +383,23 @@ class FastHands:
         A = len(self.pair_s)
         best = np.full((A, P), np.inf)
         hit = np.zeros((A, P), dtype=bool)
-        # Boxes of one tier with the same x and z extents (the mirrored left/right fingers)
-        # share the entry selection and the [E, P] offsets; only their y tests differ.
-        groups: dict[tuple, list[int]] = {}
-        for b, (lo, hi, tier) in enumerate(zip(pb.box_lo, pb.box_hi, pb.box_tier)):
-            groups.setdefault((int(tier), lo[0], hi[0], lo[2], hi[2]), []).append(b)
-        for (tier, x_lo, x_hi, z_lo, z_hi), boxes in groups.items():
-            en = self.tiers[tier]
-            z_top = pb.t0 + z_hi
-            sel = np.flatnonzero(
-                (en.vx >= x_lo)
-                & (en.vx <= x_hi)
-                & (en.vz >= pb.t0 + z_lo)
-                & (en.vz <= z_top + pb.max_advance)
+        for tier, en in enumerate(self.tiers):
+            boxes = pb.box_tier == tier
+            if not boxes.any() or len(en.pair) == 0:
+                continue
+            push_tier(
+                pair_starts(en.pair, A),
+                en.vx,
+                en.vy,
+                en.vz,
+                np.ascontiguousarray(pb.box_lo[boxes]),
+                np.ascontiguousarray(pb.box_hi[boxes]),
+                pb.deltas,
+                float(pb.t0),
+                float(pb.max_advance),
+                best,
+                hit,
             )
-            rel = en.vy[sel, None] - pb.deltas[None, :]  # [E, P]
-            vz_sel = en.vz[sel, None]
-            pair = en.pair[sel]
-            for b in boxes:
-                lo, hi = pb.box_lo[b], pb.box_hi[b]
-                vz = np.where((rel >= lo[1]) & (rel <= hi[1]), vz_sel, np.inf)
-                m = _segment_min(pair, vz, A)
-                hit |= m <= z_top
-                best = np.minimum(best, m - z_top)
         adv_pairs = np.minimum(best, pb.max_advance)
         adv_pairs[hit] = np.nan
         adv = np.full((S, O, P), np.nan)
@@ -460,45 +421,46 @@ class FastHands:
         hid[hp, hands[:, 2]] = np.arange(H)
         hand_adv = np.full((len(self.pair_s), P), np.nan)
         hand_adv[hp, hands[:, 2]] = adv
-        rlo, rhi = pb.region_lo, pb.region_hi
         en = self.tiers[0]
-        sel = np.flatnonzero(
-            (en.vx >= rlo[0])
-            & (en.vx <= rhi[0])
-            & (en.vz >= pb.t0 + rlo[2])
-            & (en.vz <= pb.t0 + rhi[2] + pb.max_advance)
-        )
-        sel = sel[(hid[en.pair[sel]] >= 0).any(1)]
-        pr = en.pair[sel]
-        rel = en.vy[sel, None] - pb.deltas[None, :]  # [E, P]
-        zrel = en.vz[sel, None] - pb.t0 - hand_adv[pr]  # NaN (never inside) without a hand
-        inside = (rel > rlo[1]) & (rel < rhi[1]) & (zrel >= rlo[2]) & (zrel <= rhi[2])
-        e, j = np.nonzero(inside)
-        h = hid[pr[e], j]
-        y = rel[e, j]
-        pi = en.i[sel[e]]
-        n_part = np.bincount(h, weights=pb.is_part[pi], minlength=H).astype(np.int64)
-        n_all = np.bincount(h, minlength=H).astype(np.int64)
-        y_min = np.full(H, np.inf)
-        y_max = np.full(H, -np.inf)
-        np.minimum.at(y_min, h, y)
-        np.maximum.at(y_max, h, y)
+        n_part = np.zeros(H, np.int64)
+        n_all = np.zeros(H, np.int64)
+        y_min, y_max = np.full(H, np.inf), np.full(H, -np.inf)
+        c_sum, n_sum = np.zeros((2, H, 3)), np.zeros((2, H, 3))
+        n_side, part_side = np.zeros((2, H)), np.zeros((2, H))
         # Each contact normal is flipped to face the hand's +y, so sign-ambiguous normals
         # (one-sided views, Gaussians) average instead of cancelling.
-        yw = self._y_world(hands)[h]  # [F, 3]
-        nrm = pb.normals[pi]
-        sgn = np.where(np.einsum("fk,fk->f", nrm, yw) < 0, -1.0, 1.0)
-        nrm = nrm * sgn[:, None]
-        pos = pb.points[pi]
-        stats = []
-        for side in (y >= y_max[h] - pb.contact_tol, y <= y_min[h] + pb.contact_tol):
-            hs = h[side]
-            cnt = np.maximum(np.bincount(hs, minlength=H), 1)[:, None]
-            c = np.stack([np.bincount(hs, pos[side, k], H) for k in range(3)], 1) / cnt
-            nn = np.stack([np.bincount(hs, nrm[side, k], H) for k in range(3)], 1)
-            stats.append((c, nn))
-        (c_left, n_left), (c_right, n_right) = stats
-        return HandStats(n_part, n_all, y_min, y_max, c_left, c_right, n_left, n_right)
+        closing_tier(
+            en.pair,
+            en.i,
+            en.vx,
+            en.vy,
+            en.vz,
+            hid,
+            hand_adv,
+            pb.deltas,
+            float(pb.t0),
+            pb.region_lo,
+            pb.region_hi,
+            pb.is_part.astype(np.float64),
+            pb.points,
+            pb.normals,
+            self._y_world(hands),
+            float(pb.contact_tol),
+            n_part,
+            n_all,
+            y_min,
+            y_max,
+            c_sum,
+            n_sum,
+            n_side,
+            part_side,
+        )
+        cnt = np.maximum(n_side, 1.0)
+        c = c_sum / cnt[..., None]
+        share = part_side / cnt
+        return HandStats(
+            n_part, n_all, y_min, y_max, c[0], c[1], n_sum[0], n_sum[1], share[0], share[1]
+        )
 
     def _y_world(self, hands: np.ndarray) -> np.ndarray:  # [H, 3]
         b = self.pb.basis[hands[:, 0]]
@@ -674,6 +636,9 @@ def evaluate(
     t = time.perf_counter()
     purity = st.n_part / np.maximum(st.n_all, 1)
     enough = (st.n_part >= config.min_points) & (purity >= config.min_part_fraction)
+    if config.min_contact_part_fraction > 0:
+        pads_on_part = np.minimum(st.part_left, st.part_right)
+        enough &= pads_on_part >= config.min_contact_part_fraction
     counts["enough_points"] = int(enough.sum())
     yw = T[:, :3, 1]
     d = st.c_left - st.c_right
@@ -694,6 +659,12 @@ def evaluate(
             + (
                 f" (at least {config.min_part_fraction:.0%} of what is there)"
                 if config.min_part_fraction > 0
+                else ""
+            )
+            + (
+                f" with both pads meeting the part first ({config.min_contact_part_fraction:.0%}"
+                " of each pad's contacts)"
+                if config.min_contact_part_fraction > 0
                 else ""
             ),
             timings,

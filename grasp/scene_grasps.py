@@ -57,9 +57,13 @@ class SurfaceConfig:
     depth straddle an edge (flying pixels between surfaces): dropped."""
     normal_step_px: int = 2
     """Normals from depth differences this many pixels apart (smoother than 1)."""
-    collision_min_opacity: float = 0.05
-    """Gaussian centres outside the dense region, at least this opaque, stand in for the
-    rest of the scene (collision only)."""
+    collision_min_opacity: float = 0.02
+    """Gaussian centres outside the dense region (and, with ``hole_fill_m``, inside it where
+    nothing rendered), at least this opaque, stand in for the rest of the scene (collision
+    only). Surfaces the scan saw only at a grazing angle or thin (a cabinet's front beside
+    the mug, a mug's rim) were left as Gaussians of opacity 0.01-0.03, which 0.05 dropped:
+    the palm of 2 of the 6 top mug-handle grasps (six simulated scenes) then sat in the
+    true geometry; at 0.02 and 0.03 none did, and all 18 handle grasps were right."""
     table_cull_m: float = 0.008
     """With a table plane: Gaussians whose centre lies this close above it (or below it),
     other than the part's, are not rendered but replaced by the opaque plane [m] (-1 =
@@ -118,6 +122,7 @@ SCENE_GRASP_CONFIG = replace(
     non_antipodal_fallback=True,
     num_samples=150,
     min_part_fraction=0.5,
+    min_contact_part_fraction=0.5,
     weight_purity=0.5,
 )
 

@@ -65,6 +65,8 @@ def test_hand_push_and_closing_region_match_loops():
         np.testing.assert_array_equal(getattr(sf, name), getattr(ss, name))
     for name in ("y_min", "y_max", "c_left", "c_right", "n_left", "n_right"):
         np.testing.assert_allclose(getattr(sf, name), getattr(ss, name), atol=1e-9)
+    for name in ("part_left", "part_right"):
+        np.testing.assert_allclose(getattr(sf, name), getattr(ss, name), atol=1e-12)
 
 
 def test_full_pipeline_same_grasps_and_scores():
@@ -125,3 +127,61 @@ def test_hand_collision_of_free_poses_matches_loops():
     fast, slow = hands_collide(pb, T), hands_collide_loop(pb, T)
     assert 0 < fast.sum() < len(fast)  # the test means something
     np.testing.assert_array_equal(fast, slow)
+
+
+def _pad_shares(grasp, points, is_part, config):  # -> (left, right) part share of contacts
+    from grasp.gripper import closing_region
+
+    lo, hi = closing_region(config.gripper)
+    T = grasp.T_world_grasp
+    local = (points - T[:3, 3]) @ T[:3, :3]
+    inside = np.all((local[:, [0, 2]] >= lo[[0, 2]]) & (local[:, [0, 2]] <= hi[[0, 2]]), 1)
+    inside &= (local[:, 1] > lo[1]) & (local[:, 1] < hi[1])
+    y, part = local[inside, 1], is_part[inside]
+    tol = config.contact_tolerance_m
+    return part[y >= y.max() - tol].mean(), part[y <= y.min() + tol].mean()
+
+
+def _three_walls():
+    """Three parallel walls 30 mm apart (normals along y): the outer two are the part, the
+    middle one is not. A hand across all three meets the part with both pads; one across an
+    outer and the middle wall holds 50 % part between the pads, but one pad meets the
+    middle wall first."""
+    g = np.stack(np.meshgrid(np.linspace(-0.015, 0.015, 7), np.linspace(0.0, 0.04, 9)), -1)
+    g = g.reshape(-1, 2)
+    pts, nrm, part = [], [], []
+    for y, is_part in ((-0.03, True), (0.0, False), (0.03, True)):
+        pts.append(np.c_[g[:, 0], np.full(len(g), y), g[:, 1]])
+        nrm.append(np.tile([0.0, 1.0, 0.0], (len(g), 1)))
+        part.append(np.full(len(g), is_part))
+    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(part)
+
+
+def test_pads_must_meet_the_part_first():
+    """``min_contact_part_fraction``: a hand whose closing region is mostly the part but
+    whose pad meets a neighbour first is dropped, in both implementations alike."""
+    from dataclasses import replace
+
+    pts, nrm, part = _three_walls()
+    loose = replace(
+        CFG, num_samples=6, min_part_fraction=0.5, recentre=False, max_grasps=50, nms_distance_m=0.0
+    )
+    strict = replace(loose, min_contact_part_fraction=0.5)
+    before = propose_grasps(pts, part, normals=nrm, config=loose)
+    a = propose_grasps(pts, part, normals=nrm, config=strict)
+    b = propose_grasps_reference(pts, part, normals=nrm, config=strict)
+    assert a.counts == b.counts
+    assert a.grasps, a.reason
+    mixed = [g for g in before.grasps if min(_pad_shares(g, pts, part, loose)) < 0.5]
+    assert mixed  # without the filter, some returned hands meet the middle wall first
+    assert a.counts["enough_points"] < before.counts["enough_points"]
+    for g in a.grasps:
+        assert min(_pad_shares(g, pts, part, strict)) >= 0.5
+
+
+def test_kernel_warm_up_runs_every_stage():
+    """The warm-up reaches the push and the closing region (so their kernels are loaded)."""
+    from grasp.kernels import warm_up
+
+    result = warm_up()
+    assert result.counts["collision_free"] > 0 and result.counts["above_table"] > 0
