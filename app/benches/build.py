@@ -12,7 +12,10 @@ import argparse
 import os
 import statistics
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from splat.config import SplatConfig
 
 SEVEN_SCENES = "7scenes_redkitchen_a"
 
@@ -41,12 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
 
 
-def _row(name: str, frames, config, args) -> dict[str, Any]:
+def _row(name: str, frames, config: SplatConfig, repeats: int, device: str) -> dict[str, Any]:
     from splat.build import build_scene
 
     runs = []
-    for seed in range(args.repeats):
-        r = build_scene(frames, config, device=args.device, seed=seed).report
+    for seed in range(repeats):
+        r = build_scene(frames, config, device=device, seed=seed).report
         runs.append(r)
     med = statistics.median
 
@@ -73,36 +76,75 @@ def _row(name: str, frames, config, args) -> dict[str, Any]:
     }
 
 
+def base_config(device: str, quick: bool, iterations: int | None) -> SplatConfig:
+    """The build settings of every row: the device's defaults, cut down with ``quick`` (a
+    smoke run), ``iterations`` overriding both. Public so that ``bench real`` builds its
+    7-Scenes row with the same settings as this bench."""
+    from splat.config import SplatConfig
+
+    base = SplatConfig.for_device(device)
+    if quick:
+        base = base.with_overrides(iterations=150, max_gaussians=10_000)
+    return base.with_overrides(iterations=iterations)
+
+
+def seven_scenes_row(
+    base: SplatConfig,
+    *,
+    quick: bool,
+    iterations: int | None,
+    real_iterations: int,
+    repeats: int,
+    device: str,
+) -> dict[str, Any] | None:
+    """The 7-Scenes row (every 4th frame, every 10th with ``quick``), built ``repeats`` times
+    with ``base``; the real scan gets ``real_iterations`` unless ``quick`` or an explicit
+    ``iterations`` asked otherwise. None when the data set is absent, for the caller to say
+    so (``bench build`` and ``bench real`` word their skipped rows differently)."""
+    from robot_io.importers import import_7scenes
+
+    seven = shared_data_root() / SEVEN_SCENES
+    if not seven.is_dir():
+        return None
+    stride = 10 if quick else 4
+    # 7-Scenes colour comes from the Kinect's separate RGB camera (see import_7scenes).
+    ds = import_7scenes(seven, stride=stride, color="kinect-v1")
+    real = base if quick or iterations else base.with_overrides(iterations=real_iterations)
+    return _row(f"7scenes redkitchen /{stride}", ds.frames, real, repeats, device)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
-    from robot_io.importers import import_7scenes, load_any
+    from robot_io.importers import load_any
     from splat.build import check_device
-    from splat.config import SplatConfig
 
     torch.set_num_threads(args.threads)
     check_device(args.device)
-    base = SplatConfig.for_device(args.device)
-    if args.quick:
-        base = base.with_overrides(iterations=150, max_gaussians=10_000)
-    base = base.with_overrides(iterations=args.iterations)
+    base = base_config(args.device, args.quick, args.iterations)
     rows: list[dict[str, Any]] = []
-    seven = shared_data_root() / SEVEN_SCENES
-    if seven.is_dir():
-        stride = 10 if args.quick else 4
-        # 7-Scenes colour comes from the Kinect's separate RGB camera (see import_7scenes).
-        ds = import_7scenes(seven, stride=stride, color="kinect-v1")
-        real = (
-            base
-            if args.quick or args.iterations
-            else base.with_overrides(iterations=args.real_iterations)
-        )
-        rows.append(_row(f"7scenes redkitchen /{stride}", ds.frames, real, args))
+    seven = seven_scenes_row(
+        base,
+        quick=args.quick,
+        iterations=args.iterations,
+        real_iterations=args.real_iterations,
+        repeats=args.repeats,
+        device=args.device,
+    )
+    if seven is not None:
+        rows.append(seven)
     else:
-        rows.append({"name": "7scenes redkitchen", "status": f"absent ({seven})"})
+        rows.append(
+            {
+                "name": "7scenes redkitchen",
+                "status": f"absent ({shared_data_root() / SEVEN_SCENES})",
+            }
+        )
     if args.dataset is not None:
         ds = load_any(args.dataset)
-        rows.append(_row(f"dataset {args.dataset.name}", ds.frames, base, args))
+        rows.append(
+            _row(f"dataset {args.dataset.name}", ds.frames, base, args.repeats, args.device)
+        )
     _print_table(rows)
     return {"device": args.device, "quick": args.quick, "rows": rows}
 

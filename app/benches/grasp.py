@@ -14,14 +14,14 @@ import argparse
 import os
 import statistics
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from grasp import GraspConfig, propose_grasps
+from grasp import GraspConfig, GraspResult, propose_grasps
 from grasp.cloud import read_cloud, segment_plane
 from grasp.draw import render_grasps
 from grasp.normals import normals_from_centres
@@ -33,6 +33,7 @@ REPO = Path(__file__).resolve().parents[2]
 GPD_MUG_WALL_S = 6.35
 GPD_MUG_GEOMETRIC_S = 0.49
 MUG_CROP = (-0.012, -0.011, 0.692, 0.157, 0.146, 0.824)
+TARGET_S = 0.1  # seconds of one propose_grasps call, the target the table quotes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -196,7 +197,20 @@ def _synthetic_rows(sizes, repeats):
     return rows
 
 
-def _gpd_mug_row(repeats, images: Path):
+@dataclass(frozen=True)
+class RealCloudRun:
+    """One real cloud's timed proposals: the table row, and what ``bench real`` checks beyond
+    it (the last call's grasps against the cloud's table plane with its gripper config)."""
+
+    row: dict
+    result: GraspResult
+    table_plane: np.ndarray
+    config: GraspConfig
+
+
+def gpd_mug_run(repeats: int, images: Path) -> RealCloudRun | None:
+    """Grasps on the mug crop of the real GPD cloud (picture ``grasp_gpd_mug.png`` in
+    ``images``), timed against GPD's own figures; None when the data is absent."""
     path = shared_data() / "gpd_table_mug" / "table_mug.pcd"
     if not path.is_file():
         return None
@@ -228,10 +242,12 @@ def _gpd_mug_row(repeats, images: Path):
     row["vs_gpd_geometric"] = (
         f"{GPD_MUG_GEOMETRIC_S / sec[0]:.1f}x vs GPD's geometric part {GPD_MUG_GEOMETRIC_S} s"
     )
-    return row
+    return RealCloudRun(row, res, plane, cfg)
 
 
-def _graspnet_row(repeats, images: Path):
+def graspnet_run(repeats: int, images: Path) -> RealCloudRun | None:
+    """Grasps on every object of the GraspNet frame, back-projected (picture
+    ``grasp_graspnet.png`` in ``images``); None when the data is absent."""
     root = shared_data() / "graspnet_example"
     if not (root / "depth.png").is_file():
         return None
@@ -259,7 +275,7 @@ def _graspnet_row(repeats, images: Path):
         )
 
     res, *sec = _timed(fn, repeats)
-    return _row(
+    row = _row(
         "GraspNet frame, all objects (open3d normals, 500 samples)",
         res,
         sec,
@@ -270,6 +286,11 @@ def _graspnet_row(repeats, images: Path):
         images / "grasp_graspnet.png",
         plane[:3],
     )
+    return RealCloudRun(row, res, plane, cfg)
+
+
+# The real clouds under shared_data(): data folder -> its run.
+REAL_CLOUDS = (("gpd_table_mug", gpd_mug_run), ("graspnet_example", graspnet_run))
 
 
 def _sim_section(args) -> dict:
@@ -504,12 +525,12 @@ def run(args: argparse.Namespace) -> dict:
     images = Path(args.images)
     rows = _synthetic_rows(sizes, repeats)
     skipped = []
-    for name, fn in (("gpd_table_mug", _gpd_mug_row), ("graspnet_example", _graspnet_row)):
-        row = fn(repeats, images)
-        if row is None:
+    for name, fn in REAL_CLOUDS:
+        out = fn(repeats, images)
+        if out is None:
             skipped.append(f"{name}: data absent under {shared_data()}")
         else:
-            rows.append(row)
+            rows.append(out.row)
     _print_table(rows, skipped, repeats)
     return {
         "repeats": repeats,
@@ -518,7 +539,7 @@ def run(args: argparse.Namespace) -> dict:
             "orientations": GraspConfig().num_orientations,
             "placements": GraspConfig().num_placements,
         },
-        "target_s": 0.1,
+        "target_s": TARGET_S,
         "gpd_reference_s": {
             "mug_crop_wall": GPD_MUG_WALL_S,
             "mug_crop_geometric": GPD_MUG_GEOMETRIC_S,
