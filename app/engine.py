@@ -852,6 +852,7 @@ class Engine:
         self._track_stop.clear()
         self._track_info = {
             "object": qr.object_text,
+            "cameras": list(tracker.camera_names),  # the ones that saw it best (tracked)
             "points": points,
             "steps": 0,
             "lost_steps": 0,
@@ -878,7 +879,7 @@ class Engine:
         while not self._track_stop.is_set():
             t0 = time.perf_counter()
             try:
-                frames = self.source.live_frames()
+                frames = self.source.live_frames(tracker.camera_names)
                 with self.scene_lock:
                     step = tracker.step(frames)
             except Exception as e:

@@ -50,7 +50,8 @@ class Source(Protocol):
     T_world_base: np.ndarray  # [4, 4]
 
     def scan(self, progress: ProgressFn = no_progress) -> list[Frame]: ...
-    def live_frames(self) -> list[Frame]: ...  # one frame per tracking camera, now
+    # One frame per tracking camera (or per camera named), now.
+    def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]: ...
     def read_q(self) -> np.ndarray | None: ...  # [7] (or with fingers) joints [rad, m]
     def object_pose(self, name: str) -> np.ndarray | None: ...  # ground truth, sim only
     def sleep(self, seconds: float) -> None: ...  # in the robot's clock
@@ -65,7 +66,9 @@ class SimSourceConfig:
     seed: int = 0  # random arrangement of this seed (when no spec is given)
     spec: str | None = None  # scene spec JSON path instead of a random arrangement
     scan_frames: int = 30  # wrist frames per scan
-    track_cameras: tuple[str, ...] = ("left",)  # fixed cameras the tracker reads
+    # Fixed cameras the tracker may read; it keeps the one that sees the object best
+    # (TrackConfig.max_cameras).
+    track_cameras: tuple[str, ...] = ("left", "right")
 
 
 class SimSource:
@@ -111,10 +114,16 @@ class SimSource:
         config = replace(ScanConfig(), frames=self.config.scan_frames)
         return capture_scan(self.world, config, robot=self.robot, progress=progress)
 
-    def live_frames(self) -> list[Frame]:
+    def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
         from robot_io.sim.camera import SimCamera
 
-        return [SimCamera(self.world, name).read() for name in self.config.track_cameras]
+        names = self.config.track_cameras if cameras is None else tuple(cameras)
+        unknown = [n for n in names if n not in self.config.track_cameras]
+        if unknown:
+            raise ValueError(
+                f"live_frames: {unknown} are not tracking cameras ({self.config.track_cameras})"
+            )
+        return [SimCamera(self.world, name).read() for name in names]
 
     def read_q(self) -> np.ndarray | None:
         return self.world.joint_positions()
@@ -176,7 +185,7 @@ class DatasetSource:
         progress("scan", len(self.frames), len(self.frames))
         return list(self.frames)
 
-    def live_frames(self) -> list[Frame]:
+    def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
         raise RuntimeError(f"{self.description} is recorded: there are no live cameras to track")
 
     def read_q(self) -> np.ndarray | None:
@@ -259,8 +268,13 @@ class RealSource:
                 progress("scan", len(frames), total)
         return frames
 
-    def live_frames(self) -> list[Frame]:
+    def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
         names = self.config.track_cameras or tuple(self.cameras)
+        if cameras is not None:
+            unknown = [n for n in cameras if n not in names]
+            if unknown:
+                raise ValueError(f"live_frames: {unknown} are not tracking cameras ({names})")
+            names = tuple(cameras)
         return [self.cameras[n].read() for n in names]
 
     def read_q(self) -> np.ndarray | None:

@@ -17,6 +17,12 @@ class TrackConfig:
     # --- point selection -----------------------------------------------------------------
     num_points: int = 300
     """Points sampled per object and camera (released code: 300)."""
+    max_cameras: int = 1
+    """Of the cameras given to ``start``, the ones with the most trackable points on the
+    object are kept, at most this many (0 = all): each kept camera is read and solved every
+    step, and a second one halved the rate with the simulator's render in the loop, while
+    the camera that sees the object best is not always the same one (an object hidden from
+    the left camera had no points at all there)."""
     feature_quality: float = 0.005
     """``goodFeaturesToTrack`` quality level, relative to the best corner in the mask."""
     feature_min_distance_px: float = 3.0

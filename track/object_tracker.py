@@ -255,7 +255,8 @@ class ObjectTracker:
         )
 
     def start(self, frames: Sequence[Frame]) -> dict[str, int]:
-        """Sample points in each camera's ``frame``; returns the points per camera."""
+        """Sample points in each camera's ``frame`` and keep the ``config.max_cameras`` with
+        the most; returns the points per kept camera."""
         self.cameras = {}
         if self.config.icp_every and self.model_ref is None:
             p = (
@@ -276,7 +277,17 @@ class ObjectTracker:
             self.model_ref = p @ T_inv[:3, :3].T + T_inv[:3, 3]
         for f in frames:
             self.cameras[f.camera] = self._sample(f, None)
+        k = self.config.max_cameras
+        if 0 < k < len(self.cameras):
+            # Most points first; ties keep the order the frames came in.
+            best = sorted(self.cameras, key=lambda n: -self.cameras[n].sampled)[:k]
+            self.cameras = {n: s for n, s in self.cameras.items() if n in best}
         return {name: s.sampled for name, s in self.cameras.items()}
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras ``step`` expects a frame from (those ``start`` kept)."""
+        return tuple(self.cameras)
 
     def _needs_resample(self, s: _CameraState) -> bool:
         cfg = self.config

@@ -115,6 +115,7 @@ def make_mover(motion: str, duration_s: float, settle_s: float):
         moved_t, moved_r = pose_error(T0, T1)
         trial.track = {
             "status": info.get("status"),
+            "cameras": info.get("cameras"),
             "reason": info.get("reason"),
             "steps": info.get("steps"),
             "lost_steps": info.get("lost_steps"),

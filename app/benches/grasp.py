@@ -450,6 +450,13 @@ def _scene_scaling(scene, cams: np.ndarray, part: str, repeats: int) -> list[dic
     return out
 
 
+def _scene_label(path: str) -> str:
+    """The scene folder's name, or its parent's where the folder is the plain ``scene`` that
+    ``bench static`` keeps beside each seed's scan."""
+    p = Path(path)
+    return p.parent.name if p.name == "scene" and p.parent.name else p.name
+
+
 def _print_scene(out: dict) -> None:
     print(
         "built Gaussian scenes: top grasps closing on the asked GT part, checked on the "
@@ -463,12 +470,12 @@ def _print_scene(out: dict) -> None:
     print("-" * len(head))
     for r in out["rows"]:
         if not r["present"]:
-            print(f"{Path(r['scene']).name:<28} {r['part']:<20} (not in this scene)")
+            print(f"{_scene_label(r['scene']):<28} {r['part']:<20} (not in this scene)")
             continue
         top5 = f"{sum(r['topk_ok'])}/{len(r['topk_ok'])}"
         anti = "-" if r["top1"] is None else ("yes" if r["top1"]["antipodal"] else "no")
         print(
-            f"{Path(r['scene']).name:<28} {r['part']:<20} {r['part_gaussians']:>5} "
+            f"{_scene_label(r['scene']):<28} {r['part']:<20} {r['part_gaussians']:>5} "
             f"{r['surface_part_points']:>5} {r['grasps']:>6} {'ok' if r['top1_ok'] else '-':>5} "
             f"{top5:>5} {anti:>4} {r['median_s'] * 1000:>6.0f} "
             f"{r['median_cpu_s'] * 1000:>6.0f}  {r['reason'] or ''}"

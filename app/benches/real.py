@@ -28,6 +28,9 @@ from app.benches import build as build_bench
 from app.benches import grasp as grasp_bench
 
 TITLE = "Real data (7-Scenes reconstruction, grasps on real clouds)"
+# The scene-build issue's targets for its real 7-Scenes subset (every 4th frame).
+PSNR_TARGET_DB = 24.0
+DEPTH_TARGET_M = 0.02
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -167,6 +170,14 @@ def _cloud_cells(r: dict[str, Any]) -> list[Any]:
     ]
 
 
+def _recon_met(r: dict[str, Any]) -> str:
+    psnr, depth = r.get("psnr_db"), r.get("depth_median_abs_mm")
+    if psnr is None or depth is None or not (math.isfinite(psnr) and math.isfinite(depth)):
+        return "not measured"
+    ok = psnr >= PSNR_TARGET_DB and depth / 1000 <= DEPTH_TARGET_M
+    return "met" if ok else "not met"
+
+
 def render_markdown(out: dict[str, Any]) -> str:
     """``real.md``: one table per section, then what was absent."""
     s = out["settings"]
@@ -184,7 +195,10 @@ def render_markdown(out: dict[str, Any]) -> str:
         parts.append(
             "\nPSNR: mean over the held-out views of each view's PSNR over all pixels (peak "
             "1.0); depth: median absolute error over the held-out pixels with sensor depth "
-            "(an empty pixel counts as depth 0). bench build sets no PSNR target.\n"
+            f"(an empty pixel counts as depth 0). Targets: PSNR >= {PSNR_TARGET_DB:.0f} dB and "
+            f"depth <= {100 * DEPTH_TARGET_M:.0f} cm (full schedule): "
+            + "; ".join(f"{r['name']}: {_recon_met(r)}" for r in recon)
+            + ".\n"
         )
     else:
         parts.append("not measured: the data is absent (below)\n")
@@ -267,8 +281,10 @@ def plot(path: Path, out: dict[str, Any]) -> Path:
             depth = _f(r["depth_median_abs_mm"], "{:.1f}")
             ax.text(i, psnr[i], f"{psnr[i]:.2f} dB\ndepth {depth} mm", ha="center", va="bottom")
         ax.set_xticks(range(len(recon)), [f"{r['name']}\n{r['iterations']} it" for r in recon])
-        ax.set_ylim(0, max(psnr) * 1.3 + 1)
-        ax.set_ylabel("held-out PSNR [dB] (no target set)")
+        ax.axhline(PSNR_TARGET_DB, color="#e45756", label=f"target {PSNR_TARGET_DB:.0f} dB")
+        ax.set_ylim(0, max([*psnr, PSNR_TARGET_DB]) * 1.3 + 1)
+        ax.set_ylabel("held-out PSNR [dB]")
+        ax.legend(loc="lower right")
         ax.set_title("7-Scenes reconstruction")
     else:
         absent(ax, "7-Scenes")

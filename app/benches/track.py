@@ -413,7 +413,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         heldout_every=4,
     )
     track_config = TrackConfig(
-        refine_iterations=100 if args.quick else 150, icp_every=1 if args.icp else 0
+        refine_iterations=100 if args.quick else 150,
+        icp_every=1 if args.icp else 0,
+        max_cameras=0,  # each row names its cameras: all of them are tracked
     )
     motions = MOTIONS if args.motion == "all" else (args.motion,)
     camera_sets = [("left",)] + ([("left", "right")] if args.cameras == 2 else [])

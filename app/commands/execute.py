@@ -183,7 +183,7 @@ class _RobotOnly:
     def scan(self, progress=None):
         raise RuntimeError("a robot without cameras cannot scan; pass a built scene")
 
-    def live_frames(self):
+    def live_frames(self, cameras=None):
         raise RuntimeError("a robot without cameras has nothing live")
 
     def read_q(self):

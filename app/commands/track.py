@@ -141,7 +141,10 @@ def run(args: argparse.Namespace) -> int:
         else:
             truth = lambda: world.object_pose(move)  # noqa: E731
         T0 = truth()
-        tracker = ObjectTracker(scene, mask, TrackConfig(icp_every=1 if args.icp else 0))
+        # --cameras names the cameras to track: all of them, not the best one.
+        tracker = ObjectTracker(
+            scene, mask, TrackConfig(icp_every=1 if args.icp else 0, max_cameras=0)
+        )
         sampled = tracker.start([world.render(c, labels=False) for c in args.cameras])
         summary["points_sampled"] = sampled
         moves = (

@@ -55,7 +55,7 @@ class FakeSource:
         progress("scan", 1, 1)
         return list(self._frames)
 
-    def live_frames(self) -> list[Frame]:
+    def live_frames(self, cameras=None) -> list[Frame]:
         raise RuntimeError("fake source: nothing live")
 
     def read_q(self):

@@ -42,7 +42,8 @@ def _scene() -> tuple[GaussianScene, torch.Tensor]:
     return scene, mask
 
 
-def _render(scene: GaussianScene) -> Frame:
+def _render(scene: GaussianScene, T_world_cam=None, camera: str = "cam") -> Frame:
+    T = np.eye(4) if T_world_cam is None else T_world_cam
     out = rasterize(
         scene.means,
         scene.quats,
@@ -50,12 +51,12 @@ def _render(scene: GaussianScene) -> Frame:
         scene.opacities,
         scene.colors,
         torch.as_tensor(K, dtype=torch.float32),
-        torch.eye(4),
+        torch.as_tensor(np.linalg.inv(T), dtype=torch.float32),
         W,
         H,
     )
     rgb = (out.rgb.clamp(0, 1) * 255).round().byte().numpy()
-    return Frame(rgb, out.depth.numpy().astype(np.float32), K, np.eye(4), camera="cam")
+    return Frame(rgb, out.depth.numpy().astype(np.float32), K, T, camera=camera)
 
 
 def test_a_consistent_move_is_applied_and_garbage_is_reported_lost():
@@ -99,3 +100,21 @@ def test_rejects_an_empty_selection():
     scene, mask = _scene()
     with pytest.raises(ValueError, match="empty"):
         ObjectTracker(scene, torch.zeros_like(mask), CFG)
+
+
+def test_keeps_the_camera_that_sees_the_object_best():
+    """``max_cameras``: of a camera that sees the object and one that sees only the wall,
+    the first is tracked (and only its frames are asked for); 0 keeps both."""
+    from dataclasses import replace
+
+    scene, mask = _scene()
+    T_side = np.eye(4)
+    T_side[:3, 3] = [0.25, 0.0, 0.0]  # the object is out of this camera's view
+    frames = [_render(scene, T_side, "side"), _render(scene)]
+    tracker = ObjectTracker(scene, mask, replace(CFG, max_cameras=1))
+    sampled = tracker.start(frames)
+    assert list(sampled) == ["cam"] and sampled["cam"] >= 50
+    assert tracker.camera_names == ("cam",)
+    assert tracker.step([_render(scene)]).status == "ok"
+    both = ObjectTracker(scene, mask, replace(CFG, max_cameras=0))
+    assert set(both.start(frames)) == {"side", "cam"}
