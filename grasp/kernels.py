@@ -149,7 +149,9 @@ def tier_entries(
     for k in range(3):
         r2 += max(lo[k] * lo[k], hi[k] * hi[k])
     # Per sample, the points in its slab |x| and in the sphere holding every orientation's
-    # swept box: the orientation loop below only turns these.
+    # swept box: the orientation loop below only turns these. The cull is written out in
+    # both the counting and the filling pass: with one inlined helper returning a tuple
+    # instead, the sampler's collision stage took 48 ms, not 17 ms, on a pan handle.
     cnt = np.zeros(S + 1, np.int64)
     for s in range(S):
         if pair_id[s].max() < 0:
