@@ -123,7 +123,8 @@ class SimSource:
             raise ValueError(
                 f"live_frames: {unknown} are not tracking cameras ({self.config.track_cameras})"
             )
-        return [SimCamera(self.world, name).read() for name in names]
+        # The tracker reads colour and depth only: no label pass (a second render).
+        return [SimCamera(self.world, name, labels=False).read() for name in names]
 
     def read_q(self) -> np.ndarray | None:
         return self.world.joint_positions()
