@@ -58,6 +58,16 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
+def _tracking_cameras(offered: tuple[str, ...], asked: Sequence[str] | None) -> tuple[str, ...]:
+    """The cameras ``live_frames`` reads: all ``offered`` ones, or the ``asked`` subset."""
+    if asked is None:
+        return offered
+    unknown = [n for n in asked if n not in offered]
+    if unknown:
+        raise ValueError(f"live_frames: {unknown} are not tracking cameras ({offered})")
+    return tuple(asked)
+
+
 # ---------------------------------------------------------------------------- simulator
 @dataclass(frozen=True)
 class SimSourceConfig:
@@ -117,12 +127,7 @@ class SimSource:
     def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
         from robot_io.sim.camera import SimCamera
 
-        names = self.config.track_cameras if cameras is None else tuple(cameras)
-        unknown = [n for n in names if n not in self.config.track_cameras]
-        if unknown:
-            raise ValueError(
-                f"live_frames: {unknown} are not tracking cameras ({self.config.track_cameras})"
-            )
+        names = _tracking_cameras(self.config.track_cameras, cameras)
         # The tracker reads colour and depth only: no label pass (a second render).
         return [SimCamera(self.world, name, labels=False).read() for name in names]
 
@@ -270,12 +275,7 @@ class RealSource:
         return frames
 
     def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
-        names = self.config.track_cameras or tuple(self.cameras)
-        if cameras is not None:
-            unknown = [n for n in cameras if n not in names]
-            if unknown:
-                raise ValueError(f"live_frames: {unknown} are not tracking cameras ({names})")
-            names = tuple(cameras)
+        names = _tracking_cameras(self.config.track_cameras or tuple(self.cameras), cameras)
         return [self.cameras[n].read() for n in names]
 
     def read_q(self) -> np.ndarray | None:

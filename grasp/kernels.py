@@ -1,13 +1,16 @@
-"""Compiled (numba) inner loops of the grasp sampler's hand search.
+"""Compiled (numba) inner loops of the grasp sampler's hand search (``grasp.sampler.FastHands``).
 
-``grasp.sampler.FastHands`` culls the (hand pair, point) entries with numpy; what is left is
-one small test per (entry, gripper box, placement), which numpy could only do through
-[entries, placements] temporaries per box (most of the push's time). Here each entry is read
-once and its boxes and placements are looped in registers. Same comparisons as
-``grasp.reference.LoopHands.advance``, which a test holds the sampler to.
+``tier_entries`` culls each tier's cloud to the (hand pair, point) entries a hand can reach;
+``push_tier`` and ``closing_tier`` then do one small test per (entry, gripper box,
+placement), which numpy could only do through [entries, placements] temporaries per box
+(most of the push's time). Here each entry is read once and its boxes and placements are
+looped in registers. Same comparisons as ``grasp.reference.LoopHands``, which the tests hold
+the sampler to.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 from numba import njit
@@ -217,10 +220,12 @@ def tier_entries(
     return out_pair[:n], out_i[:n], out_x[:n], out_y[:n], out_z[:n]
 
 
+@functools.cache
 def warm_up():  # -> grasp.types.GraspResult
     """Compile (the first time: about 3.5 s on the 2-core CPU) or load from numba's cache
     (about 0.2 s) these kernels, through one small proposal on a synthetic mug, so that an
-    operator's first grasp does not pay for it. Returns that proposal."""
+    operator's first grasp does not pay for it. Returns that proposal; once per process (the
+    engine calls it after every build and load)."""
     from grasp.config import GraspConfig
     from grasp.sampler import propose_grasps
     from grasp.synthetic import synthetic_mug

@@ -11,7 +11,6 @@ rows whose data is absent are skipped.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import time
 from dataclasses import dataclass, replace
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from app.benches.build import shared_data_root
 from grasp import GraspConfig, GraspResult, propose_grasps
 from grasp.cloud import read_cloud, segment_plane
 from grasp.draw import render_grasps
@@ -28,7 +28,6 @@ from grasp.normals import normals_from_centres
 from grasp.sampler import table_distances
 from grasp.synthetic import HANDLE, synthetic_mug
 
-REPO = Path(__file__).resolve().parents[2]
 # PAPER.md: GPD 2.0 (the released code's detector) on the mug crop, this kind of machine.
 GPD_MUG_WALL_S = 6.35
 GPD_MUG_GEOMETRIC_S = 0.49
@@ -76,11 +75,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=Path("bench-results"),
         help="folder for the PNGs (default %(default)s)",
     )
-
-
-def shared_data() -> Path:
-    env = os.environ.get("GRASPSPLATS_SHARED_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
 
 
 def _timed(fn, repeats: int):
@@ -211,7 +205,7 @@ class RealCloudRun:
 def gpd_mug_run(repeats: int, images: Path) -> RealCloudRun | None:
     """Grasps on the mug crop of the real GPD cloud (picture ``grasp_gpd_mug.png`` in
     ``images``), timed against GPD's own figures; None when the data is absent."""
-    path = shared_data() / "gpd_table_mug" / "table_mug.pcd"
+    path = shared_data_root() / "gpd_table_mug" / "table_mug.pcd"
     if not path.is_file():
         return None
     pts = read_cloud(path)
@@ -248,7 +242,7 @@ def gpd_mug_run(repeats: int, images: Path) -> RealCloudRun | None:
 def graspnet_run(repeats: int, images: Path) -> RealCloudRun | None:
     """Grasps on every object of the GraspNet frame, back-projected (picture
     ``grasp_graspnet.png`` in ``images``); None when the data is absent."""
-    root = shared_data() / "graspnet_example"
+    root = shared_data_root() / "graspnet_example"
     if not (root / "depth.png").is_file():
         return None
     import cv2
@@ -289,7 +283,7 @@ def graspnet_run(repeats: int, images: Path) -> RealCloudRun | None:
     return RealCloudRun(row, res, plane, cfg)
 
 
-# The real clouds under shared_data(): data folder -> its run.
+# The real clouds under shared_data_root(): data folder -> its run.
 REAL_CLOUDS = (("gpd_table_mug", gpd_mug_run), ("graspnet_example", graspnet_run))
 
 
@@ -535,7 +529,7 @@ def run(args: argparse.Namespace) -> dict:
     for name, fn in REAL_CLOUDS:
         out = fn(repeats, images)
         if out is None:
-            skipped.append(f"{name}: data absent under {shared_data()}")
+            skipped.append(f"{name}: data absent under {shared_data_root()}")
         else:
             rows.append(out.row)
     _print_table(rows, skipped, repeats)

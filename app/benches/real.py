@@ -107,7 +107,7 @@ def grasp_rows(repeats: int, images: Path) -> list[dict[str, Any]]:
     for data, fn in grasp_bench.REAL_CLOUDS:
         run = fn(repeats, images)
         if run is None:
-            rows.append(skipped_row(data, data, grasp_bench.shared_data()))
+            rows.append(skipped_row(data, data, build_bench.shared_data_root()))
             continue
         rows.append(
             {
