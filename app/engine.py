@@ -899,12 +899,32 @@ class Engine:
                 T_total=np.round(step.T_total, 6).tolist(),
                 lost_steps=tracker.lost_steps,
             )
+            if step.settle is not None:
+                info["settle"] = step.settle.summary()
             if step.status == "ok" and not np.allclose(step.T_step, np.eye(4), atol=1e-4):
                 moved = True
                 with self._lock:  # old plans point at where the object was
                     self.prepared = None
             self._emit("track", None, step.status, info=dict(info), moved=step.status == "ok")
             self._track_stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+        if info.get("status") != "error" and self.config.track.settle_at_stop:
+            # The grasp that follows is planned on this pose: one last look for a turn the
+            # tracking missed (track.object_tracker.ObjectTracker.settle).
+            try:
+                frames = self.source.live_frames(tracker.camera_names)
+                with self.scene_lock:
+                    found = tracker.settle(frames)
+            except Exception as e:
+                info["status"], info["reason"] = "error", f"settle: {type(e).__name__}: {e}"
+                found = None
+            if found is not None:
+                info["settle"] = found.summary()
+                if found.accepted:
+                    moved = True
+                    info["T_total"] = np.round(tracker.T_total, 6).tolist()
+                    with self._lock:
+                        self.prepared = None
+                    self._emit("track", None, "settled", info=dict(info), moved=True)
         if moved:
             self._scene_changed(f"tracked {info['object']} moved")
             with self._lock:

@@ -547,6 +547,7 @@ class OperatorUI:
             + (f" ({info.get('reason')})" if info.get("reason") else "")
             + f" · inliers {info.get('inliers', 0)} · {info.get('rate_hz', 0):.1f} Hz"
             + f" · lost steps {info.get('lost_steps', 0)}"
+            + _settle_text(info.get("settle"))
         )
         if status in ("stopped", "error"):
             self.track_toggle.value = False
@@ -603,3 +604,12 @@ def _node_name(text: str) -> str:
 
 
 OnEvent = Callable[[Event], None]
+
+
+def _settle_text(settle: dict | None) -> str:
+    """The track line's note on the last search over turns (``YawSearch.summary``)."""
+    if not settle:
+        return ""
+    if settle.get("accepted"):
+        return f" · turn found at rest: {settle.get('turn_deg', 0):+.0f}°"
+    return ""

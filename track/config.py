@@ -154,8 +154,83 @@ class TrackConfig:
     with the refined pose, so the next 2-D solve starts from it instead of re-deriving the
     error its points were sampled with."""
     icp_recover: bool = True
-    """When the 2-D solve is lost, try ICP from the last pose; a refinement that passes the
-    checks (fitness, correction bounds) is applied instead of nothing."""
+    """When the 2-D solve is lost, try ICP from the predicted pose (``predict_motion``),
+    then, if that fails its checks, from the last pose; a refinement that passes the checks
+    (fitness, correction bounds) is applied instead of nothing."""
+    predict_motion: bool = True
+    """The recovery's ICP starts where the object would be at constant velocity: the motion
+    between the last two applied poses, carried on to the frame's time (``Frame.stamp``;
+    step counts where the stamps do not advance). A textureless mug turning 180° loses its
+    2-D points for most of the turn; from the last pose each ICP caught up only 2-4° of a
+    4-6° step, so the turn ended 103° short."""
+    predict_check_deg: float = 2.0
+    """When the 2-D solve and the prediction differ by more than this [deg] (or
+    ``predict_check_m`` at the object's centre), the prediction is ICP-refined too and the
+    better fit of the live depth is applied: the points LK keeps on a turning, uniformly
+    coloured mug sit on its silhouette and its shading, which do not turn with it, so the
+    2-D solve says it stands still."""
+    predict_check_m: float = 0.005
+    """See ``predict_check_deg`` [m]."""
+    predict_max_fraction: float = 3.0
+    """The prediction goes on for at most this many of the last intervals (a stale pair of
+    poses after a long gap predicts nothing useful)."""
+
+    # --- settling: a search over turns about the vertical once the object rests ----------
+    settle_search: bool = True
+    """When the object has come to rest after a move, search turns about the vertical
+    (:func:`track.icp.search_yaw`) and apply a clearly better one: step-to-step tracking
+    cannot see a uniformly coloured mug turn, but its handle, seen at rest, tells where it
+    is."""
+    settle_rest_steps: int = 4
+    """The object rests when, over the last this many applied steps together, it turned
+    less than ``settle_rest_deg`` and its centre moved less than ``settle_rest_m`` (a
+    window, not each step: a 10 cm push over 3 s moves 3 mm per step at 10 Hz). A search
+    runs once it rests after a move or a lost step, and otherwise every
+    ``settle_every_s``."""
+    settle_at_stop: bool = True
+    """The engine (and ``graspsplats track``) runs one search when tracking stops: the
+    grasp that follows is planned on that pose."""
+    settle_every_s: float = 2.0
+    """A search also runs when the object has rested this long since the last one [s of
+    frame time] (0: only after a move): a turning, uniformly coloured mug looks unchanged
+    to the 2-D tracker (its points on the body rightly see no motion; the handle's few
+    are outvoted), so its turn may never show as a move."""
+    settle_rest_deg: float = 2.0
+    """See ``settle_rest_steps`` [deg over the window]."""
+    settle_rest_m: float = 0.004
+    """See ``settle_rest_steps`` [m over the window]."""
+    settle_yaw_steps: int = 24
+    """Turns tried: this many, evenly over the full circle (15° apart)."""
+    settle_icp_iterations: int = 6
+    """ICP iterations refining each tried turn (with 3x the correspondence distance and
+    Tukey scale: a turn about the model's centroid also shifts the body), twice as many
+    for the best ones at the normal distances."""
+    settle_refine_best: int = 3
+    """The best this many tried turns are refined finely and scored again."""
+    settle_min_turn_deg: float = 30.0
+    """A search's best turn is applied only when it turns the object at least this much
+    [deg]: smaller errors are the step-to-step refinement's, and the score peaks a few
+    degrees off the true pose (the reconstruction is not the object), so a search that
+    moved the pose by less made it worse (with no motion at all, 2-11°)."""
+    settle_min_fitness: float = 0.6
+    """... and when at least this fraction of the model's visible points has live depth
+    within ``icp_max_corr_m`` of it (:func:`track.icp.pose_score`)."""
+    settle_min_changed: float = 0.03
+    """... and when at least this fraction of the object's surface at the found turn lies
+    more than ``settle_changed_m`` from its surface now: a symmetric object fits as well
+    turned (a block turned by 180° was accepted with a score 0.15 better), while a turn
+    moves a mug's handle off its old surface. Measured: the bench scenes' models turned
+    about their centres by 90°, 180° and 270°: block 0-1.3 %, mugs 2.5-16 %, pan 3-5 %,
+    screwdriver 7-43 %; the turns the dynamic bench accepted: block 2.0-2.1 % (with 0.02),
+    mugs 5-8 %."""
+    settle_changed_m: float = 0.02
+    """See ``settle_min_changed`` [m]."""
+    settle_min_gain: float = 0.1
+    """A turn is applied only when it scores this much better than the current pose
+    (:func:`track.icp.pose_score`, a difference of explained fractions). In the dynamic
+    bench a mug's found handle scored 0.2-0.4 better; a symmetric block turned by 90° or
+    180° scored up to 0.07 better (the reconstruction is not quite symmetric), and 0.05
+    let those through."""
 
     # --- partial re-optimisation -----------------------------------------------------------
     refine_iterations: int = 150
@@ -204,6 +279,12 @@ class TrackConfig:
             "icp_min_points": self.icp_min_points >= 6,
             "icp_max_points": self.icp_max_points >= self.icp_min_points,
             "icp_min_fitness": 0 <= self.icp_min_fitness <= 1,
+            "predict_max_fraction": self.predict_max_fraction >= 0,
+            "settle_rest_steps": self.settle_rest_steps >= 1,
+            "settle_every_s": self.settle_every_s >= 0,
+            "settle_yaw_steps": self.settle_yaw_steps >= 2,
+            "settle_icp_iterations": self.settle_icp_iterations >= 1,
+            "settle_refine_best": self.settle_refine_best >= 1,
             "refine_iterations": self.refine_iterations >= 0,
             "refine_new_stride": self.refine_new_stride >= 1,
             "refine_render_width": self.refine_render_width >= 8,

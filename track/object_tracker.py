@@ -17,8 +17,16 @@ tracked pose) when too few survive.
 The 2-D solve is then refined against the live depth (:mod:`track.icp`: the object's own
 Gaussian centres, ICP'd onto the depth of its region), which anchors the pose to the model
 so that a long motion does not fall behind; the tracked points are re-anchored to the
-refined pose. When the 2-D solve is lost, the same refinement from the last pose may
-recover the step (``TrackStep.source == "icp"``).
+refined pose. When the 2-D solve is lost, the same refinement from the pose predicted at
+constant velocity (then from the last pose) may recover the step
+(``TrackStep.source == "icp"``); when the 2-D solve and that prediction disagree, both are
+refined and the better fit of the depth is applied (``"prediction+icp"``).
+
+A uniformly coloured mug that turns looks unchanged to the 2-D tracker except for its
+handle, so step-to-step tracking can miss most of a turn. Once the object rests (after a
+move, or every ``settle_every_s``), :meth:`ObjectTracker.settle` searches turns about the
+vertical against the live depth (:func:`track.icp.search_yaw`) and applies a clearly better
+one (``TrackStep.settle``); the engine runs it once more when tracking stops.
 """
 
 from __future__ import annotations
@@ -33,10 +41,10 @@ import torch
 from robot_io.frame import Frame
 from splat.scene import GaussianScene
 from track.config import TrackConfig
-from track.icp import IcpResult, model_surface, refine_pose
+from track.icp import IcpResult, YawSearch, model_surface, refine_pose, search_yaw
 from track.lift import filter_points, lift_points
 from track.points import LKTracker, PointTracker, to_gray
-from track.rigid import RigidUpdate, ransac_rigid, stack_correspondences
+from track.rigid import RigidUpdate, extrapolate_motion, ransac_rigid, stack_correspondences
 
 TrackerFactory = Callable[[TrackConfig], PointTracker]
 
@@ -180,7 +188,13 @@ class TrackStep:
     cpu_s: float  # process CPU time of the step [s]
     per_camera: dict[str, int] = field(default_factory=dict)  # filtered points per camera
     icp: IcpResult | None = None  # the refinement against the live depth, None if none ran
-    source: str = ""  # what the applied motion came from: "tracks", "tracks+icp", "icp", ""
+    # What the applied motion came from: "tracks", "tracks+icp", "prediction+icp" (the refined
+    # constant-velocity prediction fitted the depth better than the refined 2-D solve),
+    # "icp" (the 2-D solve was lost), "".
+    source: str = ""
+    # The search over turns about the vertical once the object came to rest (None if none
+    # ran this step); when accepted, its turn is part of T_step.
+    settle: YawSearch | None = None
 
 
 class ObjectTracker:
@@ -220,6 +234,11 @@ class ObjectTracker:
         self.model_ref: np.ndarray | None = None
         self.start_alignment: IcpResult | None = None  # the model's alignment in start()
         self._rng = np.random.default_rng(config.seed)
+        # The last two applied poses as (frame time [s], step, T_total), for the prediction.
+        self._applied: list[tuple[float, int, np.ndarray]] = []
+        self._recent: list[np.ndarray] = []  # T_total after each recent applied step
+        self._moved = False  # a step moved the object (or was lost) since the last search
+        self._t_searched = 0.0  # frame time of the last search (or of the start) [s]
 
     def mask_means(self) -> np.ndarray:  # [M,3] float64
         """The object's Gaussian centres now."""
@@ -277,6 +296,8 @@ class ObjectTracker:
             self.model_ref = p @ T_inv[:3, :3].T + T_inv[:3, 3]
         for f in frames:
             self.cameras[f.camera] = self._sample(f, None)
+        self._applied = [(_stamp(frames), self.steps, self.T_total.copy())]
+        self._recent, self._moved, self._t_searched = [], False, _stamp(frames)
         k = self.config.max_cameras
         if 0 < k < len(self.cameras):
             # Most points first; ties keep the order the frames came in.
@@ -343,26 +364,42 @@ class ObjectTracker:
         reason = self._check(upd, n)
         icp, T_new, source = None, None, ""
         views = list(fresh_frames.values())
+        T_total_before = self.T_total.copy()
+        overruled = False  # the refined prediction fitted better than the 2-D solve
         if not reason:
             T_new, source = upd.T, "tracks"
             if cfg.icp_every and self.steps % cfg.icp_every == 0:
                 tracks = (src[upd.inliers], dst[upd.inliers])
                 icp = refine_pose(self.model_ref, upd.T, views, cfg, tracks)
+                T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
+                if T_pred is not self.T_total and self._differs(T_pred, upd.T):
+                    alt = refine_pose(self.model_ref, T_pred, views, cfg)
+                    if alt.accepted and (not icp.accepted or _fits_better(alt, icp)):
+                        icp, overruled = alt, True
                 if icp.accepted:
-                    T_new, source = icp.T, "tracks+icp"
+                    T_new, source = icp.T, ("prediction+icp" if overruled else "tracks+icp")
         elif cfg.icp_every and cfg.icp_recover:
-            icp = refine_pose(self.model_ref, self.T_total, views, cfg)
+            T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
+            icp = refine_pose(self.model_ref, T_pred, views, cfg)
+            if not icp.accepted and T_pred is not self.T_total:
+                icp = refine_pose(self.model_ref, self.T_total, views, cfg)
             if icp.accepted:
                 T_new, source = icp.T, "icp"
         if T_new is not None:
             T_step = T_new @ np.linalg.inv(self.T_total)
             self.scene.apply_rigid(torch.as_tensor(T_step, dtype=torch.float32), self.mask)
             self.T_total = T_new
+            self._applied = [*self._applied[-1:], (_stamp(views), self.steps, T_new.copy())]
             if not reason:
                 # Points the accepted motion disagrees with have slipped off the object.
-                for k, (name, idx, _) in enumerate(owners):
+                for k, (name, idx, p_cur) in enumerate(owners):
                     s = self.cameras[name]
-                    s.alive[idx[~upd.inliers[cam == k]]] = False
+                    if overruled:
+                        p_now = s.p_ref[idx] @ T_new[:3, :3].T + T_new[:3, 3]
+                        off = np.linalg.norm(p_now - p_cur, axis=1) > cfg.ransac_threshold_m
+                    else:
+                        off = ~upd.inliers[cam == k]
+                    s.alive[idx[off]] = False
                 for name, s in self.cameras.items():
                     in_step = np.zeros(len(s.alive), bool)
                     for nm, idx, _ in owners:
@@ -378,11 +415,16 @@ class ObjectTracker:
         else:
             T_step = np.eye(4)
             self.lost_steps += 1
+        settle = self._settle(T_step if T_new is not None else None, views)
         resampled = []
         for name, f in fresh_frames.items():
-            if self._needs_resample(self.cameras[name]):
+            if settle is not None and settle.accepted:
+                resampled.append(name)  # settle() sampled them afresh
+            elif self._needs_resample(self.cameras[name]):
                 self.cameras[name] = self._sample(f, self.cameras[name])
                 resampled.append(name)
+        if settle is not None and settle.accepted:
+            T_step = self.T_total @ np.linalg.inv(T_total_before)
         status = "ok" if T_new is not None else "lost"
         return self._result(
             status,
@@ -396,7 +438,80 @@ class ObjectTracker:
             T_step=T_step,
             icp=icp,
             source=source,
+            settle=settle,
         )
+
+    def _settle(self, T_step: np.ndarray | None, views: list[Frame]) -> YawSearch | None:
+        """Keeps the poses of the last steps (``T_step`` None: the step was lost) and, once
+        the object rests after a move, or has rested ``settle_every_s`` since the last
+        search, runs :meth:`settle`."""
+        cfg = self.config
+        if T_step is None:
+            self._recent, self._moved = [], True
+            return None
+        self._recent = [*self._recent, self.T_total.copy()][-(cfg.settle_rest_steps + 1) :]
+        if len(self._recent) <= cfg.settle_rest_steps:
+            return None
+        window = self._recent[-1] @ np.linalg.inv(self._recent[0])
+        if not self._small(window, cfg.settle_rest_deg, cfg.settle_rest_m):
+            self._moved = True
+            return None
+        if not cfg.settle_search:
+            return None
+        waited = _stamp(views) - self._t_searched
+        if not self._moved and not (cfg.settle_every_s > 0 and waited >= cfg.settle_every_s):
+            return None
+        return self.settle(views)
+
+    def settle(self, frames: Sequence[Frame]) -> YawSearch | None:
+        """Search turns of the object about the vertical against ``frames`` (one per kept
+        camera, :func:`track.icp.search_yaw`) and apply the best one if it is clearly
+        better; the cameras' points are then sampled afresh (they were lifted at the wrong
+        turn). None when there is no model to search with (ICP off)."""
+        if not (self.config.icp_every and self.model_ref is not None):
+            return None
+        views = [f for f in frames if f.camera in self.cameras]
+        found = search_yaw(self.model_ref, self.T_total, views, self.config)
+        if found.accepted:
+            T_turn = found.T @ np.linalg.inv(self.T_total)
+            self.scene.apply_rigid(torch.as_tensor(T_turn, dtype=torch.float32), self.mask)
+            self.T_total = found.T.copy()
+            self._applied = [(_stamp(views), self.steps, self.T_total.copy())]
+            for f in views:
+                self.cameras[f.camera] = self._sample(f, None)
+        self._recent, self._moved, self._t_searched = [], False, _stamp(views)
+        return found
+
+    def _small(self, T: np.ndarray, max_deg: float, max_m: float) -> bool:
+        """Whether the motion ``T`` turns the object less than ``max_deg`` and moves its
+        centre less than ``max_m``."""
+        step = RigidUpdate(T, np.zeros(0, bool), 0.0)
+        shift = float(np.linalg.norm(self._last_dst_shift(T)))
+        return step.rotation_deg < max_deg and shift < max_m
+
+    def predict(self, stamp: float) -> np.ndarray:  # [4,4]
+        """The total motion at frame time ``stamp`` if the object goes on as between the last
+        two applied poses (``T_total`` itself when there is no such pair)."""
+        if len(self._applied) < 2:
+            return self.T_total
+        (t0, k0, T0), (t1, k1, T1) = self._applied
+        if t1 > t0 and stamp >= t1:
+            fraction = (stamp - t1) / (t1 - t0)
+        else:  # no usable stamps: one step is one interval
+            fraction = (self.steps - k1) / max(1, k1 - k0)
+        fraction = min(fraction, self.config.predict_max_fraction)
+        if fraction <= 0:
+            return self.T_total
+        centre = self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
+        return extrapolate_motion(T0, T1, centre, fraction)
+
+    def _differs(self, T_a: np.ndarray, T_b: np.ndarray) -> bool:
+        """Whether two total motions place the object more than the prediction check's
+        bounds apart (angle, and displacement of its centre)."""
+        step = RigidUpdate(T_a @ np.linalg.inv(T_b), np.zeros(0, bool), 0.0)
+        if step.rotation_deg > self.config.predict_check_deg:
+            return True
+        return float(np.linalg.norm(self._last_dst_shift(step.T))) > self.config.predict_check_m
 
     def _check(self, upd: RigidUpdate | None, n: int) -> str:
         """Why the solve must not be applied ("" when it may be)."""
@@ -437,6 +552,7 @@ class ObjectTracker:
         T_step: np.ndarray | None = None,
         icp: IcpResult | None = None,
         source: str = "",
+        settle: YawSearch | None = None,
     ) -> TrackStep:
         return TrackStep(
             status=status,
@@ -452,4 +568,18 @@ class ObjectTracker:
             per_camera=per_camera,
             icp=icp,
             source=source,
+            settle=settle,
         )
+
+
+def _fits_better(a: IcpResult, b: IcpResult, margin: float = 0.02) -> bool:
+    """Whether refinement ``a`` matches the live depth better than ``b``: more of the visible
+    model matched (by more than ``margin``), or as much and closer."""
+    if abs(a.fitness - b.fitness) > margin:
+        return a.fitness > b.fitness
+    return a.rmse_m < b.rmse_m
+
+
+def _stamp(frames: Sequence[Frame]) -> float:
+    """The latest capture time of ``frames`` [s] (0 when none)."""
+    return max((float(f.stamp) for f in frames), default=0.0)

@@ -150,3 +150,24 @@ def pose_error(
     dR = T_est[:3, :3] @ T_true[:3, :3].T
     ang = float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0))))
     return dt, ang
+
+
+def extrapolate_motion(
+    T_prev: np.ndarray,  # [4,4] an earlier total motion (world -> world)
+    T_last: np.ndarray,  # [4,4] the latest total motion
+    centre: np.ndarray,  # [3] the object's centre at T_last (world) [m]
+    fraction: float,  # how many of the last intervals to go on for
+) -> np.ndarray:  # [4,4] predicted total motion
+    """Constant velocity: over ``fraction`` more of the interval from ``T_prev`` to
+    ``T_last``, the object's centre moves on as it moved in it and the object turns about
+    that centre as it turned in it (a turn about the world origin would, scaled, also
+    shift the object)."""
+    step = np.asarray(T_last, np.float64) @ np.linalg.inv(np.asarray(T_prev, np.float64))
+    c = np.asarray(centre, np.float64)
+    c_prev = np.linalg.solve(step[:3, :3], c - step[:3, 3])  # where the centre was
+    shift = c - c_prev
+    R = Rotation.from_rotvec(fraction * Rotation.from_matrix(step[:3, :3]).as_rotvec())
+    T = np.eye(4)
+    T[:3, :3] = R.as_matrix()
+    T[:3, 3] = c + fraction * shift - T[:3, :3] @ c
+    return T @ T_last

@@ -201,7 +201,7 @@ def track_motion(
         renders.append(time.perf_counter() - t_r)
         T_true = truth()
         st = tracker.step(frames)
-        icp_used += st.source in ("tracks+icp", "icp")
+        icp_used += st.source in ("tracks+icp", "prediction+icp", "icp")
         secs.append(st.seconds)
         cpus.append(st.cpu_s)
         resampled += len(st.resampled)

@@ -20,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "move it in the simulator (smoothly, one camera frame per step) and track it live "
             "with the fixed camera(s): each step prints the tracker's status, where the motion "
             "came from (2-D tracks, tracks refined by ICP on the live depth, ICP alone), "
-            "inliers, its update time and the pose error against the simulator's truth. "
+            "inliers, its update time and the pose error against the simulator's truth; "
+            "a search over turns about the vertical, when one ran, is printed as 'settle'. "
             "Ends with a JSON summary. The world must be the one the scene was scanned in "
             "(the same --seed or --spec as graspsplats capture)."
         ),
@@ -53,6 +54,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--cameras", nargs="+", default=["left"], help="tracking cameras (left)")
     p.add_argument("--duration", type=float, default=3.0, help="motion length [sim s] (3)")
     p.add_argument("--rate", type=float, default=15.0, help="camera frames per sim second (15)")
+    p.add_argument(
+        "--rest",
+        type=float,
+        default=1.0,
+        help="tracking with the object at rest after the motion [sim s] (1); then, as the "
+        "engine does when tracking stops, one search for a turn the tracking missed",
+    )
     p.add_argument(
         "--icp",
         action=argparse.BooleanOptionalAction,
@@ -153,8 +161,11 @@ def run(args: argparse.Namespace) -> int:
             else motion_increments(args.motion, steps)
         )
         rows = []
-        for k, m in enumerate(moves):
-            if drawer:
+        rest = [None] * max(0, round(args.rest * args.rate))
+        for k, m in enumerate([*moves, *rest]):
+            if m is None:
+                pass  # at rest
+            elif drawer:
                 world.set_drawer(move, float(m))
             else:
                 world.perturb(move, m)
@@ -174,15 +185,38 @@ def run(args: argparse.Namespace) -> int:
             if st.reason:
                 row["reason"] = st.reason
             rows.append(row)
+            if st.settle is not None:
+                row["settle"] = st.settle.summary()
             say(
                 f"step {k + 1:>3} {st.status:<5} {st.source or '-':<10} "
                 f"inliers {st.inliers:>3}/{st.points:<3} {st.seconds * 1000:6.1f} ms  "
-                f"error {e_t * 100:5.2f} cm {e_r:5.2f}°" + (f"  ({st.reason})" if st.reason else "")
+                f"error {e_t * 100:5.2f} cm {e_r:5.2f}°"
+                + (f"  ({st.reason})" if st.reason else "")
+                + (f"  settle: {_settle_text(st.settle)}" if st.settle is not None else "")
             )
-    ms = sorted(r["ms"] for r in rows)
+        found = None
+        if tracker.config.settle_at_stop:
+            found = tracker.settle([world.render(c, labels=False) for c in args.cameras])
+        if found is not None:
+            e_t, e_r = pose_error(tracker.T_total @ T0, truth())
+            rows.append(
+                {
+                    **rows[-1],
+                    "step": "stop",
+                    "err_cm": round(e_t * 100, 3),
+                    "err_deg": round(e_r, 3),
+                    "ms": round(found.seconds * 1000, 2),
+                    "settle": found.summary(),
+                }
+            )
+            say(
+                f"stop             settle {found.seconds * 1000:6.1f} ms  "
+                f"error {e_t * 100:5.2f} cm {e_r:5.2f}°  settle: {_settle_text(found)}"
+            )
+    ms = sorted(r["ms"] for r in rows if r["step"] != "stop")
     summary.update(
-        steps=len(rows),
-        lost_steps=sum(r["status"] == "lost" for r in rows),
+        steps=sum(r["step"] != "stop" for r in rows),
+        lost_steps=sum(r["status"] == "lost" for r in rows if r["step"] != "stop"),
         final_err_cm=rows[-1]["err_cm"],
         final_err_deg=rows[-1]["err_deg"],
         rate_hz_median=round(1000.0 / ms[len(ms) // 2], 1),
@@ -192,3 +226,9 @@ def run(args: argparse.Namespace) -> int:
         summary["saved"] = str(save_scene(scene, args.save))
     print(json.dumps(summary))
     return 0
+
+
+def _settle_text(found: Any) -> str:
+    if found.accepted:
+        return f"turned {found.yaw_deg:.0f}° (score {found.score_now:.2f} -> {found.score:.2f})"
+    return f"kept ({found.reason})"
