@@ -860,6 +860,8 @@ class Engine:
             "rate_hz": 0.0,
             "inliers": 0,
             "T_total": np.eye(4).tolist(),
+            "searches": 0,  # searches over turns about the vertical (ObjectTracker.settle)
+            "turns_applied": 0,  # ... that turned the object
         }
         # Views split the object off at its pose now, before the first step moves it.
         self._emit(
@@ -901,6 +903,8 @@ class Engine:
             )
             if step.settle is not None:
                 info["settle"] = step.settle.summary()
+                info["searches"] += 1
+                info["turns_applied"] += int(step.settle.accepted)
             if step.status == "ok" and not np.allclose(step.T_step, np.eye(4), atol=1e-4):
                 moved = True
                 with self._lock:  # old plans point at where the object was
@@ -919,6 +923,8 @@ class Engine:
                 found = None
             if found is not None:
                 info["settle"] = found.summary()
+                info["searches"] += 1
+                info["turns_applied"] += int(found.accepted)
                 if found.accepted:
                     moved = True
                     info["T_total"] = np.round(tracker.T_total, 6).tolist()

@@ -124,6 +124,9 @@ def make_mover(motion: str, duration_s: float, settle_s: float):
             "final_err_deg": round(e_r, 2),
             "moved_cm": round(100 * moved_t, 2),
             "moved_deg": round(moved_r, 2),
+            "searches": info.get("searches"),
+            "turns_applied": info.get("turns_applied"),
+            "last_search": info.get("settle"),
         }
         if info.get("status") == "error":
             return f"tracking failed: {info.get('reason')}"

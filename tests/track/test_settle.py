@@ -307,6 +307,7 @@ def test_engine_settles_when_tracking_stops():
         while eng.tracking and time.monotonic() < t_end:
             time.sleep(0.05)
     assert info["settle"]["accepted"], info["settle"]
+    assert info["searches"] == 1 and info["turns_applied"] == 1  # the in-step search is off
     t_err, r_err = pose_error(np.asarray(info["T_total"]), _turn(150.0))
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
     moved = scene.means[mask].numpy().astype(np.float64)
