@@ -162,15 +162,10 @@ class TrackConfig:
     between the last two applied poses, carried on to the frame's time (``Frame.stamp``;
     step counts where the stamps do not advance). A textureless mug turning 180° loses its
     2-D points for most of the turn; from the last pose each ICP caught up only 2-4° of a
-    4-6° step, so the turn ended 103° short."""
-    predict_check_deg: float = 2.0
-    """When the 2-D solve and the prediction differ by more than this [deg] (or
-    ``predict_check_m`` at the object's centre), the prediction is ICP-refined too and the
-    better fit of the live depth is applied: the points LK keeps on a turning, uniformly
-    coloured mug sit on its silhouette and its shading, which do not turn with it, so the
-    2-D solve says it stands still."""
-    predict_check_m: float = 0.005
-    """See ``predict_check_deg`` [m]."""
+    4-6° step, so the turn ended 103° short. (Refining the prediction as well as the 2-D
+    solve on every step, and applying the better depth fit, was tried and dropped: the
+    track bench's hard motion, which passes behind the mug, missed its target in 2 of 3
+    runs with it, 0 of 5 without.)"""
     predict_max_fraction: float = 3.0
     """The prediction goes on for at most this many of the last intervals (a stale pair of
     poses after a long gap predicts nothing useful)."""

@@ -19,8 +19,7 @@ Gaussian centres, ICP'd onto the depth of its region), which anchors the pose to
 so that a long motion does not fall behind; the tracked points are re-anchored to the
 refined pose. When the 2-D solve is lost, the same refinement from the pose predicted at
 constant velocity (then from the last pose) may recover the step
-(``TrackStep.source == "icp"``); when the 2-D solve and that prediction disagree, both are
-refined and the better fit of the depth is applied (``"prediction+icp"``).
+(``TrackStep.source == "icp"``).
 
 A uniformly coloured mug that turns looks unchanged to the 2-D tracker except for its
 handle, so step-to-step tracking can miss most of a turn. Once the object rests (after a
@@ -188,10 +187,7 @@ class TrackStep:
     cpu_s: float  # process CPU time of the step [s]
     per_camera: dict[str, int] = field(default_factory=dict)  # filtered points per camera
     icp: IcpResult | None = None  # the refinement against the live depth, None if none ran
-    # What the applied motion came from: "tracks", "tracks+icp", "prediction+icp" (the refined
-    # constant-velocity prediction fitted the depth better than the refined 2-D solve),
-    # "icp" (the 2-D solve was lost), "".
-    source: str = ""
+    source: str = ""  # what the applied motion came from: "tracks", "tracks+icp", "icp", ""
     # The search over turns about the vertical once the object came to rest (None if none
     # ran this step); when accepted, its turn is part of T_step.
     settle: YawSearch | None = None
@@ -365,19 +361,13 @@ class ObjectTracker:
         icp, T_new, source = None, None, ""
         views = list(fresh_frames.values())
         T_total_before = self.T_total.copy()
-        overruled = False  # the refined prediction fitted better than the 2-D solve
         if not reason:
             T_new, source = upd.T, "tracks"
             if cfg.icp_every and self.steps % cfg.icp_every == 0:
                 tracks = (src[upd.inliers], dst[upd.inliers])
                 icp = refine_pose(self.model_ref, upd.T, views, cfg, tracks)
-                T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
-                if T_pred is not self.T_total and self._differs(T_pred, upd.T):
-                    alt = refine_pose(self.model_ref, T_pred, views, cfg)
-                    if alt.accepted and (not icp.accepted or _fits_better(alt, icp)):
-                        icp, overruled = alt, True
                 if icp.accepted:
-                    T_new, source = icp.T, ("prediction+icp" if overruled else "tracks+icp")
+                    T_new, source = icp.T, "tracks+icp"
         elif cfg.icp_every and cfg.icp_recover:
             T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
             icp = refine_pose(self.model_ref, T_pred, views, cfg)
@@ -392,14 +382,9 @@ class ObjectTracker:
             self._applied = [*self._applied[-1:], (_stamp(views), self.steps, T_new.copy())]
             if not reason:
                 # Points the accepted motion disagrees with have slipped off the object.
-                for k, (name, idx, p_cur) in enumerate(owners):
+                for k, (name, idx, _) in enumerate(owners):
                     s = self.cameras[name]
-                    if overruled:
-                        p_now = s.p_ref[idx] @ T_new[:3, :3].T + T_new[:3, 3]
-                        off = np.linalg.norm(p_now - p_cur, axis=1) > cfg.ransac_threshold_m
-                    else:
-                        off = ~upd.inliers[cam == k]
-                    s.alive[idx[off]] = False
+                    s.alive[idx[~upd.inliers[cam == k]]] = False
                 for name, s in self.cameras.items():
                     in_step = np.zeros(len(s.alive), bool)
                     for nm, idx, _ in owners:
@@ -505,14 +490,6 @@ class ObjectTracker:
         centre = self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
         return extrapolate_motion(T0, T1, centre, fraction)
 
-    def _differs(self, T_a: np.ndarray, T_b: np.ndarray) -> bool:
-        """Whether two total motions place the object more than the prediction check's
-        bounds apart (angle, and displacement of its centre)."""
-        step = RigidUpdate(T_a @ np.linalg.inv(T_b), np.zeros(0, bool), 0.0)
-        if step.rotation_deg > self.config.predict_check_deg:
-            return True
-        return float(np.linalg.norm(self._last_dst_shift(step.T))) > self.config.predict_check_m
-
     def _check(self, upd: RigidUpdate | None, n: int) -> str:
         """Why the solve must not be applied ("" when it may be)."""
         cfg = self.config
@@ -570,14 +547,6 @@ class ObjectTracker:
             source=source,
             settle=settle,
         )
-
-
-def _fits_better(a: IcpResult, b: IcpResult, margin: float = 0.02) -> bool:
-    """Whether refinement ``a`` matches the live depth better than ``b``: more of the visible
-    model matched (by more than ``margin``), or as much and closer."""
-    if abs(a.fitness - b.fitness) > margin:
-        return a.fitness > b.fitness
-    return a.rmse_m < b.rmse_m
 
 
 def _stamp(frames: Sequence[Frame]) -> float:

@@ -18,7 +18,8 @@ second through ``SimWorld.perturb``:
 Tracking uses the fixed "left" camera (640x480); ``--cameras 2`` adds a row that stacks
 "left" and "right". Reported: pose error over time against ``SimWorld.object_pose``, the
 tracker's update rate (its own compute per step, not the simulator's render), lost-track
-events and the final error. Then (``--refine``, on after the easy motion) a second scan and
+events, the final error, and the tracker's searches over turns at rest ("turns": applied /
+run). Then (``--refine``, on after the easy motion) a second scan and
 held-out PSNR around the moved object for: the stale scene, the tracked scene, the tracked
 scene after partial re-optimisation, and a full rebuild from the second scan.
 """
@@ -189,6 +190,7 @@ def track_motion(
     sampled = tracker.start(frames)
     start_s = time.perf_counter() - t_start
     rows, secs, cpus, lost, resampled, renders, icp_used = [], [], [], [], 0, [], 0
+    searches = []  # the tracker's searches over turns (ObjectTracker.settle), when any ran
     moves = smoothstep(steps) * drawer_m if drawer else motion_increments(motion, steps)
     for k, move in enumerate(moves):
         if drawer:
@@ -201,7 +203,7 @@ def track_motion(
         renders.append(time.perf_counter() - t_r)
         T_true = truth()
         st = tracker.step(frames)
-        icp_used += st.source in ("tracks+icp", "prediction+icp", "icp")
+        icp_used += st.source in ("tracks+icp", "icp")
         secs.append(st.seconds)
         cpus.append(st.cpu_s)
         resampled += len(st.resampled)
@@ -217,6 +219,8 @@ def track_motion(
                 "opening_cm": round(float(axis @ (T_true[:3, 3] - T0[:3, 3])) * 100, 3),
                 "opening_est_cm": round(float(axis @ (T_est[:3, 3] - T0[:3, 3])) * 100, 3),
             }
+        if st.settle is not None:
+            searches.append({"step": k + 1, **st.settle.summary()})
         rows.append(
             {
                 **extra,
@@ -252,6 +256,7 @@ def track_motion(
         "step_cpu_ms_median": round(statistics.median(cpus) * 1000, 2),
         "lost_events": len(lost),
         "lost": lost,
+        "searches": searches,
         "resamples": resampled,
         "final_err_cm": final["err_cm"],
         "final_err_deg": final["err_deg"],
@@ -272,7 +277,7 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
         f"{'motion':<7} {'cams':<11} {'steps':>5} {'pts':>5} {'Hz med':>7} {'Hz p90':>7} "
         f"{'+render':>7} {'cpu ms':>7} {'lost':>4} {'icp':>4} {'resamp':>6} {'final cm':>8} "
         f"{'final °':>7} "
-        f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3}"
+        f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3} {'turns':>5}"
     )
     print(head)
     print("-" * len(head))
@@ -280,6 +285,8 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
         cm, deg = _target(r["motion"])
         ok = r["final_err_cm"] <= cm and r["final_err_deg"] <= deg
         pts = sum(r["points_sampled"].values())
+        found = r.get("searches", [])
+        turns = f"{sum(x['accepted'] for x in found)}/{len(found)}"
         print(
             f"{r['motion']:<7} {'+'.join(r['cameras']):<11} {r['steps']:>5} {pts:>5} "
             f"{r['rate_hz_median']:>7.1f} {r['rate_hz_p90']:>7.1f} "
@@ -287,7 +294,8 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
             f"{r['step_cpu_ms_median']:>7.1f} {r['lost_events']:>4} {r['icp_steps']:>4} "
             f"{r['resamples']:>6} "
             f"{r['final_err_cm']:>8.2f} {r['final_err_deg']:>7.2f} {r['max_err_cm']:>7.2f} "
-            f"{r['max_err_deg']:>6.2f} {f'{cm:g}cm/{deg:g}°':>10} {'yes' if ok else 'NO':>3}"
+            f"{r['max_err_deg']:>6.2f} {f'{cm:g}cm/{deg:g}°':>10} {'yes' if ok else 'NO':>3} "
+            f"{turns:>5}"
         )
     for r in results:
         if "final_opening_cm" in r:
