@@ -902,9 +902,7 @@ class Engine:
                 lost_steps=tracker.lost_steps,
             )
             if step.settle is not None:
-                info["settle"] = step.settle.summary()
-                info["searches"] += 1
-                info["turns_applied"] += int(step.settle.accepted)
+                _record_search(info, step.settle)
             if step.status == "ok" and not np.allclose(step.T_step, np.eye(4), atol=1e-4):
                 moved = True
                 with self._lock:  # old plans point at where the object was
@@ -922,9 +920,7 @@ class Engine:
                 info["status"], info["reason"] = "error", f"settle: {type(e).__name__}: {e}"
                 found = None
             if found is not None:
-                info["settle"] = found.summary()
-                info["searches"] += 1
-                info["turns_applied"] += int(found.accepted)
+                _record_search(info, found)
                 if found.accepted:
                     moved = True
                     info["T_total"] = np.round(tracker.T_total, 6).tolist()
@@ -959,6 +955,13 @@ class Engine:
         out = asdict(report) if hasattr(report, "__dataclass_fields__") else dict(report)
         self._emit("scene", "refine", "refined", report=out)
         return out
+
+
+def _record_search(info: dict, found: Any) -> None:
+    """The track info's record of one search over turns (``track.icp.YawSearch``)."""
+    info["settle"] = found.summary()
+    info["searches"] += 1
+    info["turns_applied"] += int(found.accepted)
 
 
 def _done_message(verb: str, result: Any) -> str:

@@ -216,8 +216,8 @@ class TrackConfig:
     turned (a block turned by 180° was accepted with a score 0.15 better), while a turn
     moves a mug's handle off its old surface. Measured: the bench scenes' models turned
     about their centres by 90°, 180° and 270°: block 0-1.3 %, mugs 2.5-16 %, pan 3-5 %,
-    screwdriver 7-43 %; the turns the dynamic bench accepted: block 2.0-2.1 % (with 0.02),
-    mugs 5-8 %."""
+    screwdriver 7-43 %; the turns the dynamic bench's searches found: block 1.5-2.5 % (2.0
+    and 2.1 % were applied with 0.02), mugs 4.5-8.7 %."""
     settle_changed_m: float = 0.02
     """See ``settle_min_changed`` [m]."""
     settle_min_gain: float = 0.1

@@ -189,15 +189,16 @@ def gather(
     if len(target) and len(pred):
         d, _ = cKDTree(pred).query(target, distance_upper_bound=config.icp_target_dist_m)
         target = target[np.isfinite(d)]
-    source = pred[seen]
-    # An even thinning (the model is voxel-ordered): ICP's cost is its nearest-neighbour
-    # queries, and a few hundred points pin six degrees of freedom.
     cap = config.icp_max_points
-    if len(source) > cap:
-        source = source[np.linspace(0, len(source) - 1, cap).round().astype(np.int64)]
-    if len(target) > 2 * cap:
-        target = target[np.linspace(0, len(target) - 1, 2 * cap).round().astype(np.int64)]
-    return source, target
+    return _thin(pred[seen], cap), _thin(target, 2 * cap)
+
+
+def _thin(p: np.ndarray, cap: int) -> np.ndarray:  # [N,3] -> [min(N, cap),3]
+    """An even thinning (the model is voxel-ordered): ICP's cost is its nearest-neighbour
+    queries, and a few hundred points pin six degrees of freedom."""
+    if len(p) <= cap:
+        return p
+    return p[np.linspace(0, len(p) - 1, cap).round().astype(np.int64)]
 
 
 def point_to_plane_icp(
@@ -402,7 +403,6 @@ class YawSearch:
     score_now: float  # the score of T_now (refined as the turns are)
     fitness: float  # the best turn's fitness (:func:`pose_score`)
     changed: float  # fraction of the surface the best turn moves settle_changed_m off it
-    scores: tuple[float, ...]  # every tried turn's score, T_now's first, then 360°/k apart
     accepted: bool
     reason: str  # why not accepted ("" when accepted)
     seconds: float
@@ -445,6 +445,7 @@ def pose_score(
     frames: Sequence[Frame],
     live: np.ndarray,  # [M,3] the live points to explain (:func:`live_region`)
     config: TrackConfig = TrackConfig(),
+    live_tree: object | None = None,  # cKDTree over ``live``, when the caller has one
 ) -> tuple[float, float]:  # (score in [-1, 1], fitness in [0, 1])
     """How well the model at ``T`` explains what the cameras see. The score: the fraction
     of ``live`` within ``icp_max_corr_m`` of a visible model point, less the fraction of
@@ -472,7 +473,8 @@ def pose_score(
         return -1.0, 0.0
     seen = np.concatenate(visible)
     d, _ = cKDTree(seen).query(live, distance_upper_bound=tol)
-    d_model, _ = cKDTree(live).query(seen, distance_upper_bound=tol)
+    tree = live_tree if live_tree is not None else cKDTree(live)
+    d_model, _ = tree.query(seen, distance_upper_bound=tol)
     return float(np.isfinite(d).mean()) - through / len(seen), float(np.isfinite(d_model).mean())
 
 
@@ -484,11 +486,7 @@ def _visible(
     seen = np.zeros(len(p_world), bool)
     for f in frames:
         seen |= visible_model_points(p_world, f, config)[0]
-    source = p_world[seen]
-    cap = config.icp_max_points
-    if len(source) > cap:
-        source = source[np.linspace(0, len(source) - 1, cap).round().astype(np.int64)]
-    return source
+    return _thin(p_world[seen], config.icp_max_points)
 
 
 def search_yaw(
@@ -499,8 +497,10 @@ def search_yaw(
 ) -> YawSearch:
     """Turn the model about the vertical through its centre in ``settle_yaw_steps`` even
     steps, refine each turn by a short ICP, and score every result against the live depth
-    (:func:`pose_score`); the best is accepted when it beats ``T_now`` by
-    ``settle_min_gain``.
+    (:func:`pose_score`); the best is accepted only when it turns the object at least
+    ``settle_min_turn_deg``, scores ``settle_min_gain`` better than ``T_now`` (refined the
+    same way), matches ``settle_min_fitness`` of its visible points and moves
+    ``settle_min_changed`` of the surface (``YawSearch.reason`` says which failed).
 
     Why: a uniformly coloured mug gives the 2-D tracker nothing that turns with it, and
     ICP from one step to the next catches only part of each step, so after a 180° turn the
@@ -537,21 +537,25 @@ def search_yaw(
         T_c, _, _ = point_to_plane_icp(source, live, cfg, prepared=prepared)
         return T_c @ T_h
 
+    def scored(T_h: np.ndarray) -> tuple[float, float]:
+        tree = prepared[0] if prepared is not None else None
+        return pose_score(model_ref, T_h, frames, live, config, tree)
+
     tried = []  # (score, fitness, T): the current pose first, then the turns
     for yaw in np.arange(k) * (360.0 / k):
         R = Rotation.from_euler("z", yaw, degrees=True).as_matrix()
         T_turn = np.eye(4)
         T_turn[:3, :3], T_turn[:3, 3] = R, c - R @ c
         T_h = refine(T_turn @ T_now, coarse)
-        tried.append((*pose_score(model_ref, T_h, frames, live, config), T_h))
-    scores = tuple(t[0] for t in tried)
+        tried.append((*scored(T_h), T_h))
+    scores = [t[0] for t in tried]
     # The current pose and the best few coarse turns are refined finely and scored again:
     # the current one the same way as the others, so that the comparison is fair (the
     # reconstruction matches the live depth best a little off the true pose).
     finals = {}
     for i in dict.fromkeys([0, *(np.argsort(scores[1:])[::-1][: config.settle_refine_best] + 1)]):
         T_h = refine(tried[i][2], fine)
-        finals[int(i)] = (*pose_score(model_ref, T_h, frames, live, config), T_h)
+        finals[int(i)] = (*scored(T_h), T_h)
     score_now = finals[0][0]
     i_best = max((i for i in finals if i), key=lambda i: finals[i][0], default=0)
     score, fitness, T_best = finals[i_best]
@@ -584,7 +588,6 @@ def search_yaw(
         score_now=score_now,
         fitness=fitness,
         changed=changed,
-        scores=tuple(scores),
         accepted=not reason,
         reason=reason,
         seconds=time.perf_counter() - t0,

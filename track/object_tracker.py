@@ -487,8 +487,7 @@ class ObjectTracker:
         fraction = min(fraction, self.config.predict_max_fraction)
         if fraction <= 0:
             return self.T_total
-        centre = self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
-        return extrapolate_motion(T0, T1, centre, fraction)
+        return extrapolate_motion(T0, T1, self._centre(), fraction)
 
     def _check(self, upd: RigidUpdate | None, n: int) -> str:
         """Why the solve must not be applied ("" when it may be)."""
@@ -511,9 +510,13 @@ class ObjectTracker:
             return f"step motion {moved * 100:.1f} cm > {cfg.max_step_m * 100:.1f} cm"
         return ""
 
+    def _centre(self) -> np.ndarray:  # [3] float64
+        """The object's centre now (the mean of its Gaussians)."""
+        return self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
+
     def _last_dst_shift(self, T_step: np.ndarray) -> np.ndarray:
         """Displacement [3] of the object's centre (the mean of its Gaussians) under T_step."""
-        c = self.scene.means[self.mask].detach().mean(0).cpu().numpy().astype(np.float64)
+        c = self._centre()
         return T_step[:3, :3] @ c + T_step[:3, 3] - c
 
     def _result(

@@ -118,8 +118,11 @@ def test_search_finds_the_handle_after_a_turn_the_tracking_missed(turn_deg):
     t_err, r_err = pose_error(found.T, T_true)
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
     assert found.score > found.score_now + CFG.settle_min_gain
-    live_score = pose_score(model, found.T, frames, _live(model, frames), CFG)[0]
-    assert live_score > pose_score(model, np.eye(4), frames, _live(model, frames), CFG)[0]
+    live = _live(model, frames)
+    assert (
+        pose_score(model, found.T, frames, live, CFG)[0]
+        > pose_score(model, np.eye(4), frames, live, CFG)[0]
+    )
 
 
 def _live(model, frames):
