@@ -159,16 +159,26 @@ class TrackConfig:
     (fitness, correction bounds) is applied instead of nothing."""
     predict_motion: bool = True
     """The recovery's ICP starts where the object would be at constant velocity: the motion
-    between the last two applied poses, carried on to the frame's time (``Frame.stamp``;
+    over the last applied poses (``predict_span``), carried on to the frame's time (``Frame.stamp``;
     step counts where the stamps do not advance). A textureless mug turning 180° loses its
     2-D points for most of the turn; from the last pose each ICP caught up only 2-4° of a
     4-6° step, so the turn ended 103° short. (Refining the prediction as well as the 2-D
     solve on every step, and applying the better depth fit, was tried and dropped: the
     track bench's hard motion, which passes behind the mug, missed its target in 2 of 3
     runs with it, 0 of 5 without.)"""
+    recover_min_visible: float = 0.5
+    """The recovery runs only where at least this share of the object's front (at the
+    predicted pose) is not hidden by a live surface (:func:`track.icp.visible_fraction`);
+    otherwise the step is lost and the pose held. Behind the hard motion's occluder the
+    recovery drifted the block 3-4° a frame, to 12-45° off in 3 of 6 runs."""
+    predict_span: int = 4
+    """The velocity is the mean motion over up to this many of the last applied steps. One
+    step's motion is noisy: a 13-point 2-D solve behind the hard motion's occluder jumped
+    6°, and carried on over the hidden frames that drifted the block 45° off (1 run in 3;
+    the bench's hard motion met its target in 1 of 3 runs with a span of 1)."""
     predict_max_fraction: float = 3.0
-    """The prediction goes on for at most this many of the last intervals (a stale pair of
-    poses after a long gap predicts nothing useful)."""
+    """The prediction goes on for at most this many of the span's mean steps (a stale pair
+    of poses after a long gap predicts nothing useful)."""
 
     # --- settling: a search over turns about the vertical once the object rests ----------
     settle_search: bool = True
@@ -274,6 +284,8 @@ class TrackConfig:
             "icp_min_points": self.icp_min_points >= 6,
             "icp_max_points": self.icp_max_points >= self.icp_min_points,
             "icp_min_fitness": 0 <= self.icp_min_fitness <= 1,
+            "predict_span": self.predict_span >= 1,
+            "recover_min_visible": 0 <= self.recover_min_visible <= 1,
             "predict_max_fraction": self.predict_max_fraction >= 0,
             "settle_rest_steps": self.settle_rest_steps >= 1,
             "settle_every_s": self.settle_every_s >= 0,

@@ -130,12 +130,36 @@ def visible_model_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # visible [N] bool, u [N], v [N]
     """Model points the camera of ``frame`` sees: on the front of the model's own z-buffer
     (``icp_cell_px`` cells) and not behind the live depth by more than ``icp_occluded_m``."""
+    _, vis, u, v = _front_points(p_world, frame, config)
+    return vis, u, v
+
+
+def visible_fraction(
+    p_world: np.ndarray,  # [N,3] the model at the predicted pose
+    frames: Sequence[Frame],
+    config: TrackConfig = TrackConfig(),
+) -> float:
+    """The share of the model's front (over all cameras) that no live surface hides: the
+    model points :func:`visible_model_points` keeps, over those on the model's own front
+    in the image (0 when it is in no image)."""
+    n_front = n_vis = 0
+    for f in frames:
+        front, vis, _, _ = _front_points(p_world, f, config)
+        n_front += int(front.sum())
+        n_vis += int(vis.sum())
+    return n_vis / n_front if n_front else 0.0
+
+
+def _front_points(
+    p_world: np.ndarray, frame: Frame, config: TrackConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # front [N], visible [N], u, v
     cell = config.icp_cell_px
     u, v, z, inside = project_points(p_world, frame.K, frame.T_world_cam, frame.width, frame.height)
     vis = np.zeros(len(p_world), bool)
+    front_all = np.zeros(len(p_world), bool)
     i = np.nonzero(inside)[0]
     if len(i) == 0:
-        return vis, u, v
+        return front_all, vis, u, v
     cw = (frame.width + cell - 1) // cell
     key = (v[i] // cell) * cw + (u[i] // cell)
     zbuf = np.full(cw * ((frame.height + cell - 1) // cell), np.inf)
@@ -144,7 +168,8 @@ def visible_model_points(
     live = frame.depth[v[i], u[i]]
     unoccluded = (live > 0) & (z[i] <= live + config.icp_occluded_m)
     vis[i[front & unoccluded]] = True
-    return vis, u, v
+    front_all[i[front]] = True
+    return front_all, vis, u, v
 
 
 def region_points(

@@ -40,7 +40,15 @@ import torch
 from robot_io.frame import Frame
 from splat.scene import GaussianScene
 from track.config import TrackConfig
-from track.icp import IcpResult, YawSearch, model_surface, refine_pose, search_yaw
+from track.icp import (
+    IcpResult,
+    YawSearch,
+    model_surface,
+    refine_pose,
+    search_yaw,
+    transform,
+    visible_fraction,
+)
 from track.lift import filter_points, lift_points
 from track.points import LKTracker, PointTracker, to_gray
 from track.rigid import RigidUpdate, extrapolate_motion, ransac_rigid, stack_correspondences
@@ -370,16 +378,23 @@ class ObjectTracker:
                     T_new, source = icp.T, "tracks+icp"
         elif cfg.icp_every and cfg.icp_recover:
             T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
-            icp = refine_pose(self.model_ref, T_pred, views, cfg)
-            if not icp.accepted and T_pred is not self.T_total:
-                icp = refine_pose(self.model_ref, self.T_total, views, cfg)
-            if icp.accepted:
-                T_new, source = icp.T, "icp"
+            seen = visible_fraction(transform(T_pred, self.model_ref), views, cfg)
+            if seen < cfg.recover_min_visible:
+                # Behind an occluder the live surface is a sliver that fits many poses; the
+                # pose is held and the step reported lost rather than drifted.
+                reason = f"{reason}; occluded ({seen:.0%} of its front seen)"
+            else:
+                icp = refine_pose(self.model_ref, T_pred, views, cfg)
+                if not icp.accepted and T_pred is not self.T_total:
+                    icp = refine_pose(self.model_ref, self.T_total, views, cfg)
+                if icp.accepted:
+                    T_new, source = icp.T, "icp"
         if T_new is not None:
             T_step = T_new @ np.linalg.inv(self.T_total)
             self.scene.apply_rigid(torch.as_tensor(T_step, dtype=torch.float32), self.mask)
             self.T_total = T_new
-            self._applied = [*self._applied[-1:], (_stamp(views), self.steps, T_new.copy())]
+            keep = self.config.predict_span
+            self._applied = [*self._applied[-keep:], (_stamp(views), self.steps, T_new.copy())]
             if not reason:
                 # Points the accepted motion disagrees with have slipped off the object.
                 for k, (name, idx, _) in enumerate(owners):
@@ -475,16 +490,17 @@ class ObjectTracker:
         return step.rotation_deg < max_deg and shift < max_m
 
     def predict(self, stamp: float) -> np.ndarray:  # [4,4]
-        """The total motion at frame time ``stamp`` if the object goes on as between the last
-        two applied poses (``T_total`` itself when there is no such pair)."""
+        """The total motion at frame time ``stamp`` if the object goes on at its mean velocity
+        over the last applied poses (``T_total`` itself when there are fewer than two)."""
         if len(self._applied) < 2:
             return self.T_total
-        (t0, k0, T0), (t1, k1, T1) = self._applied
+        (t0, k0, T0), (t1, k1, T1) = self._applied[0], self._applied[-1]
         if t1 > t0 and stamp >= t1:
             fraction = (stamp - t1) / (t1 - t0)
         else:  # no usable stamps: one step is one interval
             fraction = (self.steps - k1) / max(1, k1 - k0)
-        fraction = min(fraction, self.config.predict_max_fraction)
+        # The cap counts the span's mean step, not the whole span.
+        fraction = min(fraction, self.config.predict_max_fraction / max(1, k1 - k0))
         if fraction <= 0:
             return self.T_total
         return extrapolate_motion(T0, T1, self._centre(), fraction)

@@ -18,10 +18,12 @@ second through ``SimWorld.perturb``:
 Tracking uses the fixed "left" camera (640x480); ``--cameras 2`` adds a row that stacks
 "left" and "right". Reported: pose error over time against ``SimWorld.object_pose``, the
 tracker's update rate (its own compute per step, not the simulator's render), lost-track
-events, the final error, and the tracker's searches over turns at rest ("turns": applied /
-run). Then (``--refine``, on after the easy motion) a second scan and
-held-out PSNR around the moved object for: the stale scene, the tracked scene, the tracked
-scene after partial re-optimisation, and a full rebuild from the second scan.
+events, the final error, the last step's status ("end": "lost" when the tracker held the
+pose and said so, e.g. behind the occluder; the issue counts an honest lost as an answer),
+and the tracker's searches over turns at rest ("turns": applied / run). Then
+(``--refine``, on after the easy motion) a second scan and held-out PSNR around the moved
+object for: the stale scene, the tracked scene, the tracked scene after partial
+re-optimisation, and a full rebuild from the second scan.
 """
 
 from __future__ import annotations
@@ -258,6 +260,7 @@ def track_motion(
         "lost": lost,
         "searches": searches,
         "resamples": resampled,
+        "final_status": final["status"],
         "final_err_cm": final["err_cm"],
         "final_err_deg": final["err_deg"],
         "max_err_cm": max(r["err_cm"] for r in rows),
@@ -277,7 +280,7 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
         f"{'motion':<7} {'cams':<11} {'steps':>5} {'pts':>5} {'Hz med':>7} {'Hz p90':>7} "
         f"{'+render':>7} {'cpu ms':>7} {'lost':>4} {'icp':>4} {'resamp':>6} {'final cm':>8} "
         f"{'final °':>7} "
-        f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3} {'turns':>5}"
+        f"{'max cm':>7} {'max °':>6} {'target':>10} {'ok':>3} {'end':>4} {'turns':>5}"
     )
     print(head)
     print("-" * len(head))
@@ -295,7 +298,7 @@ def _print_tracking(results: list[dict[str, Any]], load: str) -> None:
             f"{r['resamples']:>6} "
             f"{r['final_err_cm']:>8.2f} {r['final_err_deg']:>7.2f} {r['max_err_cm']:>7.2f} "
             f"{r['max_err_deg']:>6.2f} {f'{cm:g}cm/{deg:g}°':>10} {'yes' if ok else 'NO':>3} "
-            f"{turns:>5}"
+            f"{r.get('final_status', '?'):>4} {turns:>5}"
         )
     for r in results:
         if "final_opening_cm" in r:

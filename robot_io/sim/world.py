@@ -77,6 +77,9 @@ class SimConfig:
     offsamples: int = 0  # multisample anti-aliasing; 0 keeps CPU rendering fast
     floor_drop_m: float = 0.75  # the floor is this far below the table top [m]
     depth_noise_m: float = 0.0  # std-dev of Gaussian depth noise added to renders [m]
+    # "shared": depth is read from the colour render's depth buffer (one render per frame);
+    # "separate": MuJoCo's depth mode renders the scene again (the reference, 18 ms slower).
+    depth_pass: str = "shared"
     # Friction cone and impedance ratio of the contact solver. MuJoCo's default pyramidal
     # cone with impratio 1 lets a pinched object creep out of the fingers (a mug held by its
     # handle slid 36 mm in 3 s); an elliptic cone with impratio 10 holds it (2.5 mm).
@@ -90,6 +93,12 @@ class SimConfig:
     # with the fingers' 0.195 kg armature it stays stable at the 1 ms step. None keeps
     # franky-sim's own.
     finger_kp_n_per_m: float | None = 10000.0  # [N/m]
+
+    def __post_init__(self) -> None:
+        if self.depth_pass not in ("shared", "separate"):
+            raise ValueError(
+                f"SimConfig.depth_pass must be 'shared' or 'separate', got {self.depth_pass!r}"
+            )
 
 
 @dataclass
@@ -151,6 +160,47 @@ class _RenderWorker:
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10)
+
+
+def _depth_pass(r, rd, cid: int) -> np.ndarray:
+    """Metric depth from MuJoCo's own depth mode: a second render of the scene."""
+    r.enable_depth_rendering()
+    try:
+        r.update_scene(rd, camera=cid)
+        return r.render().astype(np.float32)
+    finally:
+        r.disable_depth_rendering()
+
+
+def _rgb_and_depth(r, model) -> tuple[np.ndarray, np.ndarray]:
+    """RGB and metric depth of one render: the colour pass's depth buffer read beside it.
+
+    MuJoCo's ``Renderer`` renders the scene again for depth (about 18 ms of a 52 ms CPU frame
+    at 640×480); the colour pass's depth buffer holds the same surfaces. The conversion is the
+    renderer's own (reversed Z); ``_depth_pass`` is the twin the tests hold this against.
+    """
+    import mujoco
+
+    if r._gl_context:
+        r._gl_context.make_current()
+    rgb = np.empty((r.height, r.width, 3), np.uint8)  # [H, W, 3]
+    z = np.empty((r.height, r.width), np.float32)  # [H, W] window depth, reversed
+    mujoco.mjr_render(r._rect, r._scene, r._mjr_context)
+    mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
+    extent = model.stat.extent
+    znear = np.float32(model.vis.map.znear * extent)
+    zfar = np.float32(model.vis.map.zfar * extent)
+    z64 = z.astype(np.float64)
+    if r._scene.camera[0].orthographic:
+        depth = zfar - z64 * (zfar - znear)
+    else:
+        c_coef = -(zfar + znear) / (zfar - znear)
+        d_coef = -(np.float32(2) * zfar * znear) / (zfar - znear)
+        c_coef = np.float32(-0.5) * c_coef - np.float32(0.5)
+        d_coef = np.float32(-0.5) * d_coef
+        depth = d_coef / (z64 + c_coef)
+    # EGL and OSMesa read the image bottom row first.
+    return np.ascontiguousarray(rgb[::-1]), np.ascontiguousarray(depth[::-1], dtype=np.float32)
 
 
 class SimWorld:
@@ -678,11 +728,11 @@ class SimWorld:
         T[:3, :3] = rd.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
         T[:3, 3] = rd.cam_xpos[cid]
         r.update_scene(rd, camera=cid)
-        rgb = r.render().copy()
-        r.enable_depth_rendering()
-        r.update_scene(rd, camera=cid)
-        depth = r.render().astype(np.float32)
-        r.disable_depth_rendering()
+        if self.config.depth_pass == "shared":
+            rgb, depth = _rgb_and_depth(r, m)
+        else:
+            rgb = r.render().copy()
+            depth = _depth_pass(r, rd, cid)
         depth[~np.isfinite(depth) | (depth > m.vis.map.zfar * m.stat.extent * 0.99)] = 0.0
         if self.config.depth_noise_m > 0:
             rng = rng or np.random.default_rng()

@@ -231,3 +231,38 @@ def test_drawer_slides_open(world):
     # The cabinet faces the robot (-x): opening moves the front towards it.
     assert front_x(f0) - front_x(f1) == pytest.approx(0.12, abs=0.015)
     world.set_drawer("drawer", 0.0)
+
+
+def test_one_render_gives_the_depth_of_mujocos_depth_mode(world):
+    """The colour pass's depth buffer, read beside it, is the depth the second pass renders."""
+    import mujoco
+
+    from robot_io.sim.world import _depth_pass, _rgb_and_depth
+
+    world.render("left", labels=False)  # starts the render thread
+    m, rd = world.model, world._render_data
+
+    def both(r):
+        cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "left")
+        r.update_scene(rd, camera=cid)
+        rgb_ref = r.render().copy()
+        depth_ref = _depth_pass(r, rd, cid)
+        r.update_scene(rd, camera=cid)
+        rgb, depth = _rgb_and_depth(r, m)
+        return rgb_ref, depth_ref, rgb, depth
+
+    # The render data is the last frame's state, so both passes see the same scene.
+    rgb_ref, depth_ref, rgb, depth = world._render_worker.call(both)
+    np.testing.assert_array_equal(rgb, rgb_ref)
+    near = depth_ref < 5.0  # the table and objects; beyond is floor and sky
+    assert near.sum() > 0.5 * near.size
+    np.testing.assert_allclose(depth[near], depth_ref[near], atol=1e-4)
+    far = m.vis.map.zfar * m.stat.extent * 0.99
+    np.testing.assert_array_equal(depth > far, depth_ref > far)
+
+
+def test_sim_config_rejects_an_unknown_depth_pass():
+    from robot_io.sim.world import SimConfig
+
+    with pytest.raises(ValueError, match="depth_pass"):
+        SimConfig(depth_pass="both")
