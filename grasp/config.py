@@ -41,6 +41,11 @@ class GraspConfig:
     """Least share of each pad's contact points (those within ``contact_tolerance_m`` of the
     outermost point on that side) that must be the part (0 = any): the pads must meet the
     part first, not the neighbour beside it, even where the part fills the closing region."""
+    open_clearance_m: float = 0.0
+    """Least room left beside the object on each side at full opening: hands whose object
+    (between the pads) is wider than the opening less twice this are dropped. The fingers
+    come down open, and where the surface the hands see lies inside the true one (rendered
+    Gaussians: ~3 mm on a mug's outer wall) the widest hands land a pad on the rim."""
     friction_deg: float = 20.0
     """Half-angle of the friction cone for the antipodal test (released code: 20°)."""
     non_antipodal_fallback: bool = False
@@ -99,6 +104,11 @@ class GraspConfig:
         if not 0.0 <= self.min_part_fraction <= 1.0:
             raise ValueError(
                 f"GraspConfig.min_part_fraction must be in [0, 1], got {self.min_part_fraction}"
+            )
+        if not 0.0 <= self.open_clearance_m < self.gripper.max_opening_m / 2:
+            raise ValueError(
+                "GraspConfig.open_clearance_m must be in [0, half the gripper's opening), got "
+                f"{self.open_clearance_m}"
             )
         if not 0.0 < self.friction_deg < 90.0:
             raise ValueError(

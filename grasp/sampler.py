@@ -639,6 +639,9 @@ def evaluate(
     if config.min_contact_part_fraction > 0:
         pads_on_part = np.minimum(st.part_left, st.part_right)
         enough &= pads_on_part >= config.min_contact_part_fraction
+    if config.open_clearance_m > 0:
+        room = config.gripper.max_opening_m - 2.0 * config.open_clearance_m
+        enough &= (st.y_max - st.y_min) <= room
     counts["enough_points"] = int(enough.sum())
     yw = T[:, :3, 1]
     d = st.c_left - st.c_right
@@ -665,6 +668,12 @@ def evaluate(
                 f" with both pads meeting the part first ({config.min_contact_part_fraction:.0%}"
                 " of each pad's contacts)"
                 if config.min_contact_part_fraction > 0
+                else ""
+            )
+            + (
+                f" and {config.open_clearance_m * 1000:g} mm free beside it on each side at"
+                " full opening"
+                if config.open_clearance_m > 0
                 else ""
             ),
             timings,

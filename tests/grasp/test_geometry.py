@@ -131,3 +131,23 @@ def test_gripper_geometry_and_asset():
     np.testing.assert_allclose(T[:3, 0], [np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0], atol=1e-12)
     asset = json.loads((REPO / "static" / "gripper" / "franka_hand.json").read_text())
     assert asset == json.loads(json.dumps(gripper_asset()))
+
+
+def test_open_clearance_drops_hands_that_use_the_whole_opening():
+    """A 72 x 40 mm block fits the 80 mm opening only across its short side once 5 mm must
+    stay free beside it; without that room both sides are grasped."""
+    from dataclasses import replace
+
+    pts, nrm = synthetic_box((0.072, 0.04, 0.05), 0.004)
+    part = np.ones(len(pts), bool)
+    plane = [0, 0, 1, 0.0005]
+    cfg = GraspConfig()
+    loose = propose_grasps(pts, part, normals=nrm, table_plane=plane, config=cfg)
+    assert any(g.width_m > 0.07 for g in loose.grasps)
+    roomy = replace(cfg, open_clearance_m=0.005)
+    strict = propose_grasps(pts, part, normals=nrm, table_plane=plane, config=roomy)
+    assert strict.grasps, strict.reason
+    assert all(g.width_m <= 0.07 for g in strict.grasps)
+    assert strict.counts["enough_points"] < loose.counts["enough_points"]
+    with pytest.raises(ValueError, match="open_clearance_m"):
+        GraspConfig(open_clearance_m=0.05)
