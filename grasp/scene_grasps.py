@@ -84,6 +84,20 @@ class SurfaceConfig:
     without those points the hands sank through it to the table."""
     min_elevation_deg: float = 10.0
     """Views from below this elevation over the table are not used (they graze it)."""
+    pad_sweep_weight: float = 1.0
+    """Score weight of the pads' sweeps being clear of non-part Gaussians (0 = off; see
+    ``grasp.pad_sweep``): the hand's score becomes the weighted mean of the sampler's terms
+    and ``1 - min(1, m / pad_sweep_full_mass)``, m the larger of the two pads' masses, and
+    the grasps are ranked again. Where a mug's handle joins the body, the body is faint
+    Gaussians just outside the pads' slice; 4 of 18 top mug-handle grasps met it first on
+    the true geometry, 1 of 18 with this (the same 18 scenes, so not held out)."""
+    pad_sweep_full_mass: float = 2.0
+    """Opacity mass in a pad's sweep at which its term reaches 0 (two opaque Gaussians)."""
+    pad_sweep_sigmas: float = 1.0
+    """A Gaussian counts when its centre is within this many of its largest σ of the sweep
+    (0.5 σ and 2 σ kept 2 and 4 of the 4 misses above)."""
+    pad_sweep_min_opacity: float = 0.005
+    """Fainter Gaussians are not counted."""
     views_from: str = "ring"
     """Where the views stand: ``"ring"`` (a top view and a 60° ring round the part, whatever
     cameras are given) or ``"cameras"`` (the given scan cameras, farthest apart). Measured on
@@ -103,6 +117,11 @@ class SurfaceConfig:
             )
         if not 0.0 < self.min_alpha < 1.0:
             raise ValueError(f"SurfaceConfig.min_alpha must be in (0, 1), got {self.min_alpha}")
+        if self.pad_sweep_weight < 0 or self.pad_sweep_full_mass <= 0:
+            raise ValueError(
+                "SurfaceConfig.pad_sweep_weight must be >= 0 and pad_sweep_full_mass > 0, got "
+                f"{self.pad_sweep_weight}, {self.pad_sweep_full_mass}"
+            )
         if self.views_from not in ("ring", "cameras"):
             raise ValueError(
                 f"SurfaceConfig.views_from must be 'ring' or 'cameras', got {self.views_from!r}"
@@ -538,6 +557,11 @@ def propose_on_scene(
         rng=rng,
     )
     timings.update({k: v for k, v in result.timings.items() if k != "total"})
+    grasps = result.grasps
+    if grasps and surface.pad_sweep_weight > 0:
+        t = time.perf_counter()
+        grasps = _rescore_by_pad_sweep(scene, idx, grasps, table_plane, config, surface)
+        timings["pad_sweep"] = time.perf_counter() - t
     counts = dict(result.counts)
     # The selection handed in (Gaussians), as ``propose_grasps`` counts its input points;
     # what the sampler drew from is ``surface_part_points``.
@@ -548,7 +572,56 @@ def propose_on_scene(
     if reason is not None and counts["surface_part_points"] == 0:
         reason = "the part's Gaussians render no surface (too faint or hidden in every view)"
     timings["total"] = time.perf_counter() - t_all
-    return GraspResult(result.grasps, reason, timings, counts)
+    return GraspResult(grasps, reason, timings, counts)
+
+
+def _rescore_by_pad_sweep(
+    scene,
+    part_idx: np.ndarray,  # [K] int
+    grasps: list,
+    table_plane: np.ndarray | None,  # [4]
+    config: GraspConfig,
+    surface: SurfaceConfig,
+) -> list:
+    """The grasps with the pads' sweep term in their score, best first (see
+    ``SurfaceConfig.pad_sweep_weight``)."""
+    from grasp.pad_sweep import pad_sweep_mass
+
+    means = _np(scene.means)
+    sigma = np.exp(_np(scene.log_scales).max(1))
+    opacity = _np(scene.opacities)
+    keep = opacity >= surface.pad_sweep_min_opacity
+    keep[part_idx] = False
+    if table_plane is not None:
+        # The table is the plane test's, exactly; its Gaussians would count as obstacles.
+        keep &= means @ table_plane[:3] + table_plane[3] > surface.table_band_m
+    # Only what a pad can reach: near the hands' centres.
+    centres = np.stack([g.T_world_grasp[:3, 3] for g in grasps])
+    reach = config.gripper.max_opening_m + 3 * float(sigma.max(initial=0.0))
+    lo, hi = centres.min(0) - reach, centres.max(0) + reach
+    keep &= np.all((means >= lo) & (means <= hi), axis=1)
+    mass = pad_sweep_mass(
+        np.stack([g.T_world_grasp for g in grasps]),
+        np.stack([g.contacts for g in grasps]),
+        means[keep],
+        sigma[keep],
+        opacity[keep],
+        gripper=config.gripper,
+        contact_tolerance_m=config.contact_tolerance_m,
+        sigmas=surface.pad_sweep_sigmas,
+    ).max(1)
+    clear = 1.0 - np.minimum(1.0, mass / surface.pad_sweep_full_mass)
+    w_hand = (
+        config.weight_antipodal
+        + config.weight_support
+        + config.weight_centring
+        + config.weight_vertical
+        + config.weight_purity
+    )
+    w = surface.pad_sweep_weight
+    scores = [(g.score * w_hand + w * c) / (w_hand + w) for g, c in zip(grasps, clear, strict=True)]
+    order = sorted(range(len(grasps)), key=lambda i: -scores[i])  # stable: ties keep rank
+    return [replace(grasps[i], score=float(scores[i])) for i in order]
 
 
 def _np(t) -> np.ndarray:
