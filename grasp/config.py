@@ -90,6 +90,17 @@ class GraspConfig:
     seed: int = 0
     """Random seed of the point sampling (a ``rng`` argument overrides it)."""
 
+    def score_weights(self) -> tuple[float, float, float, float, float]:
+        """The hand score's weights, in the order of its terms: antipodal, support,
+        centring, vertical, purity."""
+        return (
+            self.weight_antipodal,
+            self.weight_support,
+            self.weight_centring,
+            self.weight_vertical,
+            self.weight_purity,
+        )
+
     def __post_init__(self) -> None:
         for name in ("num_samples", "num_orientations", "num_placements", "max_grasps"):
             if getattr(self, name) < 1:

@@ -15,21 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from grasp.gripper import FRANKA_HAND, GripperConfig
+from grasp.gripper import FRANKA_HAND, GripperConfig, closing_region
 
 
 def _sweep_box(
     gripper: GripperConfig, y_contact: float, side: int, tol: float
 ) -> tuple[np.ndarray, np.ndarray]:  # lo [3], hi [3] in the grasp frame
     """The box one pad sweeps: its face from full opening in to ``tol`` past the contact."""
-    half = gripper.max_opening_m / 2.0
-    z_lo, z_hi = gripper.tcp_to_tip_m - gripper.pad_height_m, gripper.tcp_to_tip_m
+    lo, hi = closing_region(gripper)
     if side > 0:
-        y_lo, y_hi = y_contact - tol, half
+        lo[1] = y_contact - tol
     else:
-        y_lo, y_hi = -half, y_contact + tol
-    lo = np.array([-gripper.pad_width_m / 2.0, y_lo, z_lo])
-    hi = np.array([gripper.pad_width_m / 2.0, y_hi, z_hi])
+        hi[1] = y_contact + tol
     return lo, hi
 
 
@@ -60,8 +57,8 @@ def pad_sweep_mass(
         return out
     R, t = T[:, :3, :3], T[:, :3, 3]
     y_c = np.einsum("gij,gki->gkj", R, c - t[:, None])[..., 1]  # [G, 2] grasp-frame y
-    half = gripper.max_opening_m / 2.0
-    z_lo, z_hi = gripper.tcp_to_tip_m - gripper.pad_height_m, gripper.tcp_to_tip_m
+    lo, hi = closing_region(gripper)  # x: the pad's width, z: its height, y: the opening
+    x_half, half, (z_lo, z_hi) = hi[0], hi[1], (lo[2], hi[2])
     side = np.array([1.0, -1.0])
     start = side[None] * y_c - contact_tolerance_m  # [G, 2] outwards coordinate of the box
     # Box centres and half-diagonals, in the grasp frame then the world.
@@ -71,9 +68,7 @@ def pad_sweep_mass(
         [np.zeros_like(y_mid), y_mid, np.full_like(y_mid, (z_lo + z_hi) / 2.0)], -1
     )  # [G, 2, 3]
     world_c = np.einsum("gij,gkj->gki", R, local_c) + t[:, None]
-    radius = np.sqrt(
-        (gripper.pad_width_m / 2.0) ** 2 + extent_y**2 + ((z_hi - z_lo) / 2.0) ** 2
-    ) + float(reach.max())
+    radius = np.sqrt(x_half**2 + extent_y**2 + ((z_hi - z_lo) / 2.0) ** 2) + float(reach.max())
     tree = cKDTree(p)
     lists = tree.query_ball_point(world_c.reshape(-1, 3), radius.reshape(-1))
     lens = np.fromiter((len(x) for x in lists), np.int64, len(lists))
@@ -83,7 +78,7 @@ def pad_sweep_mass(
     m = np.concatenate([np.asarray(x, np.int64) for x in lists if len(x)])  # [P]
     g, k = box // 2, box % 2
     q = np.einsum("pij,pi->pj", R[g], p[m] - t[g])  # [P, 3] grasp frame
-    dx = np.maximum(np.abs(q[:, 0]) - gripper.pad_width_m / 2.0, 0.0)
+    dx = np.maximum(np.abs(q[:, 0]) - x_half, 0.0)
     dz = np.maximum(np.maximum(z_lo - q[:, 2], q[:, 2] - z_hi), 0.0)
     ys = side[k] * q[:, 1]
     dy = np.maximum(np.maximum(start[g, k] - ys, ys - half), 0.0)

@@ -704,15 +704,7 @@ def evaluate(
     s_cz = 1.0 - np.clip(np.abs(zc - pad_mid) / (g.pad_height_m / 2.0), 0.0, 1.0)
     down = -np.asarray(config.up, dtype=np.float64) / np.linalg.norm(config.up)
     s_vert = np.clip(T[:, :3, 2] @ down, 0.0, 1.0)
-    w = np.array(
-        [
-            config.weight_antipodal,
-            config.weight_support,
-            config.weight_centring,
-            config.weight_vertical,
-            config.weight_purity,
-        ]
-    )
+    w = np.array(config.score_weights())
     parts = np.stack([s_anti, s_sup, (s_cy + s_cz) / 2.0, s_vert, purity], axis=1)
     score = parts @ w / max(w.sum(), 1e-12)
 

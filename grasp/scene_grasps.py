@@ -533,11 +533,12 @@ def propose_on_scene(
             raise ValueError("table_plane must be 4 finite numbers (a, b, c, d)")
         table_plane = table_plane / np.linalg.norm(table_plane[:3])
     timings["table"] = time.perf_counter() - t
+    log_scales, opacities = _np(scene.log_scales), _np(scene.opacities)
     cloud = surface_cloud(
         means,
         _np(scene.quats),
-        _np(scene.log_scales),
-        _np(scene.opacities),
+        log_scales,
+        opacities,
         idx,
         obj,
         camera_positions,
@@ -560,7 +561,9 @@ def propose_on_scene(
     grasps = result.grasps
     if grasps and surface.pad_sweep_weight > 0:
         t = time.perf_counter()
-        grasps = _rescore_by_pad_sweep(scene, idx, grasps, table_plane, config, surface)
+        grasps = _rescore_by_pad_sweep(
+            means, log_scales, opacities, idx, grasps, table_plane, config, surface
+        )
         timings["pad_sweep"] = time.perf_counter() - t
     counts = dict(result.counts)
     # The selection handed in (Gaussians), as ``propose_grasps`` counts its input points;
@@ -576,7 +579,9 @@ def propose_on_scene(
 
 
 def _rescore_by_pad_sweep(
-    scene,
+    means: np.ndarray,  # [N, 3]
+    log_scales: np.ndarray,  # [N, 3]
+    opacities: np.ndarray,  # [N]
     part_idx: np.ndarray,  # [K] int
     grasps: list,
     table_plane: np.ndarray | None,  # [4]
@@ -587,10 +592,8 @@ def _rescore_by_pad_sweep(
     ``SurfaceConfig.pad_sweep_weight``)."""
     from grasp.pad_sweep import pad_sweep_mass
 
-    means = _np(scene.means)
-    sigma = np.exp(_np(scene.log_scales).max(1))
-    opacity = _np(scene.opacities)
-    keep = opacity >= surface.pad_sweep_min_opacity
+    sigma = np.exp(log_scales.max(1))
+    keep = opacities >= surface.pad_sweep_min_opacity
     keep[part_idx] = False
     if table_plane is not None:
         # The table is the plane test's, exactly; its Gaussians would count as obstacles.
@@ -605,19 +608,13 @@ def _rescore_by_pad_sweep(
         np.stack([g.contacts for g in grasps]),
         means[keep],
         sigma[keep],
-        opacity[keep],
+        opacities[keep],
         gripper=config.gripper,
         contact_tolerance_m=config.contact_tolerance_m,
         sigmas=surface.pad_sweep_sigmas,
     ).max(1)
     clear = 1.0 - np.minimum(1.0, mass / surface.pad_sweep_full_mass)
-    w_hand = (
-        config.weight_antipodal
-        + config.weight_support
-        + config.weight_centring
-        + config.weight_vertical
-        + config.weight_purity
-    )
+    w_hand = sum(config.score_weights())
     w = surface.pad_sweep_weight
     scores = [(g.score * w_hand + w * c) / (w_hand + w) for g, c in zip(grasps, clear, strict=True)]
     order = sorted(range(len(grasps)), key=lambda i: -scores[i])  # stable: ties keep rank

@@ -238,7 +238,8 @@ class ObjectTracker:
         self.model_ref: np.ndarray | None = None
         self.start_alignment: IcpResult | None = None  # the model's alignment in start()
         self._rng = np.random.default_rng(config.seed)
-        # The last two applied poses as (frame time [s], step, T_total), for the prediction.
+        # The last applied poses (up to predict_span + 1) as (frame time [s], step, T_total),
+        # for the prediction.
         self._applied: list[tuple[float, int, np.ndarray]] = []
         self._recent: list[np.ndarray] = []  # T_total after each recent applied step
         self._moved = False  # a step moved the object (or was lost) since the last search

@@ -144,7 +144,8 @@ def test_scene_grasps_are_ranked_with_the_pads_sweep(mug):  # noqa: F811
         if len(v) != len(params["means"]):
             params[k] = torch.cat([v, v[:1].expand(n, *v.shape[1:])])
     sc.set_params(params)
-    ranked = _rescore_by_pad_sweep(sc, part, off.grasps, plane, cfg, surface)
+    arrays = (sc.means.numpy(), sc.log_scales.numpy(), sc.opacities.numpy())
+    ranked = _rescore_by_pad_sweep(*arrays, part, off.grasps, plane, cfg, surface)
     moved = next(y for y in ranked if np.allclose(y.T_world_grasp, T))
     assert moved.score == pytest.approx(top.score * w_hand / (w_hand + 1.0))
     before = next(y for y in on.grasps if np.allclose(y.T_world_grasp, T))

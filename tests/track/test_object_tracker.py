@@ -42,7 +42,16 @@ def _scene() -> tuple[GaussianScene, torch.Tensor]:
     return scene, mask
 
 
-def _render(scene: GaussianScene, T_world_cam=None, camera: str = "cam") -> Frame:
+def _render(
+    scene: GaussianScene,
+    T_world_cam=None,
+    camera: str = "cam",
+    *,
+    K: np.ndarray = K,
+    W: int = W,
+    H: int = H,
+    stamp: float = 0.0,
+) -> Frame:
     T = np.eye(4) if T_world_cam is None else T_world_cam
     out = rasterize(
         scene.means,
@@ -56,7 +65,7 @@ def _render(scene: GaussianScene, T_world_cam=None, camera: str = "cam") -> Fram
         H,
     )
     rgb = (out.rgb.clamp(0, 1) * 255).round().byte().numpy()
-    return Frame(rgb, out.depth.numpy().astype(np.float32), K, T, camera=camera)
+    return Frame(rgb, out.depth.numpy().astype(np.float32), K, T, stamp=stamp, camera=camera)
 
 
 def test_a_consistent_move_is_applied_and_garbage_is_reported_lost():

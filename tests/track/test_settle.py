@@ -195,27 +195,13 @@ def _rendered(world, turned_deg: float, mask, stamp: float) -> list[Frame]:
     """What the two cameras see with the mug of ``world`` turned by ``turned_deg``."""
     import torch
 
-    from splat.raster import rasterize
+    from tests.track.test_object_tracker import _render
 
     truth = world.clone()
     truth.apply_rigid(torch.as_tensor(_turn(turned_deg), dtype=torch.float32), mask)
-    out = []
-    for k, T in enumerate(_cameras()):
-        r = rasterize(
-            truth.means,
-            truth.quats,
-            truth.log_scales,
-            truth.opacities,
-            truth.colors,
-            torch.as_tensor(K, dtype=torch.float32),
-            torch.as_tensor(np.linalg.inv(T), dtype=torch.float32),
-            W,
-            H,
-        )
-        rgb = (r.rgb.clamp(0, 1) * 255).round().byte().numpy()
-        d = r.depth.numpy().astype(np.float32)
-        out.append(Frame(rgb, d, K, T, stamp=stamp, camera=f"cam{k}"))
-    return out
+    return [
+        _render(truth, T, f"cam{k}", K=K, W=W, H=H, stamp=stamp) for k, T in enumerate(_cameras())
+    ]
 
 
 def test_tracker_settle_turns_the_gaussians_to_the_handle():
