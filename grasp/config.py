@@ -49,9 +49,11 @@ class GraspConfig:
     friction_deg: float = 20.0
     """Half-angle of the friction cone for the antipodal test (released code: 20°)."""
     non_antipodal_fallback: bool = False
-    """With no hand inside the cone: return the hands that hold the part, best-aligned
-    contact normals first, flagged ``antipodal=False`` (for surfaces whose normals are too
-    rough for the cone, such as rendered Gaussians), instead of no grasp."""
+    """Also return the hands that hold the part outside the cone, after every antipodal one,
+    best-aligned contact normals first, flagged ``antipodal=False`` (for surfaces whose
+    normals are too rough for the cone, such as rendered Gaussians): with no hand inside the
+    cone they are the answer instead of no grasp, and where the few antipodal ones are out
+    of the arm's reach the executor tries them next. False: antipodal hands only."""
     contact_tolerance_m: float = 0.003
     """Points within this of the outermost point on each side form that finger's contact."""
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)

@@ -689,13 +689,13 @@ def evaluate(
             counts,
         )
     g = config.gripper
-    if fallback:
-        # Nothing passes the cone: rank the hands holding the part by how well aligned their
-        # contact normals are (the cosine itself), and flag them not antipodal.
-        antipodal = enough
-        s_anti = np.clip(worst, 0.0, 1.0)
-    else:
-        s_anti = np.clip((worst - cos_f) / (1.0 - cos_f), 0.0, 1.0)
+    # Inside the cone: how far inside. Outside it (the fallback's hands): how well aligned
+    # the contact normals are, the cosine itself.
+    s_anti = np.where(
+        antipodal,
+        np.clip((worst - cos_f) / (1.0 - cos_f), 0.0, 1.0),
+        np.clip(worst, 0.0, 1.0),
+    )
     s_sup = np.minimum(1.0, st.n_part / (4.0 * config.min_points))
     y_mid = (st.y_max + st.y_min) / 2.0
     s_cy = 1.0 - np.clip(np.abs(y_mid) / (g.max_opening_m / 2.0), 0.0, 1.0)
@@ -708,10 +708,16 @@ def evaluate(
     parts = np.stack([s_anti, s_sup, (s_cy + s_cz) / 2.0, s_vert, purity], axis=1)
     score = parts @ w / max(w.sum(), 1e-12)
 
-    cand = np.flatnonzero(antipodal)
-    # Stable sort on a rounded score: equal scores keep hand order, so both implementations
-    # (whose sums may differ in the last bits) rank alike.
-    order = cand[np.argsort(-np.round(score[cand], 12), kind="stable")]
+    def ranked(cand: np.ndarray) -> np.ndarray:
+        # Stable sort on a rounded score: equal scores keep hand order, so both
+        # implementations (whose sums may differ in the last bits) rank alike.
+        return cand[np.argsort(-np.round(score[cand], 12), kind="stable")]
+
+    order = ranked(np.flatnonzero(antipodal))
+    if config.non_antipodal_fallback:
+        # The hands outside the cone follow every antipodal one: where the few antipodal
+        # hands are out of the arm's reach (a pan's rim), the executor still has the rest.
+        order = np.concatenate([order, ranked(np.flatnonzero(enough & ~antipodal))])
     kept = _nms(T, order, config)
     width = np.minimum(st.y_max - st.y_min, g.max_opening_m)
     T_out = T.copy()
@@ -723,7 +729,7 @@ def evaluate(
             width_m=float(width[i]),
             score=float(score[i]),
             contacts=np.stack([st.c_left[i], st.c_right[i]]),
-            antipodal=not fallback,
+            antipodal=bool(antipodal[i]),
             n_part_points=int(st.n_part[i]),
         )
         for i in kept

@@ -216,7 +216,8 @@ class PointQuery:
             return Selection.nothing(f"no {head} candidates to search for {text!r}", text, head)
         cos = feats[idx] @ self._texts(text, negatives).T  # [M,T]
         p = relevancy(cos, self.config.temperature)
-        keep = (p > threshold) & (cos[:, 0] >= self.floors[head])
+        floor = self.floors[head]
+        keep = (p > threshold) & (cos[:, 0] >= floor)
         if not bool(keep.any()):
             return Selection.nothing(
                 f"no point matches {text!r} (best score {float(p.max()):.2f}, best cosine "
@@ -229,7 +230,8 @@ class PointQuery:
         eps = max(eps, self.config.eps_spacing * self.spacing())
         ms = max(1, min(min_samples, len(sel) // 3))
         pts = self.cloud.points[sel.numpy()]
-        ok = torch.from_numpy(dbscan_keep(pts, eps, ms, self.config.keep))
+        margin = (cos[:, 0][keep] - floor).clamp(min=0).numpy()
+        ok = torch.from_numpy(dbscan_keep(pts, eps, ms, self.config.keep, margin))
         if not bool(ok.any()):
             return Selection.nothing(
                 f"{int(keep.sum())} point(s) scored above τ={threshold} for {text!r} but DBSCAN "

@@ -210,7 +210,8 @@ def build_scene(
 def _lift(scene, frames, train, references, fcfg, progress) -> tuple[float, dict[str, Any]]:
     """Lift the training views' references onto the Gaussians and fit their latents
     (:mod:`splat.features.lift`); returns (seconds, report)."""
-    from splat.features.lift import fit_latents, lift_to_gaussians
+    from splat.features.distill import decoder_kwargs
+    from splat.features.lift import fit_decoder, fit_latents, lift_to_gaussians
 
     t0 = time.perf_counter()
     lifted = lift_to_gaussians(
@@ -228,13 +229,32 @@ def _lift(scene, frames, train, references, fcfg, progress) -> tuple[float, dict
         lr=fcfg.lift_lr,
         progress=progress,
     )
-    seconds = time.perf_counter() - t0
-    return seconds, {
+    report: dict[str, Any] = {
         "gaussians_fitted": fit.gaussians_fitted,
         "loss_before": _finite(fit.loss_before),
         "loss_after": _finite(fit.loss_after),
-        "seconds": round(seconds, 3),
     }
+    if fcfg.lift_decoder_steps > 0:
+        scene.latents, decoder, dfit = fit_decoder(
+            scene.latents,
+            scene.decoder,
+            lifted,
+            lambda_part=fcfg.lambda_part,
+            steps=fcfg.lift_decoder_steps,
+            batch=fcfg.lift_decoder_batch,
+            lr=fcfg.lift_lr,
+            decoder_lr=fcfg.lift_decoder_lr,
+            progress=progress,
+        )
+        scene.set_decoder(decoder, **decoder_kwargs(decoder))
+        report["decoder"] = {
+            "loss_before": _finite(dfit.loss_before),
+            "loss_after": _finite(dfit.loss_after),
+            "seconds": round(dfit.seconds, 3),
+        }
+    seconds = time.perf_counter() - t0
+    report["seconds"] = round(seconds, 3)
+    return seconds, report
 
 
 def _train_size(frame: Frame, config: SplatConfig) -> tuple[int, int]:

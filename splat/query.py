@@ -81,9 +81,13 @@ class QueryConfig:
     candidates when there are fewer, so a small part is not all noise."""
     eps_spacing: float = 2.5
     """Minimum DBSCAN radius in units of the median nearest-neighbour spacing."""
-    keep: str = "largest"
-    """``"largest"``: keep the largest DBSCAN cluster (one object to grasp); ``"all"``: every
-    cluster (all mugs), only noise dropped."""
+    keep: str = "similar"
+    """Which DBSCAN clusters to keep: ``"similar"``, the one cluster with the most similarity
+    above the floor (the sum over its Gaussians of ``cos - min_similarity``: one object to
+    grasp); ``"largest"``, the cluster with the most Gaussians (the released code); ``"all"``,
+    every cluster (all mugs), only noise dropped. "largest" lost the screwdriver to the
+    robot's arm in two of 24 bench arrangements: 650 arm Gaussians decoded at cosine ~0.68
+    (just over the floor), the screwdriver's 100 at ~0.99."""
     chunk: int = 131_072
     """Gaussians decoded per chunk (bounds memory on big scenes)."""
     min_similarity: float | None = None
@@ -104,7 +108,7 @@ class QueryConfig:
             and self.part_eps > 0
             and self.object_min_samples >= 1
             and self.part_min_samples >= 1
-            and self.keep in ("largest", "all")
+            and self.keep in KEEP_MODES
             and self.chunk >= 1
             and all(
                 m is None or -1 <= m <= 1 for m in (self.min_similarity, self.part_min_similarity)
@@ -193,13 +197,25 @@ def median_spacing(points: np.ndarray) -> float:  # points [N,3]
     return float(np.median(d[:, 1]))
 
 
+KEEP_MODES = ("similar", "largest", "all")
+
+
 def dbscan_keep(
     points: np.ndarray,  # [M,3]
     eps: float,
     min_samples: int,
     keep: str = "largest",
+    weights: np.ndarray | None = None,  # [M] >= 0, for keep="similar"
 ) -> np.ndarray:  # -> [M] bool
-    """Points that DBSCAN puts in a cluster (``"all"``) or in the largest one."""
+    """Points that DBSCAN puts in a cluster (``"all"``), in the largest one (``"largest"``)
+    or in the one with the largest sum of ``weights`` (``"similar"``; ties: the larger)."""
+    if keep not in KEEP_MODES:
+        raise ValueError(f"dbscan_keep: keep must be one of {KEEP_MODES}, got {keep!r}")
+    if keep == "similar" and (weights is None or len(weights) != len(points)):
+        raise ValueError(
+            f"dbscan_keep: keep='similar' needs one weight per point ({len(points)}), got "
+            f"{None if weights is None else len(weights)}"
+        )
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
     from sklearn.cluster import DBSCAN
@@ -207,10 +223,15 @@ def dbscan_keep(
     labels = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
     if keep == "all":
         return labels >= 0
-    good = labels[labels >= 0]
-    if len(good) == 0:
+    good = labels >= 0
+    if not good.any():
         return np.zeros(len(points), dtype=bool)
-    return labels == np.bincount(good).argmax()
+    size = np.bincount(labels[good]).astype(np.float64)
+    if keep == "largest":
+        return labels == size.argmax()
+    mass = np.bincount(labels[good], weights=np.asarray(weights, np.float64)[good])
+    best = np.lexsort((size, mass))[-1]  # the most similarity; ties go to the larger
+    return labels == best
 
 
 # --- scenes and their text encoders -----------------------------------------------------
@@ -410,13 +431,15 @@ class SceneQuery:
         pts = self.scene.means.detach()[sel].cpu().numpy()
         eps = max(eps, cfg.eps_spacing * self.spacing())
         ms = max(1, min(min_samples, len(sel) // 3))
-        ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep)).to(sel.device)
+        # How far above the floor each kept Gaussian is: the "similar" cluster's weight.
+        margin = (cos[:, 0][keep] - floor).clamp(min=0).cpu().numpy()
+        ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep, margin)).to(sel.device)
         if not bool(ok.any()) and ms > 3:
             # A thin part (a handle: about one Gaussian across at ~1 cm spacing) has few
             # neighbours within eps even where it is solid; density fitted to surfaces
             # would drop it whole, so try once more at a third of the density.
             ms = max(3, ms // 3)
-            ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep)).to(sel.device)
+            ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep, margin)).to(sel.device)
         if not bool(ok.any()):
             return Selection.nothing(
                 f"{int(keep.sum())} Gaussian(s) scored above τ={threshold} for {text!r} but "

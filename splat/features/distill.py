@@ -164,6 +164,15 @@ class FeatureConfig:
     ``bench query`` and about 5.6 s in the static bench's builds (18.6k Gaussians)."""
     lift_lr: float = 0.01
     """Adam learning rate of the latent fit."""
+    lift_decoder_steps: int = 300
+    """Adam steps of the second stage of the fit, which trains the decoder with the latents
+    on the lifted features (:func:`splat.features.lift.fit_decoder`); 0 keeps the decoder
+    as distilled (the last sessions' builds). About 4 s on 18.6k Gaussians."""
+    lift_decoder_batch: int = 2048
+    """Gaussians per step of that stage (a full batch decodes every Gaussian into the
+    reference space each step: 22 s instead of 4 s, and no better on the bench scenes)."""
+    lift_decoder_lr: float = 1e-3
+    """Adam learning rate of the decoder's weights in that stage (the latents use lift_lr)."""
 
     def __post_init__(self) -> None:
         if self.hidden < 1 or self.lambda_feature < 0 or self.lambda_part < 0:
@@ -172,6 +181,12 @@ class FeatureConfig:
             raise ValueError(
                 f"FeatureConfig: lift_tolerance_m and lift_lr must be > 0 and lift_steps >= 0, "
                 f"got {self.lift_tolerance_m}, {self.lift_lr}, {self.lift_steps}"
+            )
+        if self.lift_decoder_steps < 0 or self.lift_decoder_batch < 1 or self.lift_decoder_lr <= 0:
+            raise ValueError(
+                "FeatureConfig: lift_decoder_steps must be >= 0, lift_decoder_batch >= 1 and "
+                f"lift_decoder_lr > 0, got {self.lift_decoder_steps}, "
+                f"{self.lift_decoder_batch}, {self.lift_decoder_lr}"
             )
         if self.loss_grid not in ("reference", "render"):
             raise ValueError(

@@ -15,13 +15,20 @@ onto Gaussians is published practice (e.g. LUDVIG, Marrie et al. 2024); the fit 
 scene's representation (low-dimensional latents + the shared decoder), so rendering and
 querying are unchanged.
 
-The fit (:func:`fit_latents`) moves only the latents of the Gaussians that some view saw;
-the decoder stays as distilled (it already spans the reference space; training it too was
-no better on the bench scenes). Its loss is :func:`lifted_loss`, which uses that the heads
-are affine: ``cos(W h + b, t) = (h·Wᵀt + b·t) / sqrt(hᵀ WᵀW h + 2 h·Wᵀb + b·b)``, so a step
-costs ``[N,H]x[H,H]`` instead of decoding ``N`` Gaussians into the ``C``-dimensional space;
-:func:`lifted_loss_reference` is its plain twin (decode, then cosine), which the tests hold
-it against (values and gradients).
+The fit has two stages. :func:`fit_latents` moves only the latents of the Gaussians that
+some view saw, through the decoder as distilled. Its loss is :func:`lifted_loss`, which uses
+that the heads are affine: ``cos(W h + b, t) = (h·Wᵀt + b·t) / sqrt(hᵀ WᵀW h + 2 h·Wᵀb +
+b·b)``, so a step costs ``[N,H]x[H,H]`` instead of decoding ``N`` Gaussians into the
+``C``-dimensional space; :func:`lifted_loss_reference` is its plain twin (decode, then
+cosine), which the tests hold it against (values and gradients).
+
+:func:`fit_decoder` then trains the decoder with the latents, on random batches of
+Gaussians. Why: the distillation weighs a word by the pixels it covers, so the decoder of a
+scene where a small object was seen in few views may not produce that word at all. In 5 of
+24 bench arrangements the block's Gaussians could not be fitted above cosine 0.62 to
+"block" (the query floor is 0.65), and in one the mug's stopped at 0.67; training the
+decoder on the lifted features brings them to 0.96-0.99 IoU. The Gaussians no view saw are
+held to what they decoded to before, so a changed decoder does not change them.
 """
 
 from __future__ import annotations
@@ -233,3 +240,74 @@ def fit_latents(
             p.requires_grad_(flag)
     out[idx] = z.detach()
     return out, FitReport(len(idx), before, after, time.perf_counter() - t0)
+
+
+def fit_decoder(
+    latents: torch.Tensor,  # [N,D] latents (after fit_latents)
+    decoder: torch.nn.Module,  # splat.features.distill.FeatureDecoder; not modified
+    lifted: LiftedFeatures,
+    *,
+    lambda_part: float = 0.5,
+    steps: int = 300,
+    batch: int = 2048,
+    lr: float = 0.01,
+    decoder_lr: float = 1e-3,
+    seed: int = 0,
+    progress: ProgressFn = no_progress,
+) -> tuple[torch.Tensor, torch.nn.Module, FitReport]:  # -> latents [N,D], decoder, report
+    """Adam on the latents and the decoder's weights together, ``batch`` random Gaussians a
+    step, with the loss ``L_obj + λ_part·L_part`` of each Gaussian's decoded features to its
+    targets: the lifted features where a view saw it, else (per head) what ``decoder``
+    decodes it to now. Returns new latents and a trained copy of ``decoder``; the inputs are
+    left as they were (the copy's grad flags are the input's). ``loss_before``/``loss_after``
+    are over all Gaussians."""
+    import copy
+
+    t0 = time.perf_counter()
+    dev = latents.device
+    n = latents.shape[0]
+    dec = copy.deepcopy(decoder)
+    for p in dec.parameters():
+        p.requires_grad_(False)
+    if n == 0 or steps <= 0:
+        return latents.detach().clone(), dec, FitReport(0, float("nan"), float("nan"), 0.0)
+    has_part = bool(getattr(dec, "has_part", False)) and lambda_part > 0
+    with torch.no_grad():
+        obj0, part0 = dec(latents.detach())
+    seen = (lifted.object_views > 0).to(dev)
+    targets = {"object": torch.where(seen[:, None], lifted.object_features.to(dev), obj0)}
+    if has_part:
+        pseen = (lifted.part_views > 0).to(dev)
+        targets["part"] = torch.where(pseen[:, None], lifted.part_features.to(dev), part0)
+
+    def loss_of(zz: torch.Tensor, rows: torch.Tensor | slice) -> torch.Tensor:
+        h = dec.hidden(zz)
+        total = 1.0 - F.cosine_similarity(
+            dec.object_head(h), targets["object"][rows], dim=-1, eps=1e-6
+        )
+        if has_part:
+            cos = F.cosine_similarity(dec.part_head(h), targets["part"][rows], dim=-1, eps=1e-6)
+            total = total + lambda_part * (1.0 - cos)
+        return total.mean()
+
+    z = latents.detach().clone().requires_grad_(True)
+    weights = [p for p in dec.parameters()]
+    for p in weights:
+        p.requires_grad_(True)
+    opt = torch.optim.Adam([{"params": [z], "lr": lr}, {"params": weights, "lr": decoder_lr}])
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        before = float(loss_of(z, slice(None)))
+    for step in range(steps):
+        rows = torch.randint(0, n, (min(batch, n),), generator=gen).to(dev)
+        loss = loss_of(z[rows], rows)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if (step + 1) % 50 == 0 or step + 1 == steps:
+            progress("lift decoder", step + 1, steps)
+    for p, q in zip(weights, decoder.parameters(), strict=True):
+        p.requires_grad_(q.requires_grad)  # as the decoder it was copied from
+    with torch.no_grad():
+        after = float(loss_of(z, slice(None)))
+    return z.detach(), dec, FitReport(int(seen.sum()), before, after, time.perf_counter() - t0)

@@ -110,6 +110,32 @@ def test_pipeline_with_purity_and_fallback_matches_reference():
     assert not off.grasps and "antipodal" in off.reason
 
 
+def test_fallback_hands_follow_every_antipodal_one():
+    """With the fallback on and some hands inside the cone, the ones outside it come after
+    them (flagged), in both implementations; with it off, only the antipodal ones."""
+    from dataclasses import replace
+
+    sc, part = _scene()
+    cfg = replace(CFG, friction_deg=8.0, non_antipodal_fallback=True, max_grasps=200)
+    a = propose_grasps(sc.points, part, normals=sc.normals, config=cfg)
+    b = propose_grasps_reference(sc.points, part, normals=sc.normals, config=cfg)
+    assert 0 < a.counts["antipodal"] < a.counts["enough_points"], a.counts
+    flags = [g.antipodal for g in a.grasps]
+    assert True in flags and False in flags
+    assert flags == sorted(flags, reverse=True)  # every antipodal hand first
+    assert flags == [g.antipodal for g in b.grasps]
+    for ga, gb in zip(a.grasps, b.grasps, strict=True):
+        np.testing.assert_allclose(ga.T_world_grasp, gb.T_world_grasp, atol=1e-9)
+        assert abs(ga.score - gb.score) < 1e-9
+    off = propose_grasps(
+        sc.points, part, normals=sc.normals, config=replace(cfg, non_antipodal_fallback=False)
+    )
+    assert off.grasps and all(g.antipodal for g in off.grasps)
+    n = len(off.grasps)  # the same antipodal hands lead, in the same order
+    for ga, go in zip(a.grasps[:n], off.grasps, strict=True):
+        np.testing.assert_allclose(ga.T_world_grasp, go.T_world_grasp, atol=1e-9)
+
+
 def test_hand_collision_of_free_poses_matches_loops():
     from grasp.reference import hands_collide_loop
     from grasp.sampler import hand_poses, hands_collide

@@ -17,6 +17,7 @@ from splat.features.distill import FeatureConfig, FeatureDecoder
 from splat.features.lift import (
     LiftedFeatures,
     _head_terms,
+    fit_decoder,
     fit_latents,
     lift_to_gaussians,
     lifted_loss,
@@ -130,6 +131,7 @@ def test_build_lifts_features_unless_turned_off() -> None:
     lift = on.report["features"]["lift"]
     assert lift["gaussians_fitted"] > 0.5 * len(on.scene)
     assert lift["loss_after"] < lift["loss_before"]
+    assert lift["decoder"]["loss_after"] < lift["decoder"]["loss_before"]  # second stage ran
     assert on.report["seconds"]["lift"] > 0
     assert off.report["features"]["lift"] is None and off.report["seconds"]["lift"] == 0.0
     # Same seed, same optimisation: only the lifted latents differ.
@@ -137,3 +139,69 @@ def test_build_lifts_features_unless_turned_off() -> None:
     assert not torch.equal(on.scene.latents, off.scene.latents)
     with pytest.raises(ValueError, match="lift_tolerance_m"):
         FeatureConfig(lift_tolerance_m=0.0)
+    with pytest.raises(ValueError, match="lift_decoder_batch"):
+        FeatureConfig(lift_decoder_batch=0)
+    # Without the second stage the build keeps the distilled decoder.
+    kept = build_scene(
+        frames, cfg, features=src, feature_config=FeatureConfig(lift_steps=50, lift_decoder_steps=0)
+    )
+    assert "decoder" not in kept.report["features"]["lift"]
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(
+            kept.scene.decoder.parameters(), off.scene.decoder.parameters(), strict=True
+        )
+    )
+
+
+def test_decoder_fit_reaches_a_word_the_distilled_decoder_cannot_say() -> None:
+    # The object head's output has no component along axis 0, so no latent decodes near the
+    # "block" target e_0: the latent fit is stuck at cosine 0, the decoder fit is not.
+    torch.manual_seed(2)
+    dec = FeatureDecoder(6, 24, hidden=16)
+    with torch.no_grad():
+        dec.object_head.weight[0] = 0.0
+        dec.object_head.bias[0] = 0.0
+    n, small = 300, 12
+    goal = torch.randn(n, 6)
+    with torch.no_grad():
+        obj, part = dec(goal)
+    block = torch.zeros(n, dtype=torch.bool)
+    block[:small] = True
+    e0 = torch.zeros(24)
+    e0[0] = 1.0
+    obj_t = torch.where(block[:, None], e0, F.normalize(obj, dim=-1))
+    seen = torch.arange(n) % 5 != 4  # every fifth Gaussian unseen (none of the block's)
+    seen[:small] = True
+    lifted = LiftedFeatures(
+        object_features=obj_t * seen[:, None],
+        part_features=F.normalize(part, dim=-1) * seen[:, None],
+        object_views=seen.long() * 2,
+        part_views=seen.long() * 2,
+    )
+    start = torch.randn(n, 6) * 0.1
+    stuck, _ = fit_latents(start, dec, lifted, steps=200, lr=0.05)
+    with torch.no_grad():
+        assert float(F.cosine_similarity(dec(stuck[block])[0], e0[None], dim=-1).max()) < 1e-4
+        before_unseen = dec(stuck[~seen])
+    params = [p.detach().clone() for p in dec.parameters()]
+    stuck_copy = stuck.clone()
+    z, dec2, rep = fit_decoder(stuck, dec, lifted, steps=400, batch=128, lr=0.05, decoder_lr=0.01)
+    with torch.no_grad():
+        cos_block = F.cosine_similarity(dec2(z[block])[0], e0[None], dim=-1)
+        cos_rest = F.cosine_similarity(dec2(z[seen & ~block])[0], obj_t[seen & ~block], dim=-1)
+        after_unseen = dec2(z[~seen])
+    assert float(cos_block.median()) > 0.95, cos_block  # from 0: the word is reachable now
+    assert float(cos_rest.median()) > 0.95
+    # What no view saw decodes as before, through the new decoder, in both heads.
+    for a, b in zip(before_unseen, after_unseen, strict=True):
+        assert float(F.cosine_similarity(a, b, dim=-1).min()) > 0.95
+    assert rep.gaussians_fitted == int(seen.sum()) and rep.loss_after < 0.5 * rep.loss_before
+    # The inputs are left alone; the copy keeps their grad flags.
+    assert torch.equal(stuck, stuck_copy)
+    assert all(torch.equal(a, b) for a, b in zip(params, dec.parameters(), strict=True))
+    assert dec2 is not dec and all(p.requires_grad for p in dec2.parameters())
+    # No steps: the latents and an unchanged copy of the decoder.
+    z0, dec0, _ = fit_decoder(stuck, dec, lifted, steps=0)
+    assert torch.equal(z0, stuck)
+    assert all(torch.equal(a, b) for a, b in zip(dec0.parameters(), dec.parameters(), strict=True))

@@ -321,3 +321,49 @@ def test_warm_up_runs_the_clustering_even_when_its_query_finds_nothing(toy, monk
     calls.clear()
     q.warm_up()
     assert calls  # so the first DBSCAN (scikit-learn's import) is not the operator's query
+
+
+def test_the_kept_cluster_is_the_most_similar_one_not_the_largest() -> None:
+    """A large cluster just above the floor (the robot's arm in two bench arrangements) must
+    not win over the object, which is smaller but far more similar."""
+    enc = TableTextEncoder(WORDS)
+    scene, seg = toy_scene(enc.encode, enc.dim)
+    rng = np.random.default_rng(3)
+    arm = blob([-0.2, -0.2, 0.15], 600, rng, r=0.04)
+    mug, giraffe, body = (enc.encode([w])[0] for w in ("mug", "giraffe", "body"))
+    lat = scene.latents.detach().clone()
+    mug_rows = np.nonzero((seg == 1) | (seg == 2))[0]
+    lat[mug_rows] = mug + 0.3 * body  # cosine ~0.96 to "mug"
+    arm_lat = (0.68 * mug + 0.733 * giraffe).expand(len(arm), -1)  # cosine 0.68
+    big = GaussianScene(
+        torch.cat([scene.means.detach(), torch.tensor(arm, dtype=torch.float32)]),
+        latents=torch.cat([lat, arm_lat]),
+        opacity_logits=torch.full((len(seg) + len(arm),), 3.0),
+    )
+    big.set_decoder(scene.decoder, **decoder_kwargs(scene.decoder))
+    arm_rows = set(range(len(seg), len(seg) + len(arm)))
+    cfg = QueryConfig(min_similarity=0.65, eps_spacing=0.0)
+    picked = set(SceneQuery(big, enc, cfg).object("mug").indices.tolist())
+    assert len(picked & set(mug_rows.tolist())) >= 0.9 * len(mug_rows) and not picked & arm_rows
+    largest = QueryConfig(min_similarity=0.65, eps_spacing=0.0, keep="largest")
+    by_size = set(SceneQuery(big, enc, largest).object("mug").indices.tolist())
+    assert len(by_size) > 0.9 * len(arm_rows) and by_size <= arm_rows  # the released rule
+    with pytest.raises(ValueError, match="keep"):
+        QueryConfig(keep="best")
+
+
+def test_dbscan_keep_modes() -> None:
+    from splat.query import dbscan_keep
+
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([blob([0, 0, 0], 100, rng), blob([1, 0, 0], 30, rng)])
+    w = np.r_[np.full(100, 0.05), np.full(30, 0.3)]  # mass 5 against 9
+    small = np.arange(130) >= 100
+    assert np.array_equal(dbscan_keep(pts, 0.05, 5, "similar", w), small)
+    assert np.array_equal(dbscan_keep(pts, 0.05, 5, "largest"), ~small)
+    assert dbscan_keep(pts, 0.05, 5, "all").all()
+    assert np.array_equal(dbscan_keep(pts, 0.05, 5, "similar", np.ones(130)), ~small)  # = size
+    with pytest.raises(ValueError, match="one weight per point"):
+        dbscan_keep(pts, 0.05, 5, "similar")
+    with pytest.raises(ValueError, match="keep must be"):
+        dbscan_keep(pts, 0.05, 5, "best")
