@@ -229,11 +229,7 @@ def _lift(scene, frames, train, references, fcfg, progress) -> tuple[float, dict
         lr=fcfg.lift_lr,
         progress=progress,
     )
-    report: dict[str, Any] = {
-        "gaussians_fitted": fit.gaussians_fitted,
-        "loss_before": _finite(fit.loss_before),
-        "loss_after": _finite(fit.loss_after),
-    }
+    report: dict[str, Any] = {"gaussians_fitted": fit.gaussians_fitted, **_losses(fit)}
     if fcfg.lift_decoder_steps > 0:
         scene.latents, decoder, dfit = fit_decoder(
             scene.latents,
@@ -247,14 +243,15 @@ def _lift(scene, frames, train, references, fcfg, progress) -> tuple[float, dict
             progress=progress,
         )
         scene.set_decoder(decoder, **decoder_kwargs(decoder))
-        report["decoder"] = {
-            "loss_before": _finite(dfit.loss_before),
-            "loss_after": _finite(dfit.loss_after),
-            "seconds": round(dfit.seconds, 3),
-        }
+        report["decoder"] = {**_losses(dfit), "seconds": round(dfit.seconds, 3)}
     seconds = time.perf_counter() - t0
     report["seconds"] = round(seconds, 3)
     return seconds, report
+
+
+def _losses(fit: Any) -> dict[str, float | None]:
+    """A fit report's losses, JSON-safe."""
+    return {"loss_before": _finite(fit.loss_before), "loss_after": _finite(fit.loss_after)}
 
 
 def _train_size(frame: Frame, config: SplatConfig) -> tuple[int, int]:

@@ -167,7 +167,8 @@ class FeatureConfig:
     lift_decoder_steps: int = 300
     """Adam steps of the second stage of the fit, which trains the decoder with the latents
     on the lifted features (:func:`splat.features.lift.fit_decoder`); 0 keeps the decoder
-    as distilled (the last sessions' builds). About 4 s on 18.6k Gaussians."""
+    as distilled (the last sessions' builds). 4.2 s on 18.6k Gaussians run alone, about
+    9 s inside the static bench's engine builds."""
     lift_decoder_batch: int = 2048
     """Gaussians per step of that stage (a full batch decodes every Gaussian into the
     reference space each step: 22 s instead of 4 s, and no better on the bench scenes)."""

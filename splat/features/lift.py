@@ -267,8 +267,6 @@ def fit_decoder(
     dev = latents.device
     n = latents.shape[0]
     dec = copy.deepcopy(decoder)
-    for p in dec.parameters():
-        p.requires_grad_(False)
     if n == 0 or steps <= 0:
         return latents.detach().clone(), dec, FitReport(0, float("nan"), float("nan"), 0.0)
     has_part = bool(getattr(dec, "has_part", False)) and lambda_part > 0
@@ -291,7 +289,7 @@ def fit_decoder(
         return total.mean()
 
     z = latents.detach().clone().requires_grad_(True)
-    weights = [p for p in dec.parameters()]
+    weights = list(dec.parameters())
     for p in weights:
         p.requires_grad_(True)
     opt = torch.optim.Adam([{"params": [z], "lr": lr}, {"params": weights, "lr": decoder_lr}])
