@@ -53,7 +53,8 @@ class ExecutionResult:
     steps_done: int = 0  # steps that completed
     failed_step: str | None = None  # label of the step that failed
     reason: str | None = None
-    error_kind: str | None = None  # "reflex" | "connection" | "stopped" | "grasp" | "drop"
+    # "reflex" | "planner" | "connection" | "stopped" | "grasp" | "drop"
+    error_kind: str | None = None
     recovered: bool = True  # the arm is usable after the failure
     gripper_width_m: float | None = None  # width after closing [m]
     closed_to_m: float | None = None  # width the close step commanded [m]

@@ -34,6 +34,12 @@ class RobotConfig:
     grasp_epsilon_outer_m: float = 0.08  # ... and this much outside it (full opening) [m]
     realtime: str = "auto"  # "enforce" | "ignore" | "auto" (ignore on loopback, enforce otherwise)
     reconnect_timeout_s: float = 10.0  # how long to keep retrying after a connection loss [s]
+    # franky's trajectory generator (Ruckig) now and then fails to compute a motion from the
+    # arm's exact state ("Motion planner failed with error code -111", a synchronisation
+    # step; -101 likewise): a numeric failure at that state, not a fault of the target. A
+    # single-target motion (move, move_joints) that fails so is issued again to the same
+    # target from where the arm stopped, this many times; 0 reports the first failure.
+    planner_retries: int = 2
 
 
 class MotionError(RuntimeError):
@@ -42,7 +48,8 @@ class MotionError(RuntimeError):
     kind: ``"reflex"`` (the arm's safety reflex or another control error; errors were cleared),
     ``"connection"`` (the link to the arm dropped; franky reconnected when ``recovered``),
     ``"stopped"`` (``FrankyRobot.stop()`` was called while it ran),
-    ``"gripper"`` (the hand refused or failed a command; the arm itself is unaffected).
+    ``"gripper"`` (the hand refused or failed a command; the arm itself is unaffected),
+    ``"planner"`` (franky's trajectory generator failed on every try; errors were cleared).
     """
 
     def __init__(self, message: str, kind: str, recovered: bool):
@@ -109,6 +116,8 @@ class FrankyRobot:
             raise ValueError(
                 f"relative_dynamics_factor must be in (0, 1], got {config.relative_dynamics_factor}"
             )
+        if config.planner_retries < 0:
+            raise ValueError(f"planner_retries must be >= 0, got {config.planner_retries}")
         self.config = config
         self._franky = franky
         self._stop_requested = threading.Event()
@@ -171,12 +180,15 @@ class FrankyRobot:
         if not 0 < dynamics <= 1:
             raise ValueError(f"dynamics must be in (0, 1], got {dynamics}")
         f = self._franky
-        motion = f.CartesianMotion(
-            f.CartesianState(f.RobotPose(self._affine(T_base_ee))),
-            f.ReferenceType.Absolute,
-            f.RelativeDynamicsFactor(dynamics),
+        pose = self._affine(T_base_ee)
+        self._run_retried(
+            lambda: f.CartesianMotion(
+                f.CartesianState(f.RobotPose(pose)),
+                f.ReferenceType.Absolute,
+                f.RelativeDynamicsFactor(dynamics),
+            ),
+            asynchronous,
         )
-        self._run(motion, asynchronous)
 
     def move_waypoints(
         self, T_base_ee: Sequence[np.ndarray], *, asynchronous: bool = False
@@ -190,17 +202,36 @@ class FrankyRobot:
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q must be 7 finite joint angles [rad], got {q}")
-        self._run(self._franky.JointMotion(q.tolist()), asynchronous)
+        self._run_retried(lambda: self._franky.JointMotion(q.tolist()), asynchronous)
 
-    def _run(self, motion, asynchronous: bool) -> None:
+    def _run_retried(self, make_motion, asynchronous: bool) -> None:
+        """Run ``make_motion()``; on a planner failure, a fresh one (a motion runs only once)."""
+        retries = 0 if asynchronous else self.config.planner_retries
         self._stop_requested.clear()
+        for attempt in range(retries + 1):
+            try:
+                # A stop() that lands between tries must not be lost to the next one.
+                self._run(make_motion(), asynchronous, tries=attempt + 1, clear_stop=False)
+                return
+            except MotionError as e:
+                if e.kind != "planner" or not e.recovered or attempt == retries:
+                    raise
+                if self._stop_requested.is_set():
+                    self._stop_requested.clear()
+                    raise MotionError(
+                        f"motion on {self.config.hostname} stopped on request", "stopped", True
+                    ) from e
+
+    def _run(self, motion, asynchronous: bool, *, tries: int = 1, clear_stop: bool = True) -> None:
+        if clear_stop:
+            self._stop_requested.clear()
         try:
             with _scheduling_kept(self._enforce_rt):
                 self._robot.move(motion, asynchronous=asynchronous)
         except Exception as e:
-            raise self._motion_error(e) from e
+            raise self._motion_error(e, tries=tries) from e
 
-    def _motion_error(self, e: Exception) -> MotionError:
+    def _motion_error(self, e: Exception, *, tries: int = 1) -> MotionError:
         """Classify a failed motion and bring the arm back to a usable state."""
         host = self.config.hostname
         if isinstance(e, self._franky.NetworkException):
@@ -218,14 +249,18 @@ class FrankyRobot:
         if self._stop_requested.is_set():
             self._stop_requested.clear()
             return MotionError(f"motion on {host} stopped on request", "stopped", True)
+        kind, what = "reflex", str(e)
+        if "Motion planner failed" in what:
+            kind = "planner"
+            what += f" on all {tries} tries" if tries > 1 else ""
         # A reflex leaves the robot in an error state; clear it so the next command works.
         try:
             self._robot.recover_from_errors()
         except Exception as again:
             return MotionError(
-                f"motion failed on {host}: {e}; error recovery failed: {again}", "reflex", False
+                f"motion failed on {host}: {what}; error recovery failed: {again}", kind, False
             )
-        return MotionError(f"motion failed on {host}: {e}; errors cleared", "reflex", True)
+        return MotionError(f"motion failed on {host}: {what}; errors cleared", kind, True)
 
     def join(self) -> None:
         """Wait for an asynchronous motion to finish; raises :class:`MotionError` if it failed."""

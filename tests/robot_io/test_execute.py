@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -142,6 +143,135 @@ def test_a_reflex_is_reported_and_cleared():
     with pytest.raises(MotionError, match="reflex") as e:
         robot.move(np.diag([1.0, -1.0, -1.0, 1.0]))
     assert e.value.kind == "reflex" and e.value.recovered and robot._robot.recovered == 1
+
+
+@pytest.mark.sim
+def test_a_motion_cut_short_by_the_planner_is_finished_from_where_the_arm_stopped(sim):
+    world, robot, _, _, q_home = sim
+    real = robot._robot
+
+    class Failing:  # the first motion runs part of the way, then fails as Ruckig's -111 did
+        motions = 0
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def move(self, motion, asynchronous=False):
+            self.motions += 1
+            if self.motions > 1:
+                return real.move(motion, asynchronous=asynchronous)
+            real.move(motion, asynchronous=True)
+            world.wait_sim(0.5)
+            real.stop()
+            with contextlib.suppress(Exception):  # "Move command preempted"
+                real.join_motion()
+            self.stopped_at = robot.state().T_base_ee[:3, 3]
+            raise RuntimeError("Motion planner failed with error code -111")
+
+    T_start = robot.state().T_base_ee
+    T = T_start.copy()
+    T[:3, 3] += (0.0, 0.12, -0.08)
+    robot._robot = Failing()
+    try:
+        robot.move(T)
+        assert robot._robot.motions == 2
+        stopped_at = robot._robot.stopped_at
+    finally:
+        robot._robot = real
+    # It did stop part of the way, and the fresh motion went on from there to the target.
+    assert (
+        0.01
+        < np.linalg.norm(stopped_at - T_start[:3, 3])
+        < np.linalg.norm(T[:3, 3] - T_start[:3, 3]) - 0.01
+    )
+    assert np.linalg.norm(robot.state().T_base_ee[:3, 3] - T[:3, 3]) < 0.002
+    robot.move_joints(q_home)
+
+
+class _PlannerArm:
+    """Raises franky's planner error (a Ruckig failure, as CI met mid-scan) ``fails`` times."""
+
+    def __init__(self, fails: int):
+        self.fails, self.motions, self.recovered = fails, [], 0
+
+    def move(self, motion, asynchronous=False):
+        if any(m is motion for m in self.motions):  # franky refuses to run a motion twice
+            raise AssertionError("the same motion object was run again")
+        self.motions.append(motion)
+        if len(self.motions) <= self.fails:
+            raise RuntimeError("Motion planner failed with error code -111")
+
+    def recover_from_errors(self):
+        self.recovered += 1
+
+
+def _robot_on(arm, **config):
+    import franky
+
+    from robot_io.franky_robot import FrankyRobot, RobotConfig
+
+    robot = FrankyRobot.__new__(FrankyRobot)
+    robot.config, robot._franky, robot._robot = RobotConfig(**config), franky, arm
+    robot._stop_requested = threading.Event()
+    return robot
+
+
+def test_a_planner_failure_is_retried_with_a_fresh_motion_to_the_same_target():
+    T = np.diag([1.0, -1.0, -1.0, 1.0])
+    T[:3, 3] = (0.4, 0.1, 0.3)
+    arm = _PlannerArm(fails=2)
+    _robot_on(arm).move(T)  # two failures, then the third try runs
+    assert len(arm.motions) == 3 and arm.recovered == 2
+    targets = [np.asarray(m.target.pose.end_effector_pose.matrix) for m in arm.motions]
+    for target in targets:
+        np.testing.assert_allclose(target, T, atol=1e-12)
+
+    arm = _PlannerArm(fails=1)
+    _robot_on(arm).move_joints(np.zeros(7))
+    assert len(arm.motions) == 2 and arm.recovered == 1
+
+
+def test_a_planner_failure_on_every_try_is_reported_as_such():
+    from robot_io.franky_robot import MotionError
+
+    arm = _PlannerArm(fails=99)
+    with pytest.raises(MotionError, match=r"error code -111 on all 3 tries; errors cleared$") as e:
+        _robot_on(arm).move(np.diag([1.0, -1.0, -1.0, 1.0]))
+    assert e.value.kind == "planner" and e.value.recovered and len(arm.motions) == 3
+
+    arm = _PlannerArm(fails=99)
+    with pytest.raises(MotionError, match=r"error code -111; errors cleared$") as e:
+        _robot_on(arm, planner_retries=0).move_joints(np.zeros(7))
+    assert e.value.kind == "planner" and len(arm.motions) == 1
+
+    # A stop() asked for while the errors were being cleared ends the motion: no retry.
+    class StopDuringRecovery(_PlannerArm):
+        def recover_from_errors(self):
+            super().recover_from_errors()
+            robot._stop_requested.set()
+
+    arm = StopDuringRecovery(fails=1)
+    robot = _robot_on(arm)
+    with pytest.raises(MotionError, match="stopped on request") as e:
+        robot.move(np.diag([1.0, -1.0, -1.0, 1.0]))
+    assert e.value.kind == "stopped" and len(arm.motions) == 1
+    assert not robot._stop_requested.is_set()
+
+    # A reflex is the arm refusing the motion: it is never re-issued.
+    class Reflex(_PlannerArm):
+        def move(self, motion, asynchronous=False):
+            self.motions.append(motion)
+            raise RuntimeError("libfranka: Move command aborted: motion aborted by reflex!")
+
+    arm = Reflex(0)
+    with pytest.raises(MotionError) as e:
+        _robot_on(arm).move(np.diag([1.0, -1.0, -1.0, 1.0]))
+    assert e.value.kind == "reflex" and len(arm.motions) == 1
+
+    from robot_io.franky_robot import FrankyRobot, RobotConfig
+
+    with pytest.raises(ValueError, match="planner_retries"):
+        FrankyRobot(RobotConfig(planner_retries=-1))
 
 
 def test_a_failed_gripper_command_is_a_reported_step_failure():
