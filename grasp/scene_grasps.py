@@ -134,10 +134,13 @@ class SurfaceConfig:
 # 40° cone (friction coefficient 0.84), hands whose closing region is mostly (50 %) the
 # part, and, where nothing passes even that cone, the best-aligned hands on the part
 # flagged ``antipodal=False``, keep the top grasp on the asked part (see the grasp bench's
-# ``--scene`` rows). 150 samples: the surface is smooth; 100 lost a mug handle of 8. 5 mm
-# free beside the object at full opening: a mug's rendered outer wall lies ~3 mm inside the
-# true one, and the three object-level mug trials that slipped in the static bench (seeds
-# 2, 12, 17 of 18) were 74 mm grasps across its 80 mm mouth whose pads came down on the rim.
+# ``--scene`` rows). 150 samples: the surface is smooth; 100 lost a mug handle of 8. 8 mm
+# free beside the object at full opening (at most 64 mm of the hand's 80 mm between the
+# pads): across a mug's mouth the hands see its inner wall, up to ~9 mm inside the outer
+# one (the fingers stopped at 74-78 mm where the surface said 68-70 mm), so the widest
+# hands close on the whole mug with no travel left. Of the 30 kept bench arrangements, the
+# six whose top mug grasp went across the body (64-70 mm) held 3; the other 24 held all.
+# (5 mm, the earlier value, was set when those grasps measured ~74 mm and landed on the rim.)
 SCENE_GRASP_CONFIG = replace(
     GraspConfig(),
     friction_deg=40.0,
@@ -145,7 +148,7 @@ SCENE_GRASP_CONFIG = replace(
     num_samples=150,
     min_part_fraction=0.5,
     min_contact_part_fraction=0.5,
-    open_clearance_m=0.005,
+    open_clearance_m=0.008,
     weight_purity=0.5,
 )
 
