@@ -35,10 +35,11 @@ class RobotConfig:
     realtime: str = "auto"  # "enforce" | "ignore" | "auto" (ignore on loopback, enforce otherwise)
     reconnect_timeout_s: float = 10.0  # how long to keep retrying after a connection loss [s]
     # franky's trajectory generator (Ruckig) now and then fails to compute a motion from the
-    # arm's exact state ("Motion planner failed with error code -111", a synchronisation
-    # step; -101 likewise): a numeric failure at that state, not a fault of the target. A
-    # single-target motion (move, move_joints) that fails so is issued again to the same
-    # target from where the arm stopped, this many times; 0 reports the first failure.
+    # arm's exact state ("Motion planner failed with error code -111", its synchronisation
+    # step; CI met it mid-scan): a numeric failure at that state, not a fault of the target.
+    # A single-target motion (move, move_joints) that fails so is issued again to the same
+    # target from where the arm stopped, this many times; 0 reports the first failure. A
+    # failure the target itself causes fails every try and is reported as kind "planner".
     planner_retries: int = 2
 
 
