@@ -182,7 +182,7 @@ class FrankyRobot:
             raise ValueError(f"dynamics must be in (0, 1], got {dynamics}")
         f = self._franky
         pose = self._affine(T_base_ee)
-        self._run_retried(
+        self._run(
             lambda: f.CartesianMotion(
                 f.CartesianState(f.RobotPose(pose)),
                 f.ReferenceType.Absolute,
@@ -197,40 +197,39 @@ class FrankyRobot:
         """Move through a sequence of end-effector poses [K, 4, 4]."""
         f = self._franky
         wps = [f.CartesianWaypoint(f.RobotPose(self._affine(T))) for T in T_base_ee]
-        self._run(f.CartesianWaypointMotion(wps), asynchronous)
+        # Never retried: run again from partway, the path would go back over passed waypoints.
+        self._run(lambda: f.CartesianWaypointMotion(wps), asynchronous, retries=0)
 
     def move_joints(self, q: np.ndarray, *, asynchronous: bool = False) -> None:
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q must be 7 finite joint angles [rad], got {q}")
-        self._run_retried(lambda: self._franky.JointMotion(q.tolist()), asynchronous)
+        self._run(lambda: self._franky.JointMotion(q.tolist()), asynchronous)
 
-    def _run_retried(self, make_motion, asynchronous: bool) -> None:
-        """Run ``make_motion()``; on a planner failure, a fresh one (a motion runs only once)."""
-        retries = 0 if asynchronous else self.config.planner_retries
+    def _run(self, make_motion, asynchronous: bool, *, retries: int | None = None) -> None:
+        """Run ``make_motion()``; after a planner failure, a fresh one (franky runs a motion
+        only once), up to ``retries`` times (default ``config.planner_retries``; none when
+        asynchronous)."""
+        if retries is None:
+            retries = 0 if asynchronous else self.config.planner_retries
+        # Cleared once per call, not per try: a stop() between tries must end the motion.
         self._stop_requested.clear()
         for attempt in range(retries + 1):
+            motion = make_motion()
             try:
-                # A stop() that lands between tries must not be lost to the next one.
-                self._run(make_motion(), asynchronous, tries=attempt + 1, clear_stop=False)
+                with _scheduling_kept(self._enforce_rt):
+                    self._robot.move(motion, asynchronous=asynchronous)
                 return
-            except MotionError as e:
-                if e.kind != "planner" or not e.recovered or attempt == retries:
-                    raise
+            except Exception as e:
+                error = self._motion_error(e, tries=attempt + 1)
+                if error.kind != "planner" or not error.recovered or attempt == retries:
+                    raise error from e
                 if self._stop_requested.is_set():
-                    self._stop_requested.clear()
-                    raise MotionError(
-                        f"motion on {self.config.hostname} stopped on request", "stopped", True
-                    ) from e
+                    raise self._stopped() from e
 
-    def _run(self, motion, asynchronous: bool, *, tries: int = 1, clear_stop: bool = True) -> None:
-        if clear_stop:
-            self._stop_requested.clear()
-        try:
-            with _scheduling_kept(self._enforce_rt):
-                self._robot.move(motion, asynchronous=asynchronous)
-        except Exception as e:
-            raise self._motion_error(e, tries=tries) from e
+    def _stopped(self) -> MotionError:
+        self._stop_requested.clear()
+        return MotionError(f"motion on {self.config.hostname} stopped on request", "stopped", True)
 
     def _motion_error(self, e: Exception, *, tries: int = 1) -> MotionError:
         """Classify a failed motion and bring the arm back to a usable state."""
@@ -248,8 +247,7 @@ class FrankyRobot:
                 f"lost the connection to the FR3 at {host} ({e}); reconnected", "connection", True
             )
         if self._stop_requested.is_set():
-            self._stop_requested.clear()
-            return MotionError(f"motion on {host} stopped on request", "stopped", True)
+            return self._stopped()
         kind, what = "reflex", str(e)
         if "Motion planner failed" in what:
             kind = "planner"

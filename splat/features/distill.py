@@ -168,7 +168,7 @@ class FeatureConfig:
     """Adam steps of the second stage of the fit, which trains the decoder with the latents
     on the lifted features (:func:`splat.features.lift.fit_decoder`); 0 keeps the decoder
     as distilled (the last sessions' builds). 4.2 s on 18.6k Gaussians run alone, about
-    9 s inside the static bench's engine builds."""
+    9 s inside the static bench's engine builds, where franky-sim's loop holds half a core."""
     lift_decoder_batch: int = 2048
     """Gaussians per step of that stage (a full batch decodes every Gaussian into the
     reference space each step: 22 s instead of 4 s, and no better on the bench scenes)."""

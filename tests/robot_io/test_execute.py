@@ -124,7 +124,7 @@ def test_stop_works_mid_motion(sim):
 def test_a_reflex_is_reported_and_cleared():
     import franky
 
-    from robot_io.franky_robot import FrankyRobot, MotionError, RobotConfig
+    from robot_io.franky_robot import MotionError
 
     class Arm:  # franky-sim does not simulate reflexes; the real arm raises like this
         recovered = 0
@@ -137,9 +137,7 @@ def test_a_reflex_is_reported_and_cleared():
         def recover_from_errors(self):
             self.recovered += 1
 
-    robot = FrankyRobot.__new__(FrankyRobot)
-    robot.config, robot._franky, robot._robot = RobotConfig(), franky, Arm()
-    robot._stop_requested = threading.Event()
+    robot = _robot_on(Arm())
     with pytest.raises(MotionError, match="reflex") as e:
         robot.move(np.diag([1.0, -1.0, -1.0, 1.0]))
     assert e.value.kind == "reflex" and e.value.recovered and robot._robot.recovered == 1
