@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,16 +24,19 @@ from typing import Any
 import numpy as np
 import torch
 
+from robot_io.files import check_out_folder, read_json_file, replace_folder
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
 from splat.config import SplatConfig
 from splat.init import initialise
 from splat.metrics import depth_abs_errors, psnr
 from splat.optimise import OptimiseResult, optimise, prepare_view, render_view
-from splat.ply import save_scene
+from splat.ply import MAX_JSON_BYTES, SCENE_FILES, scene_files
 from splat.scene import GaussianScene
 
 REPORT_NAME = "report.json"
+BUILD_FORMAT = "graspsplats-build"  # the tag in a build folder's .graspsplats marker
+BUILD_FILES = SCENE_FILES | {REPORT_NAME}
 
 
 def split_heldout(n: int, every: int) -> tuple[list[int], list[int]]:
@@ -266,34 +267,41 @@ def _resolve_backend(backend: str, device: torch.device) -> str:
     return choose_backend(backend, device)
 
 
-def write_build(out_dir: str | os.PathLike[str], scene: GaussianScene, report: dict) -> Path:
-    """Write the scene and ``report.json`` into ``out_dir`` atomically: everything goes to
-    a hidden sibling folder first, which then replaces ``out_dir`` (an existing build
-    there is replaced; any other non-empty folder is refused)."""
+def check_build_out(out_dir: str | os.PathLike[str]) -> Path:
+    """``out_dir`` as a Path, or ValueError when :func:`write_build` could not write it: it
+    is a file or under one, its parent is not writable, or it is a non-empty folder that is
+    not a build this program wrote (a ``.graspsplats`` marker of a build, build files only).
+    Call it before the work, so that a bad ``--out`` fails fast."""
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"build: --out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / REPORT_NAME).exists():
-        raise ValueError(
-            f"build: --out {out} is a non-empty folder without a {REPORT_NAME}; refusing to "
-            "replace it. Choose a new or empty folder."
-        )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        save_scene(scene, tmp)
-        (tmp / REPORT_NAME).write_text(json.dumps(report, indent=2, default=float))
-        old = None
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
-            out.rename(old)
-        tmp.rename(out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    check_out_folder(out, BUILD_FORMAT, BUILD_FILES, f"build: --out {out}")
     return out
+
+
+def write_build(out_dir: str | os.PathLike[str], scene: GaussianScene, report: dict) -> Path:
+    """Write the scene, ``report.json`` and the build marker as the folder ``out_dir``, by a
+    whole-folder swap (:func:`robot_io.files.replace_folder`): an earlier build there is replaced,
+    anything else is refused (:func:`check_build_out`) and left untouched."""
+    out = check_build_out(out_dir)
+    text = json.dumps(report, indent=2, default=float) + "\n"
+    files = {**scene_files(scene), REPORT_NAME: text.encode()}
+    replace_folder(out, BUILD_FORMAT, BUILD_FILES, files, f"build: --out {out}")
+    return out
+
+
+def read_build_report(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """The checked ``report.json`` of a build folder: FileNotFoundError when it is absent,
+    ValueError naming the file when it is not a JSON object (at most ``MAX_JSON_BYTES``) or a
+    field the product reads has the wrong type (``dataset`` a string, ``bench_key``,
+    ``heldout`` objects)."""
+    path = Path(folder) / REPORT_NAME
+    report = read_json_file(path, MAX_JSON_BYTES)
+    for key, kind in (("dataset", str), ("bench_key", dict), ("heldout", dict)):
+        if key in report and not isinstance(report[key], kind):
+            raise ValueError(
+                f"{path}: {key} must be a {'string' if kind is str else 'JSON object'}, got "
+                f"{type(report[key]).__name__} {report[key]!r:.80}"
+            )
+    return report
 
 
 def _finite(x: float) -> float | None:

@@ -11,8 +11,9 @@ Parameterisation (what is stored, and so what is optimised and saved):
   the [0, 1] colour makes the ``.ply`` round trip bit-exact and keeps 3DGS's learning rate
   meaningful. ``colors`` reads and writes it as RGB in [0, 1];
 - ``latents [N,D]`` low-dimensional features, decoded by ``decoder`` into CLIP space;
-- ``decoder`` an ``nn.Module`` or None, with ``decoder_config`` = ``{"class": "pkg.mod:Cls",
-  "kwargs": {...}}`` so that it can be rebuilt when loaded;
+- ``decoder`` an ``nn.Module`` or None, with ``decoder_config`` = ``{"class": name,
+  "kwargs": {...}}`` so that it can be rebuilt when loaded: a scene file may name only the
+  decoders of ``splat.decoders.DECODERS`` (by short name, never a code path), so only those save;
 - ``metadata`` a JSON-serialisable dict (provenance, build report, ...).
 """
 
@@ -197,8 +198,9 @@ class GaussianScene:
         if decoder is None:
             self.decoder_config = None
             return
-        cls = type(decoder)
-        self.decoder_config = {"class": f"{cls.__module__}:{cls.__qualname__}", "kwargs": kwargs}
+        from splat.decoders import decoder_name
+
+        self.decoder_config = {"class": decoder_name(type(decoder)), "kwargs": kwargs}
 
     # --- geometry edits -----------------------------------------------------------------
     def apply_rigid(self, T: torch.Tensor, mask: torch.Tensor | None = None) -> None:

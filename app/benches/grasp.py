@@ -328,12 +328,14 @@ def _sim_section(args) -> dict:
 def _scene_dataset(scene_dir: Path) -> Path:
     """The labelled scan a scene was built from (``report.json``'s ``dataset``, or the
     ``scan`` folder beside it, as ``bench static`` keeps them)."""
-    import json
+    from splat.build import REPORT_NAME, read_build_report
 
     beside = scene_dir.parent / "scan"
-    if not (scene_dir / "report.json").is_file() and (beside / "dataset.json").is_file():
+    if not (scene_dir / REPORT_NAME).is_file() and (beside / "dataset.json").is_file():
         return beside
-    report = json.loads((scene_dir / "report.json").read_text())
+    report = read_build_report(scene_dir)
+    if "dataset" not in report:
+        raise ValueError(f"{scene_dir / REPORT_NAME}: no 'dataset' field names the scan")
     ds = Path(report["dataset"])
     for cand in (ds, scene_dir.parent / ds, scene_dir.parent / ds.name):
         if (cand / "dataset.json").is_file():

@@ -86,9 +86,10 @@ def _build(name: str, ds, splat_cfg, feat_cfg, args) -> tuple[Any, dict]:
 
     out = args.scenes / name
     want = {"config": asdict(splat_cfg), "features": asdict(feat_cfg), "dataset": str(ds.path)}
-    rep = out / "report.json"
-    if rep.exists() and not args.rebuild:
-        report = json.loads(rep.read_text())
+    from splat.build import REPORT_NAME, read_build_report
+
+    if (out / REPORT_NAME).exists() and not args.rebuild:
+        report = read_build_report(out)
         if report.get("bench_key") == json.loads(json.dumps(want)):
             return load_scene(out), report
     r = build_scene(

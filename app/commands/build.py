@@ -48,11 +48,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    # Cheap checks first, so a bad device fails before any data is read.
-    from splat.build import build_scene, check_device, write_build
+    # Cheap checks first, so a bad device or --out fails before any data is read.
+    from splat.build import build_scene, check_build_out, check_device, write_build
     from splat.config import SplatConfig
 
     check_device(args.device)
+    check_build_out(args.out)
     config = SplatConfig.for_device(args.device).with_overrides(
         iterations=args.iterations,
         max_gaussians=args.max_gaussians,

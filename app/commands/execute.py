@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from app.dataset_args import nonnegative_float, nonnegative_int, positive_int
+
 # Fixed so that a token printed by a dry run is recomputed by the approving run (another
 # process): the token proves the plan was seen, not who saw it (see robot_io.approval).
 CLI_SECRET = b"graspsplats-cli-approval"
@@ -46,7 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--part", default="", help="part to grasp (e.g. handle; default: anywhere)")
     p.add_argument("--negatives", nargs="*", default=[], help="extra negative texts")
     p.add_argument("--robot", default="sim", help="'sim' (franky-sim) or the FR3's IP address")
-    p.add_argument("--seed", type=int, default=None, help="simulated tabletop of this seed")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=None, help="simulated tabletop of this seed"
+    )
     p.add_argument("--spec", default=None, help="simulated tabletop from this spec JSON")
     p.add_argument("--calibration", default=None, help="calibration file (--robot IP)")
     p.add_argument("--approve", metavar="TOKEN", help="execute the plan this token approves")
@@ -56,11 +60,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=Path("graspsplats-plan.json"),
         help="where the dry run saves the plan it shows (default %(default)s)",
     )
-    p.add_argument("--frames", type=int, default=30, help="wrist frames when scanning (30)")
-    p.add_argument("--iterations", type=int, default=None, help="optimisation iterations")
-    p.add_argument("--rank", type=int, default=0, help="which proposal to plan (0 = top)")
-    p.add_argument("--lift", type=float, default=0.10, help="lift height [m] (0.10)")
-    p.add_argument("--hold", type=float, default=3.0, help="hold time [s] (3)")
+    p.add_argument(
+        "--frames", type=positive_int, default=30, help="wrist frames when scanning (30)"
+    )
+    p.add_argument("--iterations", type=positive_int, default=None, help="optimisation iterations")
+    p.add_argument(
+        "--rank", type=nonnegative_int, default=0, help="which proposal to plan (0 = top)"
+    )
+    p.add_argument("--lift", type=nonnegative_float, default=0.10, help="lift height [m] (0.10)")
+    p.add_argument("--hold", type=nonnegative_float, default=3.0, help="hold time [s] (3)")
     p.set_defaults(func=run)
     return p
 
@@ -219,7 +227,9 @@ def run(args: argparse.Namespace) -> int:
     built = _is_scene(scene_path)
     meta = None
     if built:
-        meta = json.loads((scene_path / "scene.json").read_text()).get("metadata")
+        from splat.ply import JSON_NAME, read_scene_json
+
+        meta = read_scene_json(scene_path / JSON_NAME).get("metadata")
     if args.robot == "sim":
         spec = _sim_spec(args, meta)
         tmp = Path(tempfile.mkdtemp(prefix="graspsplats-spec-"))

@@ -9,14 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from splat.features.distill import FeatureDecoder, decoder_kwargs
 from splat.ply import load_scene, save_scene, scene_to_ply_bytes
 from splat.scene import GaussianScene
-
-
-class TinyDecoder(torch.nn.Module):
-    def __init__(self, latent_dim: int, out_dim: int) -> None:
-        super().__init__()
-        self.lin = torch.nn.Linear(latent_dim, out_dim)
 
 
 def _scene(n: int = 50, d: int = 16) -> GaussianScene:
@@ -35,10 +30,11 @@ def _scene(n: int = 50, d: int = 16) -> GaussianScene:
 
 def test_roundtrip_bit_exact_with_decoder(tmp_path: Path) -> None:
     s = _scene()
-    dec = TinyDecoder(16, 8)
-    s.set_decoder(dec, latent_dim=16, out_dim=8)
+    dec = FeatureDecoder(16, 8, hidden=4)
+    s.set_decoder(dec, **decoder_kwargs(dec))
     save_scene(s, tmp_path / "sc")
     assert sorted(p.name for p in (tmp_path / "sc").iterdir()) == [
+        ".graspsplats",
         "decoder.pt",
         "scene.json",
         "scene.ply",
@@ -48,7 +44,7 @@ def test_roundtrip_bit_exact_with_decoder(tmp_path: Path) -> None:
         assert torch.equal(getattr(r, k), v), k
         assert getattr(r, k).dtype == torch.float32
     assert r.metadata == s.metadata
-    assert isinstance(r.decoder, TinyDecoder)
+    assert isinstance(r.decoder, FeatureDecoder)
     for (k, a), (_, b) in zip(
         dec.state_dict().items(), r.decoder.state_dict().items(), strict=True
     ):
@@ -133,6 +129,6 @@ def test_truncated_and_not_ply(tmp_path: Path) -> None:
 
 def test_decoder_without_config_is_refused(tmp_path: Path) -> None:
     s = _scene()
-    s.decoder = TinyDecoder(16, 2)
+    s.decoder = FeatureDecoder(16, 2)
     with pytest.raises(ValueError, match="set_decoder"):
         save_scene(s, tmp_path)
