@@ -32,6 +32,7 @@ from robot_io.validate import (
     check_intrinsics,
     check_label_ids,
     check_pose,
+    is_number,
     valid_depth_median,
 )
 
@@ -324,12 +325,17 @@ def load_dataset(
     stride: int = 1,
     max_frames: int | None = None,
     progress: ProgressFn = no_progress,
+    allow_outside: bool = False,
 ) -> Dataset:
     """Load and validate a data set folder (or its ``dataset.json``); depth comes back in metres.
 
     ``stride``/``max_frames`` pick every ``stride``-th frame, at most ``max_frames`` of them;
     frames not picked are neither read nor checked. Raises :class:`DatasetError` for any
     malformed content, naming the file and the fix.
+
+    Image paths in the index are relative to the folder: an absolute path, or one that leads
+    out of the folder (``../``, or a symlink resolving outside), is refused unless
+    ``allow_outside=True``. Two picked frames naming the same image file are refused.
     """
     root = Path(path)
     if root.name == INDEX_FILE and root.is_file():
@@ -350,6 +356,21 @@ def load_dataset(
     if not entries:
         raise DatasetError(f"{W}: 'frames' is empty; a data set needs at least one frame.")
     picked = select_indices(len(entries), stride, max_frames, "load_dataset")
+    real_root = _resolve(root, W)
+    seen: dict[Path, tuple[int, str]] = {}  # resolved image file -> (frame, key) naming it
+
+    def frame_file(i: int, key: str, raw: Any) -> Path:
+        where = f"{W} frame {i}"
+        p = _frame_path(root, real_root, raw, where, key, allow_outside)
+        real = _resolve(p, where)
+        if real in seen:
+            j, other = seen[real]
+            raise DatasetError(
+                f"{where}: {key!r} {raw!r} is the same file as frame {j}'s {other!r}; every "
+                "frame needs its own images. Fix the paths in the index."
+            )
+        seen[real] = (i, key)
+        return p
 
     frames: list[Frame] = []
     medians: list[float] = []
@@ -363,7 +384,7 @@ def load_dataset(
             if key not in e:
                 raise DatasetError(f"{where}: missing key {key!r}. Every frame needs it.")
         cam_name = e["camera"]
-        if cam_name not in cameras:
+        if not isinstance(cam_name, str) or cam_name not in cameras:
             raise DatasetError(
                 f"{where}: camera {cam_name!r} is not declared in 'cameras' "
                 f"(declared: {sorted(cameras)}). Add it there."
@@ -371,10 +392,25 @@ def load_dataset(
         width, height, K = cameras[cam_name]
         T_world_cam = check_pose(e["T_world_cam"], where)
         stamp = e.get("stamp", 0.0)
-        if not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
+        if not is_number(stamp) or not math.isfinite(stamp):
             raise DatasetError(f"{where}: stamp {stamp!r} is not a finite number of seconds.")
+        raw_labels = e.get("labels")
+        if raw_labels is not None and (
+            not isinstance(raw_labels, dict)
+            or "object" not in raw_labels
+            or "part" not in raw_labels
+        ):
+            raise DatasetError(
+                f'{where}: \'labels\' must be {{"object": path, "part": path}} (both id images).'
+            )
 
-        rgb_path = root / str(e["rgb"])
+        rgb_path = frame_file(i, "rgb", e["rgb"])
+        depth_path = frame_file(i, "depth", e["depth"])
+        label_paths = None
+        if raw_labels is not None:
+            label_paths = tuple(
+                frame_file(i, f"labels.{k}", raw_labels[k]) for k in ("object", "part")
+            )
         rgb = read_color(rgb_path, where)
         if rgb.shape[:2] != (height, width):
             raise DatasetError(
@@ -382,7 +418,6 @@ def load_dataset(
                 f"{cam_name!r} declares {width}x{height} (width x height). Fix the camera's "
                 "size in dataset.json or the image."
             )
-        depth_path = root / str(e["depth"])
         units = read_depth_units(depth_path, where)
         if units.shape != rgb.shape[:2]:
             raise DatasetError(
@@ -396,8 +431,8 @@ def load_dataset(
             medians.append(med)
 
         labels = None
-        if e.get("labels") is not None:
-            labels = _load_labels(root, e["labels"], label_names, rgb.shape[:2], where)
+        if label_paths is not None:
+            labels = _load_labels(label_paths, label_names, rgb.shape[:2], where)
         frames.append(
             Frame(
                 rgb=rgb,
@@ -506,25 +541,53 @@ def _parse_label_names(raw: Any, W: str) -> tuple[tuple[str, ...], tuple[str, ..
     return tuple(raw["objects"]), tuple(raw["parts"])
 
 
+def _frame_path(
+    root: Path, real_root: Path, raw: Any, where: str, key: str, allow_outside: bool
+) -> Path:
+    """``root / raw`` for an image path of the index, refused when it leaves the folder."""
+    if not isinstance(raw, str) or not raw.strip():
+        raise DatasetError(
+            f"{where}: {key!r} is {raw!r}; expected a file path (a string) relative to the "
+            "data set folder."
+        )
+    p = root / raw
+    if allow_outside:
+        return p
+    if Path(raw).is_absolute():
+        raise DatasetError(
+            f"{where}: {key!r} path {raw!r} is absolute; image paths must be relative to the "
+            "data set folder (a data set reads no file outside it). Copy the file into the "
+            "folder and name it relative to it."
+        )
+    real = _resolve(p, where)
+    if not real.is_relative_to(real_root):
+        raise DatasetError(
+            f"{where}: {key!r} path {raw!r} leads outside the data set folder (to {real}); a "
+            "data set reads no file outside its folder. Copy the file into the folder."
+        )
+    return p
+
+
+def _resolve(p: Path, where: str) -> Path:
+    try:
+        return p.resolve()
+    except (OSError, RuntimeError) as e:  # a symlink loop
+        raise DatasetError(f"{where}: {p} cannot be resolved ({e}).") from None
+
+
 def _load_labels(
-    root: Path,
-    raw: Any,
+    paths: tuple[Path, ...],
     label_names: tuple[tuple[str, ...], tuple[str, ...]] | None,
     shape: tuple[int, ...],
     where: str,
 ) -> Labels:
-    if not isinstance(raw, dict) or "object" not in raw or "part" not in raw:
-        raise DatasetError(
-            f'{where}: \'labels\' must be {{"object": path, "part": path}} (both id images).'
-        )
     if label_names is None:
         raise DatasetError(
             f"{where}: has labels but the index has no 'label_names'. Add "
             '"label_names": {"objects": [...], "parts": [...]} so ids have names.'
         )
     ids = []
-    for key, names in (("object", label_names[0]), ("part", label_names[1])):
-        p = root / str(raw[key])
+    for p, names in zip(paths, label_names, strict=True):
         img = _read_existing(p, where)
         if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
             raise DatasetError(

@@ -8,6 +8,7 @@ reading this code.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -33,8 +34,52 @@ class DatasetExistsError(DatasetError, FileExistsError):
     """``save_dataset`` would overwrite an existing data set."""
 
 
+def is_number(value: object) -> bool:
+    """A real number (int, float, numpy scalar); ``bool`` and strings are not numbers."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _first_non_number(value: object) -> tuple[object] | None:
+    """``(leaf,)`` for the first leaf of a nested list/array that is not a number, else None."""
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            bad = _first_non_number(v)
+            if bad is not None:
+                return bad
+        return None
+    if is_number(value):
+        return None
+    if isinstance(value, (str, bytes, dict, bool, np.bool_)) or value is None:
+        return (value,)
+    try:
+        arr = np.asarray(value)
+    except Exception:  # an object numpy cannot even wrap
+        return (value,)
+    if arr.dtype.kind in "iuf":
+        return None
+    if arr.dtype.kind == "O" and arr.ndim > 0:
+        return _first_non_number(arr.ravel().tolist())
+    return (value,)
+
+
+def check_numbers(value: object, where: str, name: str, hint: str = "") -> None:
+    """Every entry of ``value`` (a number or a nested list/array) is a real number.
+
+    ``numpy`` would turn ``"1.5"`` or ``true`` into numbers silently; a file that holds them
+    is malformed and is refused here, naming the field.
+    """
+    bad = _first_non_number(value)
+    if bad is not None:
+        leaf = bad[0]
+        raise DatasetError(
+            f"{where}: {name} holds {leaf!r} ({type(leaf).__name__}), not a number."
+            + (f" {hint}" if hint else "")
+        )
+
+
 def check_intrinsics(K: object, where: str) -> np.ndarray:
     """``K`` as a finite float64 [3, 3] pinhole matrix with positive focal lengths."""
+    check_numbers(K, where, "K", "Give K as [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in numbers.")
     try:
         K = np.asarray(K, dtype=np.float64)
     except (TypeError, ValueError):
@@ -67,6 +112,7 @@ def check_pose(T: object, where: str, name: str = "T_world_cam") -> np.ndarray:
     hint = (
         f"Write {name} as a 4x4 camera-to-world matrix [R t; 0 0 0 1], R a rotation, t in metres."
     )
+    check_numbers(T, where, name, hint)
     try:
         T = np.asarray(T, dtype=np.float64)
     except (TypeError, ValueError):
@@ -99,15 +145,16 @@ def check_pose(T: object, where: str, name: str = "T_world_cam") -> np.ndarray:
 
 
 def check_depth_scale(depth_scale: object, where: str) -> float:
-    """``depth_scale`` (metres per stored depth unit) as a finite positive float."""
-    try:
-        s = float(depth_scale)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        s = math.nan
+    """``depth_scale`` (metres per stored depth unit) as a finite positive float.
+
+    Only a number is one: ``"0.001"`` (a string) and ``true`` are refused, not converted.
+    """
+    s = float(depth_scale) if is_number(depth_scale) else math.nan  # type: ignore[arg-type]
     if not math.isfinite(s) or s <= 0:
+        kind = "" if is_number(depth_scale) else f" (a {type(depth_scale).__name__})"
         raise DatasetError(
-            f"{where}: depth_scale is {depth_scale!r}; it must be a positive number of metres "
-            "per depth unit (0.001 for millimetre depth PNGs)."
+            f"{where}: depth_scale is {depth_scale!r}{kind}; it must be a positive number of "
+            "metres per depth unit (0.001 for millimetre depth PNGs)."
         )
     return s
 
@@ -175,7 +222,7 @@ def check_frame(frame: Frame, where: str) -> None:
         )
     check_intrinsics(frame.K, where)
     check_pose(frame.T_world_cam, where)
-    if not math.isfinite(float(frame.stamp)):
+    if not is_number(frame.stamp) or not math.isfinite(float(frame.stamp)):
         raise DatasetError(f"{where}: stamp is {frame.stamp!r}; give a finite time in seconds.")
     if frame.labels is not None:
         lab = frame.labels

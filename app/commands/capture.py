@@ -6,6 +6,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from app.dataset_args import nonnegative_float, nonnegative_int
 from app.terminal import progress_bar
 
 
@@ -13,11 +14,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("capture", help="scan the simulated tabletop through franky into a data set")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scene", type=Path, help="scene spec JSON (see README: Writing a scene)")
-    src.add_argument("--seed", type=int, default=None, help="random arrangement from a seed (0)")
+    src.add_argument(
+        "--seed", type=nonnegative_int, default=None, help="random arrangement from a seed (0)"
+    )
     p.add_argument("--frames", type=int, default=30, help="wrist-camera frames to capture (30)")
     p.add_argument("--out", type=Path, required=True, help="data set folder to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing data set")
-    p.add_argument("--depth-noise", type=float, default=0.0, help="depth noise std-dev [m] (0)")
+    p.add_argument(
+        "--depth-noise", type=nonnegative_float, default=0.0, help="depth noise std-dev [m] (0)"
+    )
     p.set_defaults(func=run)
     return p
 

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from app.dataset_args import finite_float, nonnegative_int, positive_int
 from grasp import GraspConfig, propose_grasps
 from grasp.cloud import crop_mask, read_cloud, segment_plane
 from grasp.gripper import PRESETS
@@ -29,12 +31,47 @@ from grasp.gripper import PRESETS
 
 def _floats(n: int):
     def parse(text: str) -> tuple[float, ...]:
-        vals = tuple(float(v) for v in text.split(","))
+        try:
+            vals = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            vals = ()
         if len(vals) != n:
             raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+        if not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"numbers must be finite, got {text!r}")
         return vals
 
+    parse.__name__ = f"{n}_numbers"
     return parse
+
+
+def _box(text: str) -> tuple[float, ...]:
+    """--crop: XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with each min <= its max."""
+    c = _floats(6)(text)
+    bad = [ax for ax, lo, hi in zip("xyz", c[:3], c[3:], strict=True) if lo > hi]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"{'/'.join(bad)} min is above its max in {text!r}; give XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX"
+        )
+    return c
+
+
+def _direction(text: str) -> tuple[float, ...]:
+    """--up: X,Y,Z, not all zero."""
+    v = _floats(3)(text)
+    if math.hypot(*v) < 1e-9:
+        raise argparse.ArgumentTypeError(f"a direction cannot be zero, got {text!r}")
+    return v
+
+
+def _approach_deg(text: str) -> float:
+    """--max-approach-deg: a finite angle in (0, 180], or negative for any approach."""
+    v = finite_float()(text)
+    if v >= 0 and not 0 < v <= 180:
+        raise argparse.ArgumentTypeError(
+            f"must be in (0, 180] degrees (or negative for any approach), got {text!r}"
+        )
+    return v
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -46,18 +83,23 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--crop",
-        type=_floats(6),
+        type=_box,
         metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
         help="box of the part to grasp (the cloud's frame)",
     )
     p.add_argument(
         "--samples",
-        type=int,
+        type=positive_int,
         default=None,
         help=f"points sampled from the part (default {GraspConfig.num_samples}; on a "
         "Gaussian scene that mode's default)",
     )
-    p.add_argument("--top", type=int, default=10, help="grasps to print (default %(default)s)")
+    p.add_argument(
+        "--top",
+        type=nonnegative_int,
+        default=10,
+        help="grasps to print (default %(default)s; 0: only the counts)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--image", type=Path, metavar="OUT.png", help="draw the best grasps")
     p.add_argument(
@@ -69,7 +111,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--up",
-        type=_floats(3),
+        type=_direction,
         metavar="X,Y,Z",
         help="world up (default: the table plane's normal, else +z)",
     )
@@ -86,12 +128,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-approach-deg",
-        type=float,
+        type=_approach_deg,
         default=GraspConfig.max_approach_angle_deg,
         help="approach within this of down; negative = any (default %(default)s)",
     )
     p.add_argument("--gripper", choices=sorted(PRESETS), default="franka_hand")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--object", help="Gaussian scene: the object to grasp, as text ('mug')")
     p.add_argument("--part", help="Gaussian scene: the part of it to grasp ('handle')")
     p.add_argument(
@@ -203,11 +245,12 @@ def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dic
 
 def _scene_cameras(scene_dir: Path) -> np.ndarray | None:
     """Camera centres [C, 3] of the data set the scene was built from, when it is found."""
+    from splat.build import REPORT_NAME, read_build_report
+
     folder = scene_dir if scene_dir.is_dir() else scene_dir.parent
-    report = folder / "report.json"
-    if not report.is_file():
+    if not (folder / REPORT_NAME).exists():
         return None
-    ds = Path(json.loads(report.read_text()).get("dataset") or "")
+    ds = Path(read_build_report(folder).get("dataset") or "")
     for cand in (ds, folder.parent / ds, folder.parent / ds.name):
         index = cand / "dataset.json"
         if str(ds) and index.is_file():

@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.dataset_args import finite_float
+
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -25,11 +27,21 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--object", default=None, help='object text, e.g. "mug"')
     p.add_argument("--part", default=None, help='part text, e.g. "handle"')
     p.add_argument("--negatives", nargs="*", default=[], help="extra negative texts")
-    p.add_argument("--threshold", type=float, default=None, help="τ for object and part")
-    p.add_argument("--temperature", type=float, default=None, help="softmax temperature")
+    p.add_argument(
+        "--threshold",
+        type=finite_float(0.0, 1.0, hi_open=True),
+        default=None,
+        help="τ for object and part",
+    )
+    p.add_argument(
+        "--temperature",
+        type=finite_float(0.0, lo_open=True),
+        default=None,
+        help="softmax temperature",
+    )
     p.add_argument(
         "--min-similarity",
-        type=float,
+        type=finite_float(-1.0, 1.0),
         default=None,
         help="absolute cosine floor to the object/part text (default: the feature backend's "
         "measured value; -1 turns it off)",

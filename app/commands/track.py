@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from app.dataset_args import nonnegative_float, nonnegative_int, positive_float, positive_int
+
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -28,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("scene", type=Path, help="scene folder written by graspsplats build")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--seed", type=int, help="the random arrangement the scan used")
+    src.add_argument("--seed", type=nonnegative_int, help="the random arrangement the scan used")
     src.add_argument("--spec", type=Path, help="the scene spec JSON the scan used")
     sel = p.add_mutually_exclusive_group(required=True)
     sel.add_argument(
@@ -50,13 +52,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=None,
         help="simulated object to move (default: the target's object name)",
     )
-    p.add_argument("--drawer-cm", type=float, default=12.0, help="drawer opening [cm] (12)")
+    p.add_argument(
+        "--drawer-cm", type=nonnegative_float, default=12.0, help="drawer opening [cm] (12)"
+    )
     p.add_argument("--cameras", nargs="+", default=["left"], help="tracking cameras (left)")
-    p.add_argument("--duration", type=float, default=3.0, help="motion length [sim s] (3)")
-    p.add_argument("--rate", type=float, default=15.0, help="camera frames per sim second (15)")
+    p.add_argument("--duration", type=positive_float, default=3.0, help="motion length [sim s] (3)")
+    p.add_argument(
+        "--rate", type=positive_float, default=15.0, help="camera frames per sim second (15)"
+    )
     p.add_argument(
         "--rest",
-        type=float,
+        type=nonnegative_float,
         default=1.0,
         help="tracking with the object at rest after the motion [sim s] (1); then, as the "
         "engine does when tracking stops, one search for a turn the tracking missed",
@@ -69,7 +75,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--save", type=Path, default=None, help="write the tracked scene here")
     p.add_argument("--json", action="store_true", help="print only the JSON summary")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (2)")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (2)")
     p.set_defaults(func=run)
     return p
 

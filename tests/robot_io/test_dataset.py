@@ -341,6 +341,42 @@ CORRUPTIONS: dict[str, tuple[Callable[[Path], None], str, str]] = {
         "dataset.json frame 1",
         "T_world_cam",
     ),
+    # Numeric fields hold numbers: a string or a bool is refused, not converted.
+    "string scale": (
+        lambda r: _edit_index(r, lambda i: i.update(depth_scale="0.001")),
+        "dataset.json",
+        "depth_scale is '0.001' (a str)",
+    ),
+    "bool scale": (
+        lambda r: _edit_index(r, lambda i: i.update(depth_scale=True)),
+        "dataset.json",
+        "depth_scale is True (a bool)",
+    ),
+    "string in K": (
+        lambda r: _edit_index(r, _K(lambda c: c["K"][0].__setitem__(0, "30.1"))),
+        "camera 'left'",
+        "K holds '30.1' (str), not a number",
+    ),
+    "bool in pose": (
+        lambda r: _edit_index(r, lambda i: i["frames"][2]["T_world_cam"][3].__setitem__(3, True)),
+        "dataset.json frame 2",
+        "T_world_cam holds True (bool), not a number",
+    ),
+    "bool stamp": (
+        lambda r: _edit_index(r, lambda i: i["frames"][1].update(stamp=True)),
+        "dataset.json frame 1",
+        "stamp True",
+    ),
+    "string width": (
+        lambda r: _edit_index(r, _K(lambda c: c.update(width="32"))),
+        "camera 'left'",
+        "width/height must be positive integers",
+    ),
+    "list camera name": (
+        lambda r: _edit_index(r, lambda i: i["frames"][0].update(camera=["left"])),
+        "dataset.json frame 0",
+        "not declared",
+    ),
 }
 
 
