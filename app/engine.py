@@ -343,6 +343,8 @@ class Engine:
                 raise VerbRefusedError(f"execute: {self.source.description} has no robot")
             if self._busy == "execute" or "execute" in self._pending:
                 raise VerbRefusedError("execute: a motion is already queued or running")
+            # Checked again on the worker: a plan queued before this approval may replace it.
+            _check_approved_plan(self.prepared, kwargs.get("plan_hash"))
         if verb == "track_start" and self.tracking:
             raise VerbRefusedError("track_start: already tracking")
         if verb == "track_start" and self._busy in ("build", "scan", "refine"):
@@ -745,11 +747,7 @@ class Engine:
             raise VerbRefusedError(
                 "execute: no plan is prepared (or the scene changed); plan a grasp"
             )
-        if not plan_hash or prepared.plan_hash != plan_hash.strip():
-            raise VerbRefusedError(
-                f"execute: plan {plan_hash[:12] if plan_hash else '(none)'} is not the plan shown "
-                f"({prepared.plan_hash[:12]}); approve the plan on screen"
-            )
+        _check_approved_plan(prepared, plan_hash)
         if prepared.scene_version != self.scene_version:
             raise VerbRefusedError("execute: the scene changed since the plan was made; plan again")
         approval = self.gate.issue(prepared.plan)
@@ -767,6 +765,7 @@ class Engine:
             "execute",
             "succeeded" if result.ok else (result.reason or "failed"),
             result=result,
+            plan_hash=prepared.plan_hash,
         )
         return result
 
@@ -955,6 +954,18 @@ class Engine:
         out = asdict(report) if hasattr(report, "__dataclass_fields__") else dict(report)
         self._emit("scene", "refine", "refined", report=out)
         return out
+
+
+def _check_approved_plan(prepared: PreparedPlan | None, plan_hash: Any) -> None:
+    """Refuse an approval that does not name the prepared plan (what the operator saw)."""
+    if prepared is None:
+        return  # the worker refuses it, unless a queued plan_grasp prepares one first
+    if not isinstance(plan_hash, str) or prepared.plan_hash != plan_hash.strip():
+        named = plan_hash[:12] if isinstance(plan_hash, str) and plan_hash else "(none)"
+        raise VerbRefusedError(
+            f"execute: the plan changed since you looked: you approved plan {named}, the plan "
+            f"now is {prepared.plan_hash[:12]}; look at the plan on screen and approve again"
+        )
 
 
 def _record_search(info: dict, found: Any) -> None:

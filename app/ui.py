@@ -2,10 +2,13 @@
 
 Everything a browser shows lives in one scene tree (``/world/robot``, ``/world/cameras``,
 ``/world/splats``, ``/world/objects/<name>/splats`` while tracked, ``/world/selection/...``,
-``/world/grasps/<k>``) and one shared panel, so that every client sees the same state. The
-one per-client piece is the operator unlock: the passcode field is drawn in each client's
-own panel and checked here, on the server; a client that has not unlocked is a viewer and
-any button that would move the robot refuses it.
+``/world/grasps/<k>``) and one shared panel, so that every client sees the same state.
+Two pieces are each client's own: the operator unlock (the passcode field, checked here on
+the server, with a back-off after wrong ones) and the Approve button, made anew for every
+plan so that a press names the plan its page showed. A client that has not unlocked is a
+viewer: every shared control but Stop robot refuses it, and :mod:`app.gui_guard` drops its
+changes to shared inputs (and any update that is not a fitting value) before viser applies
+them. Save and Load stay inside the scenes folder (:mod:`app.scene_store`).
 
 UI callbacks only record intent: they call :meth:`Engine.submit`, which queues a verb on
 the engine's worker and returns at once (or refuses with a reason, shown to that client).
@@ -15,17 +18,20 @@ big data (the Gaussians) is sent once per change, tracking then only moves a nod
 
 from __future__ import annotations
 
-import hmac
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
 from app.engine import Engine, Event, VerbRefusedError
+from app.gui_guard import guard_gui_updates, send_value
+from app.passcode import UnlockLimitConfig, UnlockLimiter, passcode_matches
+from app.scene_store import DEFAULT_ROOT, SceneNameError, SceneStore
 from app.viewer import (
     LiveJoints,
     StatusPanel,
@@ -52,6 +58,8 @@ class UIConfig:
     splat_opacity_min: float = 0.02  # Gaussians fainter than this are not sent
     joint_rate_hz: float = 15.0  # robot pose updates [Hz]
     track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
+    scenes_dir: Path = DEFAULT_ROOT  # Save and Load stay inside this folder
+    unlock: UnlockLimitConfig = field(default_factory=UnlockLimitConfig)  # passcode back-off
 
 
 # ---------------------------------------------------------------------------- data
@@ -123,9 +131,12 @@ class OperatorUI:
         self.server = server
         self.engine = engine
         self.config = config
+        self.store = SceneStore(Path(config.scenes_dir))
         self._lock = threading.RLock()
         self._operators: set[int] = set()
-        self._client_panels: dict[int, dict[str, Any]] = {}
+        self._limiter = UnlockLimiter(config.unlock)
+        self._approve_buttons: dict[int, Any] = {}  # client id -> its Approve button
+        self._retired_approvals: dict[str, str] = {}  # removed button's uuid -> its plan hash
         self._splats = None
         self._splat_index: np.ndarray | None = None
         self._tracked_node = None
@@ -148,8 +159,11 @@ class OperatorUI:
             self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.X)
             self.show_splats = gui.add_checkbox("Show Gaussians", True)
             self.pca_view = gui.add_checkbox("PCA feature view", False)
-            self.scene_path = gui.add_text("Scene folder", "graspsplats-scene")
+            self.save_name = gui.add_text(
+                "Save as", "scene", hint=f"a name; scenes are saved in {self.store.root}"
+            )
             self.save_button = gui.add_button("Save scene", icon=viser.Icon.DEVICE_FLOPPY)
+            self.saved_scenes = gui.add_dropdown("Saved scene", self._scene_options())
             self.load_button = gui.add_button("Load scene", icon=viser.Icon.FOLDER_OPEN)
         with gui.add_folder("Query"):
             self.object_text = gui.add_text("Object", "", hint="what to grasp, e.g. mug")
@@ -165,13 +179,12 @@ class OperatorUI:
             self.query_button = gui.add_button("Query", icon=viser.Icon.SEARCH)
             self.proposals_button = gui.add_button("Object proposals (click one)")
             self.selection_md = gui.add_markdown("selection: none")
-        with gui.add_folder("Grasps"):
+        self.grasps_folder = gui.add_folder("Grasps")
+        with self.grasps_folder:
             self.propose_button = gui.add_button("Propose grasps", icon=viser.Icon.HAND_GRAB)
             self.grasp_choice = gui.add_dropdown("Grasp", ["(none)"], initial_value="(none)")
             self.plan_md = gui.add_markdown("plan: none")
-            self.execute_button = gui.add_button(
-                "Approve & execute", icon=viser.Icon.PLAYER_PLAY, color="red", disabled=True
-            )
+            # Each client's own Approve button goes here (see _refresh_approval).
             self.stop_button = gui.add_button("Stop robot", icon=viser.Icon.HAND_STOP)
             self.execution_md = gui.add_markdown("execution: none")
         with gui.add_folder("Tracking"):
@@ -185,6 +198,12 @@ class OperatorUI:
                 self.move_button.on_click(self._on_move)
 
         self._wire()
+        # Shared inputs are the operator's: a viewer's change never reaches viser.
+        self.guard = guard_gui_updates(
+            gui,
+            may_change=lambda cid, h: h._impl.is_button or self.is_operator(cid),
+            on_refused=self._on_refused_update,
+        )
         self.table = None
         table = getattr(engine.source, "table", None)
         if table is not None:
@@ -212,54 +231,163 @@ class OperatorUI:
     def _role_text(self) -> str:
         if self.config.passcode is None:
             return "every client may operate the robot (no passcode set)"
-        return "viewers may inspect; moving the robot needs the operator passcode"
+        return (
+            "viewers may inspect; every control but Stop robot is the operator's "
+            "(unlock with the passcode)"
+        )
 
     def is_operator(self, client_id: int | None) -> bool:
+        if client_id is None:
+            return False  # the server's own assignments are not a client's intent
         if self.config.passcode is None:
             return True
         with self._lock:
-            return client_id is not None and client_id in self._operators
+            return client_id in self._operators
+
+    def client_address(self, client_id: int) -> str:
+        """The client's network address, as the websocket saw it (for the unlock log)."""
+        try:
+            conn = self.server._websock_server._live_connections[client_id]
+            host = conn.remote_address[0]
+        except (AttributeError, KeyError, IndexError, TypeError):
+            return "unknown"
+        return str(host)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.config.passcode is None:
-            return
+        guard_gui_updates(
+            client.gui,
+            may_change=lambda cid, h: cid == client.client_id,  # its own fields
+            on_refused=self._on_refused_update,
+            on_unknown=self._on_unknown_input,
+        )
+        if self.config.passcode is not None:
+            self._add_unlock(client)
+        self._refresh_approval(client, self.engine.prepared)
+
+    def _add_unlock(self, client: viser.ClientHandle) -> None:
         with client.gui.add_folder("Operator", order=-1):
             field = client.gui.add_text("Operator passcode", "")
             button = client.gui.add_button("Unlock operator controls", icon=viser.Icon.LOCK_OPEN)
             role = client.gui.add_markdown("role: viewer")
 
-        def unlock(_event) -> None:
-            typed = field.value.encode()
-            if hmac.compare_digest(typed, self.config.passcode.encode()):
+        def unlock(event) -> None:
+            if event.client_id != client.client_id:
+                return
+            where = self.client_address(client.client_id)
+            wait = self._limiter.wait_s(where)
+            if wait > 0:
+                role.content = f"role: viewer (too many wrong passcodes; wait {wait:.0f} s)"
+                self._notify(client, "Operator", f"too many wrong passcodes: wait {wait:.0f} s")
+                return
+            typed, field.value = field.value, ""
+            if passcode_matches(typed, self.config.passcode):
+                self._limiter.succeeded(where)
                 with self._lock:
                     self._operators.add(client.client_id)
                 role.content = "role: **operator**"
-                field.value = ""
-                client.add_notification("Operator", "operator controls unlocked", auto_close=3000)
-            else:
-                role.content = "role: viewer (wrong passcode)"
-                client.add_notification("Operator", "wrong passcode", color="red", auto_close=4000)
+                log.info("operator controls unlocked by client %s at %s", client.client_id, where)
+                self._notify(client, "Operator", "operator controls unlocked", color="green")
+                return
+            wait = self._limiter.failed(where)
+            log.warning(
+                "wrong operator passcode from %s (client %s), %d wrong so far%s",
+                where,
+                client.client_id,
+                self._limiter.failures(where),
+                f"; next try in {wait:.0f} s" if wait else "",
+            )
+            note = f"; wait {wait:.0f} s before the next try" if wait else ""
+            role.content = f"role: viewer (wrong passcode{note})"
+            self._notify(client, "Operator", f"wrong passcode{note}")
 
         button.on_click(unlock)
-        with self._lock:
-            self._client_panels[client.client_id] = {"field": field, "role": role}
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._operators.discard(client.client_id)
-            self._client_panels.pop(client.client_id, None)
+            self._approve_buttons.pop(client.client_id, None)
 
-    # ------------------------------------------------------------------ intents
-    def _submit(self, event: Any, verb: str, *, operator: bool = False, **kwargs: Any) -> bool:
-        """Queue ``verb``; tell the clicking client why not when it cannot run."""
-        client = getattr(event, "client", None)
-        if operator and not self.is_operator(getattr(event, "client_id", None)):
-            self._tell(
+    def _client(self, client_id: int) -> viser.ClientHandle | None:
+        return self.server.get_clients().get(client_id)
+
+    def _on_refused_update(self, client_id: int, handle: Any, why: str) -> None:
+        client = self._client(client_id)
+        if client is None:
+            return
+        send_value(client, handle)  # its field shows what the server holds again
+        label = getattr(handle, "label", "this input")
+        if not self.is_operator(client_id) and why == "this client may not change it":
+            self._notify(
                 client,
                 "Not allowed",
-                f"{verb}: only the operator may do this; unlock "
+                f"{label!r}: only the operator may change the shared controls; unlock "
                 "operator controls with the passcode",
             )
+        else:
+            self._notify(client, "Refused", f"{label!r}: {why}")
+
+    def _on_unknown_input(self, client_id: int, uuid: str) -> None:
+        with self._lock:
+            plan_hash = self._retired_approvals.get(uuid)
+        client = self._client(client_id)
+        if plan_hash is not None and client is not None:
+            self._notify(
+                client,
+                "Refused",
+                f"the plan changed since you looked: plan {plan_hash[:12]} is no longer the "
+                "plan; look at the plan on screen and approve again",
+            )
+
+    # ------------------------------------------------------------------ approval
+    def _refresh_approval(self, client: viser.ClientHandle, prepared: Any) -> None:
+        """Give ``client`` an Approve button bound to ``prepared``'s hash (or a disabled one).
+
+        The button is made anew for every plan, so a press names the plan the page showed
+        beside it: a press of a button drawn for an older plan reaches a removed button, or
+        carries that plan's hash, and the engine refuses it."""
+        plan_hash = None if prepared is None else prepared.plan_hash
+        label = "Approve & execute" + ("" if plan_hash is None else f" plan {plan_hash[:12]}")
+        with self._lock:
+            old = self._approve_buttons.get(client.client_id)
+            if old is not None and getattr(old, "_plan_hash", None) == plan_hash:
+                return
+            with self.grasps_folder:
+                button = client.gui.add_button(
+                    label,
+                    icon=viser.Icon.PLAYER_PLAY,
+                    color="red",
+                    disabled=plan_hash is None,
+                    order=(self.plan_md.order + self.stop_button.order) / 2,
+                )
+            button._plan_hash = plan_hash
+            button.on_click(lambda e, h=plan_hash, c=client.client_id: self._on_approve(e, c, h))
+            self._approve_buttons[client.client_id] = button
+            if old is not None:
+                if old._plan_hash is not None:
+                    self._retired_approvals[old._impl.uuid] = old._plan_hash
+                    while len(self._retired_approvals) > 256:
+                        self._retired_approvals.pop(next(iter(self._retired_approvals)))
+                old.remove()
+
+    def _refresh_approvals(self) -> None:
+        prepared = self.engine.prepared
+        for client in list(self.server.get_clients().values()):
+            self._refresh_approval(client, prepared)
+
+    def _on_approve(self, event: Any, owner_id: int, plan_hash: str | None) -> None:
+        client = getattr(event, "client", None)
+        if event.client_id != owner_id:
+            return  # only the client whose page drew the button can press it
+        if plan_hash is None:
+            self._tell(client, "Refused", "no plan to approve: pick a grasp")
+            return
+        self._submit(event, "execute", plan_hash=plan_hash)
+
+    # ------------------------------------------------------------------ intents
+    def _submit(self, event: Any, verb: str, **kwargs: Any) -> bool:
+        """Queue ``verb`` for the operator; tell the clicking client why not when it cannot."""
+        client = getattr(event, "client", None)
+        if not self._operator_only(event, verb):
             return False
         try:
             self.engine.submit(verb, **kwargs)
@@ -268,30 +396,76 @@ class OperatorUI:
             return False
         return True
 
+    def _operator_only(self, event: Any, verb: str) -> bool:
+        """Whether the client behind ``event`` is the operator; tells it why not."""
+        if self.is_operator(getattr(event, "client_id", None)):
+            return True
+        self._tell(
+            getattr(event, "client", None),
+            "Not allowed",
+            f"{verb}: only the operator may do this; unlock operator controls with the passcode",
+        )
+        return False
+
     def _tell(self, client: Any, title: str, body: str) -> None:
-        self.status.set(body)
-        if client is not None:
-            client.add_notification(title, body, color="red", auto_close=6000)
+        if client is None:
+            self.status.set(body)
+            return
+        self._notify(client, title, body)
+
+    def _notify(self, client: Any, title: str, body: str, *, color: str = "red") -> None:
+        """A note to one client (the shared status line is everyone's: not for refusals)."""
+        client.add_notification(title, body, color=color, auto_close=6000)
 
     def _wire(self) -> None:
-        self.scan_button.on_click(lambda e: self._submit(e, "scan", operator=self._scan_moves()))
+        self.scan_button.on_click(lambda e: self._submit(e, "scan"))
         self.build_button.on_click(lambda e: self._submit(e, "build"))
-        self.cancel_button.on_click(lambda e: self.engine.cancel())
-        self.save_button.on_click(lambda e: self._submit(e, "save", path=self.scene_path.value))
-        self.load_button.on_click(lambda e: self._submit(e, "load", path=self.scene_path.value))
+        self.cancel_button.on_click(self._on_cancel)
+        self.save_button.on_click(self._on_save)
+        self.load_button.on_click(self._on_load)
         self.query_button.on_click(self._on_query)
         self.proposals_button.on_click(lambda e: self._submit(e, "propose_objects"))
         self.propose_button.on_click(lambda e: self._submit(e, "propose_grasps"))
         self.grasp_choice.on_update(self._on_grasp_choice)
-        self.execute_button.on_click(self._on_execute)
-        self.stop_button.on_click(lambda e: self.engine.stop_robot())
+        self.stop_button.on_click(lambda e: self.engine.stop_robot())  # open to everyone
         self.track_toggle.on_update(self._on_track_toggle)
-        self.refine_button.on_click(lambda e: self._submit(e, "refine", operator=False))
+        self.refine_button.on_click(lambda e: self._submit(e, "refine"))
         self.pca_view.on_update(lambda e: self._redraw_splats())
         self.show_splats.on_update(self._on_show_splats)
 
-    def _scan_moves(self) -> bool:
-        return getattr(self.engine.source, "robot", None) is not None
+    def _on_cancel(self, event: Any) -> None:
+        if self._operator_only(event, "cancel"):
+            self.engine.cancel()
+
+    def _scene_options(self) -> list[str]:
+        return self.store.names() or ["(none saved)"]
+
+    def _refresh_scene_list(self) -> None:
+        options = self._scene_options()
+        current = self.saved_scenes.value
+        self.saved_scenes.options = options
+        if current in options:
+            self.saved_scenes.value = current
+
+    def _on_save(self, event: Any) -> None:
+        if not self._operator_only(event, "save"):
+            return
+        try:
+            path = self.store.path_for_save(self.save_name.value)
+        except SceneNameError as e:
+            self._tell(event.client, "Refused", str(e))
+            return
+        self._submit(event, "save", path=str(path))
+
+    def _on_load(self, event: Any) -> None:
+        if not self._operator_only(event, "load"):
+            return
+        try:
+            path = self.store.path_for_load(self.saved_scenes.value)
+        except SceneNameError as e:
+            self._tell(event.client, "Refused", str(e))
+            return
+        self._submit(event, "load", path=str(path))
 
     def _on_query(self, event: Any) -> None:
         negatives = tuple(w.strip() for w in self.negatives_text.value.split(",") if w.strip())
@@ -305,23 +479,20 @@ class OperatorUI:
         )
 
     def _on_grasp_choice(self, event: Any) -> None:
-        value = self.grasp_choice.value
+        if event.client_id is None:
+            return  # the server set it (a new list, or a click on a gripper, planned there)
+        self._plan_choice(event, self.grasp_choice.value)
+
+    def _plan_choice(self, event: Any, value: str) -> None:
         if not value.startswith("#"):
             return
         index = int(value[1:].split()[0])
-        self._highlight_grasp(index)
-        self._submit(event, "plan_grasp", index=index)
-
-    def _on_execute(self, event: Any) -> None:
-        plan = self.engine.prepared
-        if plan is None:
-            self._tell(
-                getattr(event, "client", None), "Refused", "no plan to approve: pick a grasp"
-            )
-            return
-        self._submit(event, "execute", operator=True, plan_hash=plan.plan_hash)
+        if self._submit(event, "plan_grasp", index=index):
+            self._highlight_grasp(index)
 
     def _on_track_toggle(self, event: Any) -> None:
+        if event.client_id is None:
+            return  # the server turned it off when tracking stopped
         if self.track_toggle.value:
             if not self.engine.tracking and not self._submit(event, "track_start"):
                 self.track_toggle.value = False
@@ -329,9 +500,6 @@ class OperatorUI:
             threading.Thread(target=self.engine.track_stop, daemon=True).start()
 
     def _on_move(self, event: Any) -> None:
-        if not self.is_operator(getattr(event, "client_id", None)):
-            self._tell(event.client, "Not allowed", "only the operator may move objects")
-            return
         self._submit(event, "move_object", name=self.move_object.value)
 
     def _on_show_splats(self, _event: Any) -> None:
@@ -358,6 +526,10 @@ class OperatorUI:
                     c.add_notification(
                         f"{ev.verb} failed", ev.message, color="red", auto_close=8000
                     )
+            if kind == "finished" and ev.verb == "save":
+                self._refresh_scene_list()
+            if kind != "started":
+                self._refresh_approvals()  # a plan the verb dropped has no button
         elif kind == "scene":
             if ev.verb == "scan":
                 self._draw_frusta()
@@ -377,7 +549,7 @@ class OperatorUI:
                 f"plan `{p.plan_hash[:12]}` (grasp #{p.grasp_index}); approve to execute:\n\n```\n"
                 f"{p.description}\n```"
             )
-            self.execute_button.disabled = False
+            self._refresh_approvals()
         elif kind == "executed":
             r = ev.data["result"]
             self.execution_md.content = (
@@ -385,12 +557,12 @@ class OperatorUI:
                 + (f" — lifted {r.lift_m:.3f} m, held {r.held_s:.1f} s" if r.lift_m else "")
                 + (f" — {r.reason}" if r.reason else "")
             )
-            self.execute_button.disabled = True
             self.plan_md.content = "plan: none (the scene changed)"
+            self._refresh_approvals()
         elif kind == "track":
             self._on_track(ev)
-        elif kind == "log" and "scene version" in ev.message and self.engine.prepared is None:
-            self.execute_button.disabled = True
+        elif kind == "log" and "scene version" in ev.message:
+            self._refresh_approvals()
 
     def _set_busy(self, busy: bool) -> None:
         for b in (self.scan_button, self.build_button, self.query_button, self.propose_button):
@@ -495,7 +667,6 @@ class OperatorUI:
         for h in self._grasp_nodes:
             h.remove()
         self._grasp_nodes = []
-        self.execute_button.disabled = True
         self.plan_md.content = "plan: none"
         if result is None or not result.grasps:
             self.grasp_choice.options = ["(none)"]
@@ -524,9 +695,13 @@ class OperatorUI:
         self.plan_md.content = f"{len(result.grasps)} grasps: pick one (list or click a gripper)"
 
     def _pick_grasp(self, event: Any, k: int) -> None:
+        """A click on gripper ``k`` chooses it, with the clicking client's authority."""
         options = self.grasp_choice.options
-        if k + 1 < len(options):
-            self.grasp_choice.value = options[k + 1]  # on_update plans it
+        if k + 1 >= len(options):
+            return
+        if self.is_operator(getattr(event, "client_id", None)):
+            self.grasp_choice.value = options[k + 1]  # shown; its callback ignores the server
+        self._plan_choice(event, options[k + 1])
 
     def _highlight_grasp(self, k: int) -> None:
         g = self.engine.grasps

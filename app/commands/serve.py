@@ -5,9 +5,9 @@
     graspsplats serve --source realsense --calibration calib.json --robot 172.16.0.2
 
 The page binds 127.0.0.1 unless ``--host`` says otherwise. Moving the robot needs the
-operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or one generated and printed
-at start-up); ``--no-passcode`` lets every client operate and is refused off loopback unless
-``--i-know`` is also given.
+operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or an 80-bit one generated and
+printed at start-up); ``--no-passcode`` lets every client operate and is refused off loopback.
+The page saves and loads scenes only inside ``--scenes-dir``.
 """
 
 from __future__ import annotations
@@ -16,15 +16,19 @@ import argparse
 import ipaddress
 import json
 import os
-import secrets
 import socket
 import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
+
+from app.passcode import UnlockLimitConfig
+from app.scene_store import DEFAULT_ROOT as DEFAULT_SCENES_DIR
 
 LOOPBACK = "127.0.0.1"
 PASSCODE_ENV = "GRASPSPLATS_PASSCODE"
+MIN_PASSCODE_CHARS = 8  # shorter ones are accepted, with a warning
 
 
 def is_loopback(host: str) -> bool:
@@ -55,9 +59,14 @@ def add_app_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-passcode",
         action="store_true",
-        help="every client may operate the robot (loopback only, unless --i-know)",
+        help="every client may operate the robot (refused unless --host is a loopback address)",
     )
-    p.add_argument("--i-know", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--scenes-dir",
+        type=Path,
+        default=DEFAULT_SCENES_DIR,
+        help=f"the folder the page saves scenes in and loads them from ({DEFAULT_SCENES_DIR})",
+    )
     p.add_argument("--frames", type=int, default=30, help="wrist frames per simulated scan (30)")
     p.add_argument(
         "--features",
@@ -151,17 +160,26 @@ def app_config(args: argparse.Namespace):
 
 def resolve_passcode(args: argparse.Namespace) -> tuple[str | None, bool]:
     """The passcode and whether it was generated here (and must be printed)."""
+    from app.passcode import generate_passcode
+
     if args.no_passcode:
-        if not is_loopback(args.host) and not args.i_know:
+        if not is_loopback(args.host):
             raise ValueError(
                 f"--no-passcode on {args.host}: anyone on that network could move the robot; "
-                "set --passcode, or add --i-know"
+                "set --passcode (or leave it out to get a generated one)"
             )
         return None, False
     given = args.passcode or os.environ.get(PASSCODE_ENV)
     if given:
+        if len(given) < MIN_PASSCODE_CHARS:
+            print(
+                f"warning: the operator passcode has {len(given)} characters; a short one can be "
+                f"guessed (each page may try {UnlockLimitConfig().free_attempts} times, then "
+                "waits longer after each miss)",
+                file=sys.stderr,
+            )
         return given, False
-    return f"{secrets.randbelow(10**6):06d}", True
+    return generate_passcode(), True
 
 
 def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
@@ -201,13 +219,14 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         elif ev.kind == "executed":  # one line per motion, for logs and scripts
             r = ev.data["result"]
             line = {k: r.to_dict()[k] for k in ("ok", "kind", "target", "lift_m", "held_s")}
+            line["plan_hash"] = ev.data.get("plan_hash")
             print(f"executed {json.dumps(line)}", flush=True)
 
     engine.add_listener(on_event)
     server = ui = None
     try:
         server = make_server(args.host, args.port)
-        ui = OperatorUI(server, engine, UIConfig(passcode=passcode))
+        ui = OperatorUI(server, engine, UIConfig(passcode=passcode, scenes_dir=args.scenes_dir))
         url = server_url(server)
         print(f"serving {url}", flush=True)
         if generated:

@@ -26,6 +26,7 @@ __all__ = [
     "open_page",
     "page_text",
     "press_until",
+    "read",
     "screenshot",
     "wait_text",
 ]
@@ -110,8 +111,19 @@ def open_page(
     fps: float = 1.0,
     timeout_s: float = 60,
 ):
-    """A new page on ``url`` with animation frames throttled to ``fps``."""
+    """A new page on ``url`` with animation frames throttled to ``fps``; ``page.errors``
+    collects the page's script errors and console errors (for failure messages)."""
     page = browser.new_page(viewport={"width": width, "height": height})
+    page.errors = []
+    page.on("pageerror", lambda e: page.errors.append(f"pageerror: {e}"))
+    page.on(
+        "console",
+        lambda m: (
+            page.errors.append(f"console {m.type}: {m.text}")
+            if m.type in ("error", "warning")
+            else None
+        ),
+    )
     page.add_init_script(_SLOW_FRAMES.replace("FPS", repr(float(fps))))
     page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
     return page
@@ -162,6 +174,14 @@ def choose(page, label: str, option_prefix: str, timeout_s: float = 30.0) -> Non
     _retry(page, _CLICK_OPTION, option_prefix, f"no option {option_prefix!r}", timeout_s)
 
 
+def read(page, label: str) -> str | None:
+    """The value that the page's input labelled ``label`` shows (None: not found now)."""
+    try:
+        return page.evaluate(_GET_VALUE, label)
+    except Exception:  # the page was busy re-rendering
+        return None
+
+
 def page_text(page) -> str:
     try:
         return page.evaluate("document.body.innerText")
@@ -178,7 +198,11 @@ def wait_text(page, predicate: Callable[[str], bool], timeout_s: float, what: st
         if predicate(text):
             return text
         time.sleep(0.25)
-    raise TimeoutError(f"waited {timeout_s:.0f} s for {what}; the page says:\n{text[-3000:]}")
+    errors = "\n".join(getattr(page, "errors", [])[-20:]) or "(none)"
+    raise TimeoutError(
+        f"waited {timeout_s:.0f} s for {what}; the page says:\n{text[-3000:]}\n"
+        f"its last script and console errors:\n{errors}"
+    )
 
 
 def screenshot(page, path, timeout_s: float = 60.0) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import socket
 from pathlib import Path
 
@@ -42,12 +43,16 @@ def test_passcode_rules() -> None:
     from app.commands.serve import resolve_passcode
 
     code, generated = resolve_passcode(_parse())
-    assert generated and len(code) == 6 and code.isdigit()
+    # 80 random bits: 16 base32 characters in four groups.
+    assert generated and re.fullmatch(r"[a-z2-7]{4}(-[a-z2-7]{4}){3}", code), code
+    assert code != resolve_passcode(_parse())[0]
     assert resolve_passcode(_parse("--passcode", "abc")) == ("abc", False)
     assert resolve_passcode(_parse("--no-passcode")) == (None, False)
-    # Sharing the page with no passcode would let anyone move the robot: refused.
+    # Sharing the page with no passcode would let anyone move the robot: refused, always.
     with pytest.raises(ValueError, match="anyone on that network could move the robot"):
         resolve_passcode(_parse("--no-passcode", "--host", "0.0.0.0"))
+    with pytest.raises(SystemExit):  # the hidden override is gone
+        _parse("--no-passcode", "--host", "0.0.0.0", "--i-know")
 
 
 def test_point_cloud_drops_robot_pixels_and_respects_budget() -> None:
@@ -96,6 +101,7 @@ def test_demo_cli_serves_scans_and_exits() -> None:
     lines = r.stdout.splitlines()
     assert lines[0] == f"serving http://127.0.0.1:{port}"
     # No passcode given: one is generated and shown to whoever started the demo.
-    assert any(ln.startswith("operator passcode: ") and len(ln) == 25 for ln in lines), r.stdout
+    codes = [ln.split(": ", 1)[1] for ln in lines if ln.startswith("operator passcode: ")]
+    assert len(codes) == 1 and re.fullmatch(r"[a-z2-7]{4}(-[a-z2-7]{4}){3}", codes[0]), r.stdout
     ready = [ln for ln in lines if ln.startswith("ready:")]  # viser adds its own lines
     assert len(ready) == 1 and "Gaussians from 4 frames" in ready[0], r.stdout

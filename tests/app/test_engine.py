@@ -174,9 +174,13 @@ def test_ui_callbacks_only_queue_and_check_the_operator_on_the_server() -> None:
             client_id = 7
 
         assert not ui.is_operator(7)
-        # A viewer's Approve is refused in the UI layer: nothing reaches the engine.
-        assert not ui._submit(Ev(), "execute", operator=True, plan_hash="x")
+        # A viewer's Approve (and every other verb) is refused in the UI layer: nothing
+        # reaches the engine.
+        assert not ui._submit(Ev(), "execute", plan_hash="x")
+        assert not ui._submit(Ev(), "build")
         assert eng.state().queued == ()
+        ui._operators.add(7)
+        assert ui.is_operator(7)
         # With the worker held by a long verb, a click returns at once (it only queues).
         eng.source.gate.clear()
         eng.submit("scan")
@@ -190,8 +194,6 @@ def test_ui_callbacks_only_queue_and_check_the_operator_on_the_server() -> None:
         assert done.wait(5.0), "a UI callback blocked on the busy worker"
         assert "build" in eng.state().queued
         eng.source.gate.set()
-        ui._operators.add(7)
-        assert ui.is_operator(7)
         ui.close()
     finally:
         eng.close()

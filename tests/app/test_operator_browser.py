@@ -2,10 +2,11 @@
 
 ``graspsplats serve`` runs the simulated FR3 in its own process (as an operator would start
 it) on a tabletop built from a wrist scan (the session's ``built_tabletop``). One browser
-types "mug" / "handle", queries, proposes grasps and picks the top one; a second browser
-without the passcode is refused; the first unlocks operator controls and approves twice,
-exactly one motion runs, and the simulated lift succeeds (the mug rises >= 5 cm and is held
-3 s), which the page shows. Screenshots go to tests/artifacts/.
+unlocks operator controls, types "mug" / "handle", queries, proposes grasps and picks the
+top one; a second browser without the passcode is refused the approval and the grasp
+choice, and changes the choice again while the first approves twice: exactly one motion
+runs, the plan the operator saw, and the simulated lift succeeds (the mug rises >= 5 cm and
+is held 3 s), which the page shows. Screenshots go to tests/artifacts/.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from tests.app.browser import (
     click,
     open_page,
     press_until,
+    read,
     screenshot,
     wait_text,
 )
@@ -112,6 +114,13 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
                 for page in (op, viewer):
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
+                press_until(
+                    op,
+                    "Unlock operator controls",
+                    lambda t: "role: operator" in t,
+                    "the operator role",
+                    fields={"Operator passcode": PASSCODE},
+                )
                 text = press_until(
                     op,
                     "Query",
@@ -128,30 +137,41 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 text = wait_text(op, lambda t: "approve to execute" in t, 60, "the plan")
                 plan = re.search(r"plan (\w{12}) \(grasp #0\)", text)
                 assert plan, text[-800:]
+                approve = f"Approve & execute plan {plan.group(1)}"  # the button names the plan
+                assert approve in wait_text(op, lambda t: approve in t, 30, "the approve button")
                 screenshot(op, ARTIFACTS / "operator_plan.png")
 
-                # The second client, without the passcode, sees the same plan but cannot run it.
-                wait_text(viewer, lambda t: plan.group(1) in t, 60, "the plan (viewer)")
-                click(viewer, "Approve & execute")
-                wait_text(viewer, lambda t: "only the operator may" in t, 30, "the refusal")
-                viewer.close()  # software WebGL costs a core; leave it to the simulated arm
+                # The second client, without the passcode, sees the same plan but can neither
+                # run it nor change the choice it was made from.
+                wait_text(viewer, lambda t: approve in t, 60, "the plan (viewer)")
+                click(viewer, approve)
+                wait_text(viewer, lambda t: "only the operator may do this" in t, 30, "refusal")
+                choose(viewer, "Grasp", "#1 ")
+                wait_text(viewer, lambda t: "only the operator may change" in t, 30, "refusal")
+                t_end = time.monotonic() + 30
+                while not (read(viewer, "Grasp") or "").startswith("#0 "):
+                    assert time.monotonic() < t_end, "the viewer's Grasp field kept its change"
+                    time.sleep(0.25)
 
-                press_until(
-                    op,
-                    "Unlock operator controls",
-                    lambda t: "role: operator" in t,
-                    "the operator role",
-                    fields={"Operator passcode": PASSCODE},
-                )
-                click(op, "Approve & execute")
-                click(op, "Approve & execute")  # a double press runs one motion
+                # The viewer changes the grasp choice while the operator approves: what runs
+                # is the plan the operator saw.
+                choose(viewer, "Grasp", "#1 ")
+                click(op, approve)
+                click(op, approve)  # a double press runs one motion
                 done = server.wait_line("executed ", 180)
-                text = wait_text(
-                    op,
-                    lambda t: "execution: success" in t or "execution: failed" in t,
-                    60,
-                    "the execution",
-                )
+                # Closed only now: a page closed while the arm moved left the other page's
+                # panel stale until the end (2 of 2 runs; the server had sent the updates).
+                viewer.close()
+                try:
+                    text = wait_text(
+                        op,
+                        lambda t: "execution: success" in t or "execution: failed" in t,
+                        60,
+                        "the execution",
+                    )
+                except TimeoutError as e:
+                    said = "\n".join(server.lines[-40:])
+                    raise TimeoutError(f"{e}\nthe server said:\n{said}") from None
                 screenshot(op, ARTIFACTS / "operator_executed.png")
             finally:
                 browser.close()
@@ -160,6 +180,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
         assert len(executed) == 1, executed
         result = json.loads(done[len("executed ") :])
         assert result["kind"] == "grasp" and result["target"] == "mug"
+        assert result["plan_hash"].startswith(plan.group(1)), (result, plan.group(1))
         # The top grasp held the mug, and the page reports what the engine measured.
         assert result["ok"], result
         assert result["lift_m"] >= 0.05 and result["held_s"] >= 3.0

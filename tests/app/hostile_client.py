@@ -1,0 +1,105 @@
+"""A viser client that sends what it likes: viser's own wire messages (msgpack over the
+websocket, the page's protocol version), written by hand as someone on the network would.
+
+It becomes a connected client the way the page does, with its first camera message. It
+never reads what the server sends; the server's state is read in the test instead.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import msgspec
+import viser
+from websockets.sync.client import connect
+
+
+class HostileClient:
+    def __init__(self, server: viser.ViserServer, timeout_s: float = 10.0):
+        before = set(server.get_clients())
+        self.ws = connect(
+            f"ws://127.0.0.1:{server.get_port()}",
+            subprotocols=[f"viser-v{viser.__version__}"],
+            max_size=None,
+        )
+        self.send(
+            {
+                "type": "ViewerCameraMessage",
+                "wxyz": [1.0, 0.0, 0.0, 0.0],
+                "position": [1.0, 1.0, 1.0],
+                "fov": 1.0,
+                "near": 0.01,
+                "far": 100.0,
+                "image_height": 480,
+                "image_width": 640,
+                "look_at": [0.0, 0.0, 0.0],
+                "up_direction": [0.0, 0.0, 1.0],
+            }
+        )
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            new = set(server.get_clients()) - before
+            if new:
+                self.client_id = new.pop()
+                self.handle = server.get_clients()[self.client_id]
+                return
+            time.sleep(0.02)
+        raise TimeoutError("the server never registered the hostile client")
+
+    def send(self, message: dict[str, Any]) -> None:
+        self.ws.send(msgspec.msgpack.encode(message))
+
+    def update(self, handle: Any, updates: dict[str, Any]) -> None:
+        """A GuiUpdateMessage for ``handle`` (a viser GUI handle), any keys."""
+        self.send({"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": updates})
+
+    def press(self, handle: Any) -> None:
+        self.update(handle, {"value": True})
+
+    def upload_empty(self, handle: Any) -> None:
+        """A zero-byte file upload aimed at ``handle`` (completes without any part)."""
+        self.send(
+            {
+                "type": "FileTransferStartUpload",
+                "source_component_uuid": handle._impl.uuid,
+                "transfer_uuid": f"t-{time.monotonic_ns()}",
+                "filename": "x.txt",
+                "mime_type": "text/plain",
+                "part_count": 0,
+                "size_bytes": 0,
+            }
+        )
+
+    def own_input(self, label: str) -> Any:
+        """One of this client's own GUI inputs (the passcode field, its Approve button)."""
+        hits = [
+            h
+            for h in self.handle.gui._gui_input_handle_from_uuid.values()
+            if getattr(h, "label", "").startswith(label)
+        ]
+        assert len(hits) == 1, [getattr(h, "label", "?") for h in hits]
+        return hits[0]
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def settle(condition, timeout_s: float = 5.0, what: str = "the server") -> None:
+    """Wait until ``condition()`` holds (the server handles messages on its own loop)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if condition():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"{what}: condition not met in {timeout_s} s")
+
+
+def drain(server: viser.ViserServer, client: HostileClient) -> None:
+    """Wait until the server has handled what the client sent so far: viser handles one
+    client's messages in order, so once an update of a marker input of the client's own
+    has landed, every message before it has been handled too."""
+    marker = client.handle.gui.add_text(f"marker-{time.monotonic_ns()}", "")
+    client.update(marker, {"value": "done"})
+    settle(lambda: marker.value == "done", what="the marker update")
+    marker.remove()
