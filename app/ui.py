@@ -136,6 +136,7 @@ class OperatorUI:
         self._operators: set[int] = set()
         self._limiter = UnlockLimiter(config.unlock)
         self._approve_buttons: dict[int, Any] = {}  # client id -> its Approve button
+        self._approve_folders: dict[int, Any] = {}  # client id -> its own "Approve" folder
         self._retired_approvals: dict[str, str] = {}  # removed button's uuid -> its plan hash
         self._splats = None
         self._splat_index: np.ndarray | None = None
@@ -184,10 +185,11 @@ class OperatorUI:
             self.propose_button = gui.add_button("Propose grasps", icon=viser.Icon.HAND_GRAB)
             self.grasp_choice = gui.add_dropdown("Grasp", ["(none)"], initial_value="(none)")
             self.plan_md = gui.add_markdown("plan: none")
-            # Each client's own Approve button goes here (see _refresh_approval).
             self.stop_button = gui.add_button("Stop robot", icon=viser.Icon.HAND_STOP)
             self.execution_md = gui.add_markdown("execution: none")
-        with gui.add_folder("Tracking"):
+        # Each client's own "Approve" folder goes between these two (see _refresh_approval).
+        self.tracking_folder = gui.add_folder("Tracking")
+        with self.tracking_folder:
             self.track_toggle = gui.add_checkbox("Track displacements", False)
             self.track_md = gui.add_markdown("tracking: off")
             self.refine_button = gui.add_button("Re-optimise changed region")
@@ -306,6 +308,7 @@ class OperatorUI:
         with self._lock:
             self._operators.discard(client.client_id)
             self._approve_buttons.pop(client.client_id, None)
+            self._approve_folders.pop(client.client_id, None)
 
     def _client(self, client_id: int) -> viser.ClientHandle | None:
         return self.server.get_clients().get(client_id)
@@ -351,13 +354,14 @@ class OperatorUI:
             old = self._approve_buttons.get(client.client_id)
             if old is not None and getattr(old, "_plan_hash", None) == plan_hash:
                 return
-            with self.grasps_folder:
+            folder = self._approve_folders.get(client.client_id)
+            if folder is None:  # the client's own, so no other page ever holds its buttons
+                order = (self.grasps_folder.order + self.tracking_folder.order) / 2
+                folder = client.gui.add_folder("Approve", order=order)
+                self._approve_folders[client.client_id] = folder
+            with folder:
                 button = client.gui.add_button(
-                    label,
-                    icon=viser.Icon.PLAYER_PLAY,
-                    color="red",
-                    disabled=plan_hash is None,
-                    order=(self.plan_md.order + self.stop_button.order) / 2,
+                    label, icon=viser.Icon.PLAYER_PLAY, color="red", disabled=plan_hash is None
                 )
             button._plan_hash = plan_hash
             button.on_click(lambda e, h=plan_hash, c=client.client_id: self._on_approve(e, c, h))

@@ -4,9 +4,10 @@
 it) on a tabletop built from a wrist scan (the session's ``built_tabletop``). One browser
 unlocks operator controls, types "mug" / "handle", queries, proposes grasps and picks the
 top one; a second browser without the passcode is refused the approval and the grasp
-choice, and changes the choice again while the first approves twice: exactly one motion
-runs, the plan the operator saw, and the simulated lift succeeds (the mug rises >= 5 cm and
-is held 3 s), which the page shows. Screenshots go to tests/artifacts/.
+choice, and changes the choice again between the operator's look and press; the first
+approves twice: exactly one motion runs, the plan the operator saw, and the simulated lift
+succeeds (the mug rises >= 5 cm and is held 3 s), which the page shows. Screenshots go to
+tests/artifacts/.
 """
 
 from __future__ import annotations
@@ -87,6 +88,11 @@ class _Server:
             self.proc.kill()
 
 
+def _refusals(server: _Server) -> list[str]:
+    """The server's log lines of refused changes to the Grasp choice (app.gui_guard)."""
+    return [ln for ln in server.lines if "refused an update of 'Grasp'" in ln]
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.e2e
@@ -153,15 +159,21 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     assert time.monotonic() < t_end, "the viewer's Grasp field kept its change"
                     time.sleep(0.25)
 
-                # The viewer changes the grasp choice while the operator approves: what runs
-                # is the plan the operator saw.
+                # Between the operator's look and press, the viewer changes the grasp choice
+                # again: what runs is the plan the operator saw. The viewer is closed before
+                # the arm moves: with a second page open, or closed, while it moved, the
+                # operator's page stopped taking updates in 4 of 5 runs here (two software
+                # WebGL pages on 2 cores), though the server had sent them.
+                refusals = len(_refusals(server))
                 choose(viewer, "Grasp", "#1 ")
+                t_end = time.monotonic() + 30
+                while len(_refusals(server)) <= refusals:
+                    assert time.monotonic() < t_end, "the server never heard the viewer's change"
+                    time.sleep(0.1)
+                viewer.close()
                 click(op, approve)
                 click(op, approve)  # a double press runs one motion
                 done = server.wait_line("executed ", 180)
-                # Closed only now: a page closed while the arm moved left the other page's
-                # panel stale until the end (2 of 2 runs; the server had sent the updates).
-                viewer.close()
                 try:
                     text = wait_text(
                         op,
