@@ -29,6 +29,15 @@ def _turn(deg: float, about: np.ndarray = AXIS, shift=(0.0, 0.0, 0.0)) -> np.nda
     return T
 
 
+def _errors_at_mug(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(translation error at the mug's axis [m], rotation error [deg]) of a pose [4,4].
+
+    The translation is compared where the mug stands, not at the world origin 0.5 m away,
+    where a turn off by 1.7° reads as 13 mm while the mug's points are within 3 mm."""
+    t_err = float(np.linalg.norm(transform(T, AXIS[None])[0] - transform(T_true, AXIS[None])[0]))
+    return t_err, pose_error(T, T_true)[1]
+
+
 def _mug(handle: bool = True, step: float = 0.002) -> np.ndarray:  # [M,3] its surface
     """An 8 cm wide, 9 cm tall cylinder with a closed top and, on its +x side, a handle (a
     half ring of 8 mm tube reaching 3.8 cm out: about a seventh of the surface points)."""
@@ -115,7 +124,7 @@ def test_search_finds_the_handle_after_a_turn_the_tracking_missed(turn_deg):
     frames = _views(model, T_true)
     found = search_yaw(model, np.eye(4), frames, CFG)
     assert found.accepted, found.reason
-    t_err, r_err = pose_error(found.T, T_true)
+    t_err, r_err = _errors_at_mug(found.T, T_true)
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
     assert found.score > found.score_now + CFG.settle_min_gain
     live = _live(model, frames)
@@ -221,7 +230,7 @@ def test_tracker_settle_turns_the_gaussians_to_the_handle():
     tracker.start(_rendered(world, 0.0, mask, stamp=0.0))
     found = tracker.settle(_rendered(world, 150.0, mask, stamp=1.0))
     assert found is not None and found.accepted, found and found.reason
-    t_err, r_err = pose_error(tracker.T_total, _turn(150.0))
+    t_err, r_err = _errors_at_mug(tracker.T_total, _turn(150.0))
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
     truth = scene.clone()
     truth.means[mask] = torch.as_tensor(
@@ -297,7 +306,7 @@ def test_engine_settles_when_tracking_stops():
             time.sleep(0.05)
     assert info["settle"]["accepted"], info["settle"]
     assert info["searches"] == 1 and info["turns_applied"] == 1  # the in-step search is off
-    t_err, r_err = pose_error(np.asarray(info["T_total"]), _turn(150.0))
+    t_err, r_err = _errors_at_mug(np.asarray(info["T_total"]), _turn(150.0))
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
     moved = scene.means[mask].numpy().astype(np.float64)
     expected = transform(_turn(150.0), _mug(step=0.003))
