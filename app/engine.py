@@ -54,7 +54,8 @@ log = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class AppConfig:
-    """Every stage's configuration, gathered (DESIGN.md); the CLI exposes the fields."""
+    """Every stage's configuration, gathered (docs/architecture.md); the CLI exposes the
+    fields."""
 
     splat: SplatConfig = field(
         default_factory=SplatConfig
@@ -533,7 +534,7 @@ class Engine:
         """Text model, decoded features, the CPU rasteriser (the grasp sampler renders the
         part) and the sampler's compiled loops ready before the operator's first query; a
         scene without features is left alone (its query says why it cannot run)."""
-        from grasp.kernels import warm_up as warm_grasps
+        from grasp.sampler import warm_up as warm_grasps
         from splat.query import QueryError
         from splat.raster import warm_up
 

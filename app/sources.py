@@ -146,24 +146,11 @@ class SimSource:
             raise ValueError(
                 f"no object {name!r} in the simulated scene; objects: {self.world.object_names}"
             )
-        from scipy.spatial.transform import Rotation, Slerp
+        from robot_io.sim.motions import slerp_increments
 
-        T = np.asarray(T, dtype=np.float64)
         steps = max(1, round(duration_s * 30))  # 30 Hz, like a hand seen on video
-        ends = Rotation.concatenate([Rotation.identity(), Rotation.from_matrix(T[:3, :3])])
-        slerp = Slerp([0.0, 1.0], ends)
-        done = np.eye(4)
-        for k in range(1, steps + 1):
-            a = k / steps
-            target = np.eye(4)
-            target[:3, :3] = slerp(a).as_matrix()
-            target[:3, 3] = a * T[:3, 3]
-            # perturb composes about the object's origin: apply the increment since last step.
-            inc = np.eye(4)
-            inc[:3, :3] = target[:3, :3] @ done[:3, :3].T
-            inc[:3, 3] = target[:3, 3] - done[:3, 3]
+        for inc in slerp_increments(T, steps):
             self.world.perturb(name, inc)
-            done = target
             self.world.wait_sim(duration_s / steps)
 
     def close(self) -> None:
@@ -317,9 +304,6 @@ def _camera_serials(
     return list(zip(calibrated, sorted(serials), strict=False))
 
 
-SourceFactory = Callable[[], Source]
-
-
 def parse_source(text: str, **options: Any) -> Source:
     """``sim`` | ``sim:SEED`` | ``sim:SPEC.json`` | a data-set path | ``realsense``."""
     if text == "sim" or text.startswith("sim:"):
@@ -342,11 +326,3 @@ def parse_source(text: str, **options: Any) -> Source:
 
 _SIM_FIELDS = {"seed", "spec", "scan_frames", "track_cameras"}
 _RS = {"calibration", "cameras", "robot_ip", "track_cameras", "frames_per_camera"}
-
-
-def frames_table(frames: Sequence[Frame]) -> dict[str, int]:
-    """Frames per camera name, for status lines."""
-    out: dict[str, int] = {}
-    for f in frames:
-        out[f.camera] = out.get(f.camera, 0) + 1
-    return out

@@ -22,9 +22,7 @@ finger z = 0.04525, hand collision hull x ±0.0316, y −0.104…0.1004, z −0.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, replace
-from pathlib import Path
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -181,16 +179,3 @@ def gripper_asset(config: GripperConfig = FRANKA_HAND) -> dict:
             for n, (c, h) in zip(BOX_NAMES, boxes, strict=True)
         ],
     }
-
-
-def write_gripper_asset(path: str | Path, config: GripperConfig = FRANKA_HAND) -> Path:
-    """Write ``gripper_asset(config)`` as JSON (e.g. ``static/gripper/franka_hand.json``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(gripper_asset(config), indent=2) + "\n")
-    return path
-
-
-def with_opening(config: GripperConfig, max_opening_m: float) -> GripperConfig:
-    """A copy of ``config`` with another maximum opening (e.g. a narrower finger travel)."""
-    return replace(config, max_opening_m=float(max_opening_m))

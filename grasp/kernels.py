@@ -10,8 +10,6 @@ the sampler to.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from numba import njit
 
@@ -218,22 +216,3 @@ def tier_entries(
                 out_pair[n], out_i[n], out_x[n], out_y[n], out_z[n] = p, cq[f], cx[f], vy, vz
                 n += 1
     return out_pair[:n], out_i[:n], out_x[:n], out_y[:n], out_z[:n]
-
-
-@functools.cache
-def warm_up():  # -> grasp.types.GraspResult
-    """Compile (the first time: about 3.5 s on the 2-core CPU) or load from numba's cache
-    (about 0.2 s) these kernels, through one small proposal on a synthetic mug, so that an
-    operator's first grasp does not pay for it. Returns that proposal; once per process (the
-    engine calls it after every build and load)."""
-    from grasp.config import GraspConfig
-    from grasp.sampler import propose_grasps
-    from grasp.synthetic import synthetic_mug
-
-    mug = synthetic_mug(300, seed=0)
-    return propose_grasps(
-        mug.points,
-        mug.labels > 0,
-        normals=mug.normals,
-        config=GraspConfig(num_samples=8, max_approach_angle_deg=None),
-    )

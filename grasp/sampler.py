@@ -1,13 +1,13 @@
 """Antipodal grasp proposals directly on Gaussian centres (GPG-style), vectorised.
 
-Pipeline (PAPER.md §7): workspace = the part's box grown by the largest Gaussian axis and
-the hand's reach; sample points of the part; local frame from ``M(p) = Σ n nᵀ``; a grid of
-hands over (rotation φ about the curvature axis, offset along the closing axis); each hand
-starts with its fingertips ``init_bite_m`` past the point and is pushed along its approach
-until a finger or the palm would touch any scene point (the largest advance is found
-analytically); keep hands that collide with nothing, stay above the table, hold at least
-``min_points`` part points between the pads and whose two contacts are antipodal within the
-friction cone; score, rank, suppress near-duplicates.
+Pipeline (Ji et al., CoRL 2024, §3.2): workspace = the part's box grown by the largest
+Gaussian axis and the hand's reach; sample points of the part; local frame from
+``M(p) = Σ n nᵀ``; a grid of hands over (rotation φ about the curvature axis, offset along
+the closing axis); each hand starts with its fingertips ``init_bite_m`` past the point and
+is pushed along its approach until a finger or the palm would touch any scene point (the
+largest advance is found analytically); keep hands that collide with nothing, stay above the
+table, hold at least ``min_points`` part points between the pads and whose two contacts are
+antipodal within the friction cone; score, rank, suppress near-duplicates.
 
 Grasp frame: see ``grasp.gripper`` (z approach, y closing axis, origin = TCP between pads).
 
@@ -19,6 +19,7 @@ this one against.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -789,3 +790,20 @@ def propose_grasps(
         counts.setdefault(k, 0)
     timings["total"] = time.perf_counter() - t_all
     return result
+
+
+@functools.cache
+def warm_up() -> GraspResult:
+    """Compile (the first time: about 3.5 s on the 2-core CPU) or load from numba's cache
+    (about 0.2 s) the sampler's kernels (``grasp.kernels``), through one small proposal on a
+    synthetic mug, so that an operator's first grasp does not pay for it. Returns that
+    proposal; once per process (the engine calls it after every build and load)."""
+    from grasp.synthetic import synthetic_mug
+
+    mug = synthetic_mug(300, seed=0)
+    return propose_grasps(
+        mug.points,
+        mug.labels > 0,
+        normals=mug.normals,
+        config=GraspConfig(num_samples=8, max_approach_angle_deg=None),
+    )

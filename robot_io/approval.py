@@ -123,8 +123,3 @@ class ApprovalGate:
                     "approve again"
                 )
             return approval
-
-    def revoke_all(self) -> None:
-        """Forget every issued token (tokens recomputable by a fixed secret still work)."""
-        with self._lock:
-            self._issued.clear()

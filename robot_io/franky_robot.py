@@ -10,7 +10,6 @@ import ipaddress
 import os
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,27 +190,16 @@ class FrankyRobot:
             asynchronous,
         )
 
-    def move_waypoints(
-        self, T_base_ee: Sequence[np.ndarray], *, asynchronous: bool = False
-    ) -> None:
-        """Move through a sequence of end-effector poses [K, 4, 4]."""
-        f = self._franky
-        wps = [f.CartesianWaypoint(f.RobotPose(self._affine(T))) for T in T_base_ee]
-        # Never retried: run again from partway, the path would go back over passed waypoints.
-        self._run(lambda: f.CartesianWaypointMotion(wps), asynchronous, retries=0)
-
     def move_joints(self, q: np.ndarray, *, asynchronous: bool = False) -> None:
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q must be 7 finite joint angles [rad], got {q}")
         self._run(lambda: self._franky.JointMotion(q.tolist()), asynchronous)
 
-    def _run(self, make_motion, asynchronous: bool, *, retries: int | None = None) -> None:
+    def _run(self, make_motion, asynchronous: bool) -> None:
         """Run ``make_motion()``; after a planner failure, a fresh one (franky runs a motion
-        only once), up to ``retries`` times (default ``config.planner_retries``; none when
-        asynchronous)."""
-        if retries is None:
-            retries = 0 if asynchronous else self.config.planner_retries
+        only once), up to ``config.planner_retries`` times (none when asynchronous)."""
+        retries = 0 if asynchronous else self.config.planner_retries
         # Cleared once per call, not per try: a stop() between tries must end the motion.
         self._stop_requested.clear()
         for attempt in range(retries + 1):
@@ -267,9 +255,6 @@ class FrankyRobot:
             self._robot.join_motion()
         except Exception as e:
             raise self._motion_error(e) from e
-
-    def is_moving(self) -> bool:
-        return bool(self._robot.is_in_control)
 
     def grasp(self, width_m: float, force_n: float | None = None) -> bool:
         cfg = self.config

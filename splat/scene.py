@@ -184,12 +184,6 @@ class GaussianScene:
         decoder = self.decoder.to(device) if self.decoder is not None else None
         return self._with_params(params, decoder)
 
-    def detach_(self) -> GaussianScene:
-        """Make every parameter a plain leaf tensor without grad (after optimisation)."""
-        for name in PARAM_NAMES:
-            setattr(self, name, getattr(self, name).detach().requires_grad_(False))
-        return self
-
     # --- decoder ------------------------------------------------------------------------
     def set_decoder(self, decoder: torch.nn.Module | None, **kwargs: Any) -> None:
         """Attach ``decoder`` and remember how to rebuild it: ``type(decoder)(**kwargs)``

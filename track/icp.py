@@ -95,7 +95,7 @@ def model_surface(
     virtual ``icp_model_px``-square cameras around it, back-projected where the rendered
     alpha is at least ``icp_model_alpha`` (not the fuzzy silhouette), voxel-averaged to
     ``icp_model_voxel_m``."""
-    from track.object_tracker import render_object
+    from splat.render import render_object
 
     means = scene.means[mask].detach().cpu().numpy().astype(np.float64)
     if len(means) == 0:

@@ -27,9 +27,9 @@ from robot_io.frame import Frame
 from robot_io.geometry import backproject, project_points
 from splat.config import SplatConfig
 from splat.optimise import OptimiseResult, optimise
+from splat.render import render_object
 from splat.scene import GaussianScene, rgb_to_sh_dc
 from track.config import TrackConfig
-from track.object_tracker import render_object
 
 
 @dataclass

@@ -30,10 +30,6 @@ class RigidUpdate:
     def rotation_deg(self) -> float:
         return float(np.degrees(Rotation.from_matrix(self.T[:3, :3]).magnitude()))
 
-    @property
-    def translation_m(self) -> float:
-        return float(np.linalg.norm(self.T[:3, 3]))
-
 
 def kabsch(
     p_src: np.ndarray,  # [M,3]

@@ -6,7 +6,7 @@ query the object (object level), start the engine's tracker (the fixed "left" ca
 move the object smoothly as a person would (``SimSource.move_object`` over ``--duration``
 simulated seconds), let the tracker see it settle, stop it, then query the object (and part)
 again on the moved Gaussians, propose, plan and execute. Motions, as in ``bench track``
-(``app.benches.track.motion_increments``): easy = translate 10 cm, medium = rotate 180°
+(``robot_io.sim.motions.motion_increments``): easy = translate 10 cm, medium = rotate 180°
 about the vertical, hard = translate 10 cm and rotate 90°. No occluder is placed for
 "hard" (the track bench's occluder is placed for its own fixed scene; in random
 arrangements a teleported mug would make the scene stale). The translation goes along
@@ -31,6 +31,7 @@ import numpy as np
 
 from app import bench_report as rep
 from app.benches import static as st
+from robot_io.sim.motions import motion_transform
 
 MOTIONS = ("easy", "medium", "hard")
 TARGETS = {"easy": 0.90, "medium": 0.80, "hard": 0.70}
@@ -45,20 +46,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--duration", type=float, default=3.0, help="motion length [sim s]")
     p.add_argument("--settle", type=float, default=1.0, help="tracking after the motion [sim s]")
-
-
-def motion_transform(motion: str, sign: float = 1.0, steps: int = 30) -> np.ndarray:
-    """The whole world motion [4,4] (about the object's origin) of ``bench track``'s
-    ``motion``, composed from its increments; ``sign`` flips the translation's direction."""
-    from app.benches.track import motion_increments
-
-    R, t = np.eye(3), np.zeros(3)
-    for inc in motion_increments(motion, steps):  # perturb: rotate about the origin, then shift
-        R = inc[:3, :3] @ R
-        t = t + inc[:3, 3]
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, sign * t
-    return T
 
 
 def translation_sign(

@@ -3,7 +3,8 @@
 Prints a table and returns the figures; pictures go to ``bench-results/grasp_*.png``.
 ``--scene SCENE`` (repeatable) runs ``propose_on_scene`` on built simulated scenes with the
 ground-truth part labels per Gaussian as the selection, and checks the top grasps against
-the scan's labelled frames (the true geometry, ``grasp.sim_check.closes_on_truth``).
+the scan's labelled frames (the true geometry,
+``app.benches.eval.sim_check.closes_on_truth``).
 Real data is read from ``<repo>/../shared/data`` (``GRASPSPLATS_SHARED_DATA`` overrides);
 rows whose data is absent are skipped.
 """
@@ -28,7 +29,8 @@ from grasp.normals import normals_from_centres
 from grasp.sampler import table_distances
 from grasp.synthetic import HANDLE, synthetic_mug
 
-# PAPER.md: GPD 2.0 (the released code's detector) on the mug crop, this kind of machine.
+# Measured: GPD 2.0 (the detector in the released code of Ji et al., CoRL 2024) on the mug
+# crop, this kind of machine.
 GPD_MUG_WALL_S = 6.35
 GPD_MUG_GEOMETRIC_S = 0.49
 MUG_CROP = (-0.012, -0.011, 0.692, 0.157, 0.146, 0.824)
@@ -291,7 +293,7 @@ def _sim_section(args) -> dict:
     """Top-1 / top-5 close-on-part rates over simulated scans and the default parts."""
     import tempfile
 
-    from grasp.sim_check import DEFAULT_PARTS, check_part, labelled_cloud
+    from app.benches.eval.sim_check import DEFAULT_PARTS, check_part, labelled_cloud
     from robot_io.dataset import load_dataset
 
     def checks_of(path: Path, name: str) -> list[dict]:
@@ -345,7 +347,7 @@ def _scene_dataset(scene_dir: Path) -> Path:
 
 def _scene_section(args) -> dict:
     """Per scene and part: grasps, top-1/top-5 on the true part, time; time vs Gaussians."""
-    from grasp.sim_check import check_scene_part, labelled_cloud
+    from app.benches.eval.sim_check import check_scene_part, labelled_cloud
     from robot_io.dataset import load_dataset
     from splat.ply import load_scene
 

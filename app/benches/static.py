@@ -18,9 +18,9 @@ pairs also the fingers touching the asked part (``SimWorld.finger_contacts``) wh
 The drawer handle is not scored: it is a pull, not a lift.
 
 Also per seed: 3-D IoU of the object / part selections against the per-Gaussian ground
-truth, and the point-based baseline (``splat.baseline_points``: the same features lifted to
-back-projected depth points, fused in voxels, no optimisation, queried the same way) on the
-same pairs, scored the same way against its per-point ground truth.
+truth, and the point-based baseline (``app.benches.eval.baseline_points``: the same features
+lifted to back-projected depth points, fused in voxels, no optimisation, queried the same
+way) on the same pairs, scored the same way against its per-point ground truth.
 
 Latency (median and p10–p90 over the trials, wall time of each engine verb as the operator
 waits for it): build (features + optimisation), query, grasp sampling, query-to-grasp
@@ -439,7 +439,7 @@ def _trial_body(t: Trial, ss: SeedScene, s: Settings, config, before_grasp) -> N
 # ---------------------------------------------------------------------------- baseline
 def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list[dict]:
     """3-D IoU of the Gaussian queries and of the point-based baseline, per pair."""
-    from splat.baseline_points import PointQuery, lift_point_features
+    from app.benches.eval.baseline_points import PointQuery, lift_point_features
     from splat.features.sim_labels import SimLabelFeatures
     from splat.ply import load_scene
     from splat.query import SceneQuery, scene_ground_truth, selection_iou

@@ -29,7 +29,6 @@ re-optimisation, and a full rebuild from the second scan.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import statistics
 import time
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from robot_io.geometry import project_points
+from robot_io.sim.motions import drawer_pose, motion_increments, occluder_xy, smoothstep
 
 MOTIONS = ("easy", "medium", "hard", "drawer")
 OBJECT = "block"
@@ -115,54 +115,13 @@ def label_mask(
     return (votes_all > 0) & (2 * votes_in > votes_all)
 
 
-def _rot_z(deg: float) -> np.ndarray:
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
-    return T
-
-
-def smoothstep(steps: int) -> np.ndarray:  # [steps] progress in (0, 1]
-    u = np.linspace(0.0, 1.0, steps + 1)[1:]
-    return 3 * u**2 - 2 * u**3
-
-
-def drawer_pose(world) -> np.ndarray:
-    """``T_world_drawer`` [4,4]: the drawer body (it slides along the cabinet's +x)."""
-    import mujoco
-
-    from robot_io.sim.objects import GEOM_SEP
-
-    bid = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_BODY, f"{CABINET}{GEOM_SEP}drawer")
-    return world.body_pose(bid)
-
-
-def motion_increments(motion: str, steps: int) -> list[np.ndarray]:
-    """``perturb`` increments [4,4] (world axes about the object origin) of a smoothstep
-    motion in ``steps`` steps."""
-    u = np.linspace(0.0, 1.0, steps + 1)
-    s = 3 * u**2 - 2 * u**3
-    ds = np.diff(s)
-    translate = {"easy": (0.0, 0.10), "medium": (0.0, 0.0), "hard": (0.0, 0.10)}[motion]
-    turn = {"easy": 0.0, "medium": 180.0, "hard": 90.0}[motion]
-    out = []
-    for d in ds:
-        T = _rot_z(turn * d)
-        T[0, 3], T[1, 3] = translate[0] * d, translate[1] * d
-        out.append(T)
-    return out
-
-
 def place_occluder(world, start_xy: np.ndarray, motion: str) -> None:
     """For "hard": stand the mug between the left camera and the block's end position,
     close enough to the block to hide part of it."""
     if motion != "hard":
         return
-    end = start_xy + np.array([0.0, 0.10])
-    cam = np.array(world.config.fixed_cameras[0].eye_m[:2])
-    d = (cam - end) / np.linalg.norm(cam - end)
     T = np.eye(4)
-    T[:2, 3] = end + 0.11 * d
+    T[:2, 3] = occluder_xy(start_xy, world.config.fixed_cameras[0].eye_m[:2], motion)
     world.set_object_pose("mug", T)
 
 
@@ -183,7 +142,7 @@ def track_motion(
 
     steps = max(2, round(duration_s * rate_hz))
     drawer = motion == "drawer"
-    truth = (lambda: drawer_pose(world)) if drawer else (lambda: world.object_pose(OBJECT))
+    truth = (lambda: drawer_pose(world, CABINET)) if drawer else (lambda: world.object_pose(OBJECT))
     T0 = truth()
     axis = T0[:3, 0]
     frames = [world.render(c, labels=False) for c in cameras]

@@ -17,6 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run a benchmark (prints a table, writes JSON)")
     targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     for info in sorted(pkgutil.iter_modules(benches.__path__), key=lambda m: m.name):
+        if info.ispkg:  # app.benches.eval: the benchmarks' evaluation helpers, not a target
+            continue
         module = importlib.import_module(f"{benches.__name__}.{info.name}")
         tp = targets.add_parser(info.name, help=(module.__doc__ or "").strip().splitlines()[0])
         tp.add_argument(

@@ -279,7 +279,8 @@ def run(args: argparse.Namespace) -> int:
     )
     scene = extra.pop("scene", None)
     if scene is not None:
-        from grasp.scene_grasps import SCENE_GRASP_CONFIG, propose_on_scene
+        from grasp.config import SCENE_GRASP_CONFIG
+        from grasp.scene_grasps import propose_on_scene
 
         config = replace(
             SCENE_GRASP_CONFIG,

@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from app.benches.track import motion_increments, smoothstep
+    from robot_io.sim.motions import drawer_pose, motion_increments, smoothstep
     from robot_io.sim.spec import load_spec, random_spec
     from robot_io.sim.world import SimWorld
     from splat.ply import load_scene, save_scene
@@ -147,8 +147,6 @@ def run(args: argparse.Namespace) -> int:
         if move not in world.object_names:
             raise ValueError(f"track: --move {move!r} is not in the world {world.object_names}")
         if drawer:
-            from app.benches.track import drawer_pose
-
             truth = lambda: drawer_pose(world)  # noqa: E731 (only the "drawer" cabinet)
             if move != "drawer":
                 raise ValueError("track: --motion drawer moves the cabinet named 'drawer'")

@@ -21,8 +21,3 @@ class SimCamera(CameraBase):
 
     def read(self) -> Frame:
         return self.world.render(self.name, labels=self.labels)
-
-
-def sim_cameras(world: SimWorld) -> dict[str, SimCamera]:
-    """Every camera of ``world`` by name: the wrist camera and the fixed ones."""
-    return {n: SimCamera(world, n) for n in world.camera_names}

@@ -69,25 +69,13 @@ def text_encoder_from_metadata(meta: dict[str, Any]) -> TextEncoder:
     """The text encoder of a scene's features (``scene.metadata["features"]``)."""
     backend = meta.get("backend", "sim")
     if backend == "sim":
-        from splat.features.text_minilm import MODEL_NAME
+        from splat.features.text_minilm import MODEL_NAME, cached_minilm
 
         if meta.get("text_encoder", MODEL_NAME) != MODEL_NAME:
             raise ValueError(f"scene features use text encoder {meta['text_encoder']!r}, unknown")
-        return _cached_minilm()
+        return cached_minilm()
     if backend == "maskclip":
         from splat.features.maskclip import CLIPTextEncoder
 
         return CLIPTextEncoder.from_pretrained(meta["weights"])
     raise ValueError(f"scene features come from an unknown backend {backend!r}")
-
-
-_MINILM: list[TextEncoder] = []
-
-
-def _cached_minilm() -> TextEncoder:
-    """One MiniLM encoder per process: its memo of encodings outlives single queries."""
-    if not _MINILM:
-        from splat.features.text_minilm import MiniLMTextEncoder
-
-        _MINILM.append(MiniLMTextEncoder())
-    return _MINILM[0]

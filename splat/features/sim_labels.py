@@ -86,9 +86,9 @@ class SimLabelFeatures:
         self, config: SimLabelConfig = SimLabelConfig(), encoder: TextEncoder | None = None
     ) -> None:
         if encoder is None:
-            from splat.features import _cached_minilm
+            from splat.features.text_minilm import cached_minilm
 
-            encoder = _cached_minilm()
+            encoder = cached_minilm()
         self.config = config
         self.encoder = encoder
         self.dim = int(encoder.dim)

@@ -83,3 +83,9 @@ class MiniLMTextEncoder:
         if not texts:
             return torch.zeros(0, self.dim)
         return torch.stack([self._memo[t] for t in texts])
+
+
+@functools.cache
+def cached_minilm() -> MiniLMTextEncoder:
+    """One MiniLM encoder per process: its memo of encodings outlives single queries."""
+    return MiniLMTextEncoder()

@@ -1,4 +1,5 @@
-"""The point-based baseline of the benchmarks (splat.baseline_points) on a synthetic view."""
+"""The point-based baseline of the benchmarks (app.benches.eval.baseline_points) on a
+synthetic view."""
 
 from __future__ import annotations
 
@@ -6,13 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from app.benches.eval.baseline_points import PointBaselineConfig, PointQuery, lift_point_features
 from robot_io.frame import Frame, Labels
-from splat.baseline_points import (
-    PointBaselineConfig,
-    PointQuery,
-    lift_point_features,
-    sample_map_bilinear,
-)
+from splat.features.lift import sample_map_bilinear
 from splat.features.sim_labels import SimLabelConfig, SimLabelFeatures
 from splat.query import selection_iou
 

@@ -105,23 +105,6 @@ def test_replay_scan_returns_the_frames_and_delegates_the_rest() -> None:
     assert calls == [("scan", 2, 2)]
 
 
-def test_motion_transforms_match_the_track_bench() -> None:
-    from app.benches.track import motion_increments
-
-    easy = dynamic.motion_transform("easy")
-    assert np.allclose(easy[:3, :3], np.eye(3)) and np.allclose(easy[:3, 3], [0, 0.10, 0])
-    med = dynamic.motion_transform("medium")
-    assert np.allclose(med[:3, 3], 0) and np.allclose(med[:2, :2], -np.eye(2), atol=1e-9)
-    hard = dynamic.motion_transform("hard", sign=-1.0)
-    assert np.allclose(hard[:3, 3], [0, -0.10, 0])
-    assert np.allclose(hard[:2, :2], [[0, -1], [1, 0]], atol=1e-9)  # 90° about +z
-    # Composing the increments the way SimWorld.perturb applies them gives the same motion.
-    R = np.eye(3)
-    for inc in motion_increments("hard", 7):
-        R = inc[:3, :3] @ R
-    assert np.allclose(R, hard[:3, :3], atol=1e-9)
-
-
 def test_translation_sign_moves_away_from_the_nearest_object() -> None:
     start = np.array([0.5, 0.0])
     shift = np.array([0.0, 0.1])

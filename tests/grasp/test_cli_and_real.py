@@ -62,12 +62,13 @@ def test_cli_text_query_needs_a_gaussian_scene(tmp_path, capsys):
 
 
 def test_cli_grasps_a_queried_part_of_a_gaussian_scene(tmp_path, capsys):
-    from splat.features import _cached_minilm, features_metadata
+    from splat.features import features_metadata
     from splat.features.sim_labels import SimLabelFeatures
+    from splat.features.text_minilm import cached_minilm
     from splat.ply import save_scene
     from tests.splat.test_query import toy_scene
 
-    enc = _cached_minilm()
+    enc = cached_minilm()
     scene, _ = toy_scene(enc.encode, enc.dim)
     scene.metadata["features"] = features_metadata(SimLabelFeatures(encoder=enc))
     save_scene(scene, tmp_path / "s")

@@ -130,7 +130,10 @@ def test_gripper_geometry_and_asset():
     np.testing.assert_allclose(T[:3, 3], [0, 0, 0.1034])
     np.testing.assert_allclose(T[:3, 0], [np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0], atol=1e-12)
     asset = json.loads((REPO / "static" / "gripper" / "franka_hand.json").read_text())
-    assert asset == json.loads(json.dumps(gripper_asset()))
+    assert asset == json.loads(json.dumps(gripper_asset())), (
+        "static/gripper/franka_hand.json is out of date: rewrite it as "
+        "json.dumps(gripper_asset(), indent=2) + a newline"
+    )
 
 
 def test_open_clearance_drops_hands_that_use_the_whole_opening():

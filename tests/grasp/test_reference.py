@@ -207,7 +207,7 @@ def test_pads_must_meet_the_part_first():
 
 def test_kernel_warm_up_runs_every_stage():
     """The warm-up reaches the push and the closing region (so their kernels are loaded)."""
-    from grasp.kernels import warm_up
+    from grasp.sampler import warm_up
 
     result = warm_up()
     assert result.counts["collision_free"] > 0 and result.counts["above_table"] > 0

@@ -15,7 +15,6 @@ from grasp.scene_grasps import (
     propose_on_scene,
     surface_cloud,
 )
-from grasp.sim_check import closes_on_truth
 from grasp.synthetic import HANDLE, TABLE, synthetic_mug
 
 CAMS = np.array(
@@ -80,8 +79,9 @@ def test_rendered_surface_lies_on_the_object_with_its_normals(mug):
     assert np.mean(outward > 0) > 0.9
 
 
-def test_top_grasps_close_on_the_handle(mug):
-    scene, g, truth = mug
+def test_top_grasps_come_from_the_rendered_part(mug):
+    # That they close on the handle's true geometry: tests/app/test_sim_check.py.
+    scene, g, _ = mug
     part = np.flatnonzero(g.labels == HANDLE)
     res = propose_on_scene(
         scene, part, camera_positions=CAMS, table_plane=np.array([0.0, 0.0, 1.0, 0.0])
@@ -90,12 +90,6 @@ def test_top_grasps_close_on_the_handle(mug):
     assert res.counts["surface_part_points"] > 0
     for k in ("surface_render", "collision", "total"):
         assert k in res.timings
-    is_handle = truth.labels == HANDLE
-    checks = [
-        closes_on_truth(gr, truth.points, is_handle, SCENE_GRASP_CONFIG) for gr in res.grasps[:3]
-    ]
-    assert checks[0].ok, checks[0]
-    assert sum(c.ok for c in checks) >= 2
 
 
 def test_without_cameras_or_table_it_synthesises_views_and_finds_the_plane(mug):

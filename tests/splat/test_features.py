@@ -42,9 +42,9 @@ def tiny_frame(H: int = 56, W: int = 84, seed: int = 0) -> Frame:
 @pytest.mark.slow
 def test_minilm_offline_unit_vectors_and_semantics(monkeypatch) -> None:
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    from splat.features import _cached_minilm
+    from splat.features.text_minilm import cached_minilm
 
-    enc = _cached_minilm()
+    enc = cached_minilm()
     assert isinstance(enc, TextEncoder) and enc.dim == 384
     v = enc.encode(["mug", "cup", "screwdriver"])
     assert v.shape == (3, 384)

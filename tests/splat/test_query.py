@@ -245,10 +245,11 @@ def test_ground_truth_round_trip_and_iou(toy) -> None:
 
 @pytest.mark.slow
 def test_cli_query_json_on_a_tiny_scene(tmp_path, capsys) -> None:
-    from splat.features import _cached_minilm, features_metadata
+    from splat.features import features_metadata
     from splat.features.sim_labels import SimLabelFeatures
+    from splat.features.text_minilm import cached_minilm
 
-    enc = _cached_minilm()
+    enc = cached_minilm()
     scene, seg = toy_scene(enc.encode, enc.dim)
     scene.metadata["features"] = features_metadata(SimLabelFeatures(encoder=enc))
     gt = GroundTruth(

@@ -1,6 +1,7 @@
 """In the simulator: a toy block pushed by 8 cm and turned by 30° is followed by the tracker
 (one fixed 640x480 camera), its Gaussians move with it, and the partial re-optimisation
-changes only the Gaussians around it."""
+changes only the Gaussians around it. (Here, not in tests/track: the block is selected with
+the track bench's ground-truth ``label_mask``.)"""
 
 from __future__ import annotations
 

@@ -213,7 +213,8 @@ def check_scene_part(
     import statistics
     import time
 
-    from grasp.scene_grasps import SCENE_GRASP_CONFIG, propose_on_scene
+    from grasp.config import SCENE_GRASP_CONFIG
+    from grasp.scene_grasps import propose_on_scene
     from splat.query import scene_ground_truth
 
     config = SCENE_GRASP_CONFIG if config is None else config
