@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_io.geometry import is_rigid
+from robot_io.geometry import PLAN_POSE_ATOL, is_rigid, nearest_rigid
 from robot_io.robot import RobotState
 
 
@@ -166,9 +166,11 @@ class FrankyRobot:
 
     def _affine(self, T_base_ee: np.ndarray):
         T = np.asarray(T_base_ee, dtype=np.float64)
-        if not is_rigid(T, atol=1e-6):
+        # A plan's poses are rounded to 1e-6 (an approved plan read back from its file):
+        # rigid to that, and sent to the arm as the nearest exact rotation.
+        if not is_rigid(T, atol=PLAN_POSE_ATOL):
             raise ValueError(f"T_base_ee is not a rigid 4x4 transform:\n{T}")
-        return self._franky.Affine(T)
+        return self._franky.Affine(nearest_rigid(T))
 
     def move(
         self, T_base_ee: np.ndarray, *, asynchronous: bool = False, dynamics: float = 1.0

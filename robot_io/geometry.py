@@ -29,6 +29,24 @@ def backproject(
     return p, np.stack([u, v], axis=1)
 
 
+# Plans store poses rounded to 1e-6 (robot_io.plans), so a rotation read back from a plan is
+# orthonormal only to ~1e-6: what a plan's pose is checked against.
+PLAN_POSE_ATOL = 1e-5
+
+
+def nearest_rigid(T: np.ndarray) -> np.ndarray:  # [4, 4] -> [4, 4]
+    """``T`` with its rotation replaced by the nearest rotation (SVD), the last row exact."""
+    T = np.asarray(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:  # a reflection is no rotation: flip the weakest axis
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, T[:3, 3]
+    return out
+
+
 def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
     """True when ``T`` is a finite 4x4 homogeneous rigid transform."""
     T = np.asarray(T, dtype=np.float64)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from robot_io.geometry import is_rigid
+from robot_io.geometry import PLAN_POSE_ATOL, is_rigid
 
 
 @dataclass(frozen=True)
@@ -189,7 +189,7 @@ def plan_from_dict(data: dict) -> Plan:
             op = s["op"]
             if op == "move":
                 T = np.asarray(s["T_base_ee"], dtype=np.float64)
-                if not is_rigid(T, atol=1e-5):
+                if not is_rigid(T, atol=PLAN_POSE_ATOL):
                     raise ValueError(f"steps[{i}].T_base_ee is not a rigid 4x4 transform")
                 steps.append(Move(s["label"], T, float(s["dynamics"])))
             elif op == "open":
@@ -220,7 +220,7 @@ def plan_from_dict(data: dict) -> Plan:
 
 def _check_pose(name: str, T: np.ndarray) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
-    if not is_rigid(T, atol=1e-5):
+    if not is_rigid(T, atol=PLAN_POSE_ATOL):
         raise ValueError(f"{name} is not a rigid 4x4 transform:\n{T}")
     return T
 

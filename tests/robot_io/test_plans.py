@@ -116,3 +116,31 @@ def test_bad_input_says_what_is_wrong():
         PlanConfig(approach_dynamics=0)
     with pytest.raises(ValueError, match="missing the field"):
         plan_from_dict({"kind": "grasp"})
+
+
+def test_a_pose_read_back_from_a_plan_file_reaches_the_arm_as_a_rotation():
+    """Plans store poses to 1e-6; this pre-grasp pose of an approved CLI plan (written and
+    read back) is orthonormal only to 9.5e-7, which the driver refused at 1e-6. It takes it
+    now and hands the arm the nearest exact rotation."""
+    from types import SimpleNamespace
+
+    from robot_io.franky_robot import FrankyRobot
+    from robot_io.geometry import is_rigid
+
+    T = np.array(
+        [
+            [-0.07096, 0.996744, -0.038278, 0.506708],
+            [0.997416, 0.070473, -0.013926, 0.057138],
+            [-0.011183, -0.039167, -0.99917, 0.166279],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    assert not is_rigid(T, atol=1e-6)
+    robot = object.__new__(FrankyRobot)  # no connection: only the pose check runs
+    robot._franky = SimpleNamespace(Affine=lambda M: M)
+    sent = robot._affine(T)
+    R = sent[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) > 0 and np.abs(sent - T).max() < 2e-6
+    with pytest.raises(ValueError, match="not a rigid"):
+        robot._affine(np.diag([1.0, 1.0, 1.1, 1.0]))
