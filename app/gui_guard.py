@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Any
 
 from viser import GuiUploadButtonHandle, _messages
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 MayChange = Callable[[int, Any], bool]  # (client_id, handle) -> may this client change it
 OnRefused = Callable[[int, Any, str], None]  # (client_id, handle, why)
 OnUnknown = Callable[[int, str], None]  # (client_id, uuid) of an input this GUI does not hold
-Handler = Callable[[int, Any], Awaitable[None]]
+NOT_YOURS = "this client may not change it"  # the refusal when may_change says no
 
 
 def check_update(handle: Any, updates: Any) -> str | None:
@@ -73,9 +73,9 @@ def guard_gui_updates(
     may_change: MayChange,
     on_refused: OnRefused,
     on_unknown: OnUnknown | None = None,
-) -> Handler:
+) -> None:
     """Put the check in front of viser's update handler of ``gui`` (a ``viser.GuiApi``, the
-    server's or one client's). Returns the guarded handler (tests call it directly).
+    server's or one client's).
 
     viser hands every client message to the server's GUI and to the sender's own GUI, so an
     input that one of them does not hold is normal; ``on_unknown`` hears of those (a
@@ -92,7 +92,7 @@ def guard_gui_updates(
             return
         why = check_update(handle, message.updates)
         if why is None and not may_change(client_id, handle):
-            why = "this client may not change it"
+            why = NOT_YOURS
         if why is not None:
             label = getattr(handle, "label", message.uuid)
             log.warning("client %s: refused an update of %r: %s", client_id, label, why)
@@ -117,7 +117,6 @@ def guard_gui_updates(
         upload(client_id, message)
 
     interface.register_handler(_messages.FileTransferStartUpload, guarded_upload)
-    return guarded
 
 
 def send_value(client: Any, handle: Any) -> None:

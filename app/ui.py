@@ -29,7 +29,7 @@ import numpy as np
 import viser
 
 from app.engine import Engine, Event, VerbRefusedError
-from app.gui_guard import guard_gui_updates, send_value
+from app.gui_guard import NOT_YOURS, guard_gui_updates, send_value
 from app.passcode import UnlockLimitConfig, UnlockLimiter, passcode_matches
 from app.scene_store import DEFAULT_ROOT, SceneNameError, SceneStore
 from app.viewer import (
@@ -135,7 +135,8 @@ class OperatorUI:
         self._lock = threading.RLock()
         self._operators: set[int] = set()
         self._limiter = UnlockLimiter(config.unlock)
-        self._approve_buttons: dict[int, Any] = {}  # client id -> its Approve button
+        # client id -> its Approve button and the plan hash that button approves
+        self._approve_buttons: dict[int, tuple[Any, str | None]] = {}
         self._approve_folders: dict[int, Any] = {}  # client id -> its own "Approve" folder
         self._retired_approvals: dict[str, str] = {}  # removed button's uuid -> its plan hash
         self._splats = None
@@ -201,7 +202,7 @@ class OperatorUI:
 
         self._wire()
         # Shared inputs are the operator's: a viewer's change never reaches viser.
-        self.guard = guard_gui_updates(
+        guard_gui_updates(
             gui,
             may_change=lambda cid, h: h._impl.is_button or self.is_operator(cid),
             on_refused=self._on_refused_update,
@@ -319,7 +320,7 @@ class OperatorUI:
             return
         send_value(client, handle)  # its field shows what the server holds again
         label = getattr(handle, "label", "this input")
-        if not self.is_operator(client_id) and why == "this client may not change it":
+        if not self.is_operator(client_id) and why == NOT_YOURS:
             self._notify(
                 client,
                 "Not allowed",
@@ -351,8 +352,8 @@ class OperatorUI:
         plan_hash = None if prepared is None else prepared.plan_hash
         label = "Approve & execute" + ("" if plan_hash is None else f" plan {plan_hash[:12]}")
         with self._lock:
-            old = self._approve_buttons.get(client.client_id)
-            if old is not None and getattr(old, "_plan_hash", None) == plan_hash:
+            old, old_hash = self._approve_buttons.get(client.client_id, (None, None))
+            if old is not None and old_hash == plan_hash:
                 return
             folder = self._approve_folders.get(client.client_id)
             if folder is None:  # the client's own, so no other page ever holds its buttons
@@ -363,12 +364,11 @@ class OperatorUI:
                 button = client.gui.add_button(
                     label, icon=viser.Icon.PLAYER_PLAY, color="red", disabled=plan_hash is None
                 )
-            button._plan_hash = plan_hash
             button.on_click(lambda e, h=plan_hash, c=client.client_id: self._on_approve(e, c, h))
-            self._approve_buttons[client.client_id] = button
+            self._approve_buttons[client.client_id] = (button, plan_hash)
             if old is not None:
-                if old._plan_hash is not None:
-                    self._retired_approvals[old._impl.uuid] = old._plan_hash
+                if old_hash is not None:
+                    self._retired_approvals[old._impl.uuid] = old_hash
                     while len(self._retired_approvals) > 256:
                         self._retired_approvals.pop(next(iter(self._retired_approvals)))
                 old.remove()
@@ -452,24 +452,23 @@ class OperatorUI:
             self.saved_scenes.value = current
 
     def _on_save(self, event: Any) -> None:
-        if not self._operator_only(event, "save"):
-            return
-        try:
-            path = self.store.path_for_save(self.save_name.value)
-        except SceneNameError as e:
-            self._tell(event.client, "Refused", str(e))
-            return
-        self._submit(event, "save", path=str(path))
+        self._scene_file_verb(event, "save", lambda: self.store.path_for_save(self.save_name.value))
 
     def _on_load(self, event: Any) -> None:
-        if not self._operator_only(event, "load"):
+        self._scene_file_verb(
+            event, "load", lambda: self.store.path_for_load(self.saved_scenes.value)
+        )
+
+    def _scene_file_verb(self, event: Any, verb: str, path_of: Callable[[], Path]) -> None:
+        """Save or load at the store's path for the chosen name (the operator's only)."""
+        if not self._operator_only(event, verb):
             return
         try:
-            path = self.store.path_for_load(self.saved_scenes.value)
+            path = path_of()
         except SceneNameError as e:
             self._tell(event.client, "Refused", str(e))
             return
-        self._submit(event, "load", path=str(path))
+        self._submit(event, verb, path=str(path))
 
     def _on_query(self, event: Any) -> None:
         negatives = tuple(w.strip() for w in self.negatives_text.value.split(",") if w.strip())

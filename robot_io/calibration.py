@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_io.geometry import is_rigid
+from robot_io.geometry import is_rigid, nearest_rotation
 
 CALIBRATION_VERSION = 1
 
@@ -167,9 +167,8 @@ def base_to_board(
 ) -> np.ndarray:
     """``T_base_board`` [4, 4] averaged over the observations (rotation by SVD projection)."""
     Ts = [np.asarray(a) @ T_ee_cam @ np.asarray(b) for a, b in zip(T_base_ee, T_cam_board)]
-    U, _, Vt = np.linalg.svd(sum(T[:3, :3] for T in Ts))
     T = np.eye(4)
-    T[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    T[:3, :3] = nearest_rotation(sum(T[:3, :3] for T in Ts))
     T[:3, 3] = np.mean([T[:3, 3] for T in Ts], axis=0)
     return T
 

@@ -361,8 +361,7 @@ def load_dataset(
 
     def frame_file(i: int, key: str, raw: Any) -> Path:
         where = f"{W} frame {i}"
-        p = _frame_path(root, real_root, raw, where, key, allow_outside)
-        real = _resolve(p, where)
+        p, real = _frame_path(root, real_root, raw, where, key, allow_outside)
         if real in seen:
             j, other = seen[real]
             raise DatasetError(
@@ -543,29 +542,30 @@ def _parse_label_names(raw: Any, W: str) -> tuple[tuple[str, ...], tuple[str, ..
 
 def _frame_path(
     root: Path, real_root: Path, raw: Any, where: str, key: str, allow_outside: bool
-) -> Path:
-    """``root / raw`` for an image path of the index, refused when it leaves the folder."""
+) -> tuple[Path, Path]:
+    """``root / raw`` for an image path of the index, and where it resolves to; refused
+    when it leaves the folder."""
     if not isinstance(raw, str) or not raw.strip():
         raise DatasetError(
             f"{where}: {key!r} is {raw!r}; expected a file path (a string) relative to the "
             "data set folder."
         )
     p = root / raw
+    real = _resolve(p, where)
     if allow_outside:
-        return p
+        return p, real
     if Path(raw).is_absolute():
         raise DatasetError(
             f"{where}: {key!r} path {raw!r} is absolute; image paths must be relative to the "
             "data set folder (a data set reads no file outside it). Copy the file into the "
             "folder and name it relative to it."
         )
-    real = _resolve(p, where)
     if not real.is_relative_to(real_root):
         raise DatasetError(
             f"{where}: {key!r} path {raw!r} leads outside the data set folder (to {real}); a "
             "data set reads no file outside its folder. Copy the file into the folder."
         )
-    return p
+    return p, real
 
 
 def _resolve(p: Path, where: str) -> Path:

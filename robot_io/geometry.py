@@ -34,16 +34,17 @@ def backproject(
 PLAN_POSE_ATOL = 1e-5
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:  # [3, 3] -> [3, 3]
+    """The rotation nearest ``M`` (its SVD projection onto SO(3), never a reflection)."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    return U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+
+
 def nearest_rigid(T: np.ndarray) -> np.ndarray:  # [4, 4] -> [4, 4]
-    """``T`` with its rotation replaced by the nearest rotation (SVD), the last row exact."""
+    """``T`` with its rotation replaced by the nearest rotation, the last row exact."""
     T = np.asarray(T, dtype=np.float64)
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:  # a reflection is no rotation: flip the weakest axis
-        U[:, -1] *= -1
-        R = U @ Vt
     out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R, T[:3, 3]
+    out[:3, :3], out[:3, 3] = nearest_rotation(T[:3, :3]), T[:3, 3]
     return out
 
 

@@ -8,30 +8,14 @@ import pytest
 
 from app.benches.eval.sim_check import check_part, closes_on_truth, labelled_cloud
 from grasp.scene_grasps import SCENE_GRASP_CONFIG, propose_on_scene
-from grasp.synthetic import HANDLE, synthetic_mug
-
-CAMS = np.array(
-    [[0.35, 0.0, 0.35], [0.0, 0.35, 0.35], [0.0, -0.35, 0.35], [0.05, 0.0, 0.5], [-0.3, 0, 0.3]]
-)
+from grasp.synthetic import HANDLE
+from tests.grasp.flat_mug import CAMS, flat_mug_scene
 
 
 @pytest.fixture(scope="module")
 def mug():
-    """A synthetic mug as flat, opaque Gaussians (a scene), and its dense truth (as in
-    tests/grasp/test_scene_grasps.py)."""
-    torch = pytest.importorskip("torch")
-    from splat.scene import GaussianScene
-
-    truth = synthetic_mug(20000, seed=1)
-    g = synthetic_mug(4000, seed=2)
-    # Splats (σ 2.5 mm across, 0.8 mm thick) lying on the surface.
-    scene = GaussianScene(
-        torch.as_tensor(g.points, dtype=torch.float32),
-        quats=torch.as_tensor(g.quats, dtype=torch.float32),
-        log_scales=torch.as_tensor(np.tile(np.log([0.0025, 0.0025, 0.0008]), (len(g.points), 1))),
-        opacity_logits=torch.full((len(g.points),), 3.0),
-    )
-    return scene, g, truth
+    pytest.importorskip("torch")
+    return flat_mug_scene()
 
 
 def test_top_grasps_close_on_the_handle(mug):
