@@ -7,11 +7,14 @@ VENV   ?= .venv
 # A CPU build of torch: a plain "torch" would pull a multi-GB CUDA build onto CPU machines.
 TORCH  ?= torch==2.13.0
 EXTRAS ?= dev,text
+# Every other dependency is pinned to what CI tested: constraints.txt, written by make lock.
+LOCK   := constraints.txt
+PIP    := pip==26.3.1
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.graspsplats-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint format bench setup system-deps system-deps-browser clean
+.PHONY: demo test lint format bench setup lock system-deps system-deps-browser clean
 
 demo: $(STAMP) system-deps
 	$(BIN)/graspsplats demo
@@ -27,13 +30,26 @@ test-e2e: $(STAMP) system-deps-browser
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml Makefile
+$(STAMP): pyproject.toml Makefile $(LOCK)
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "GraspSplats needs Python >= 3.10"'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q $(PIP)
 	$(BIN)/python -m pip install -q $(TORCH)
-	$(BIN)/python -m pip install -q -e ".[$(EXTRAS)]"
+	$(BIN)/python -m pip install -q -c $(LOCK) -e ".[$(EXTRAS)]"
 	touch $(STAMP)
+
+# Re-pin on purpose: the newest versions pyproject.toml allows, resolved in a fresh
+# environment, become constraints.txt; commit it only after make test passes with it.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q $(PIP)
+	.venv-lock/bin/python -m pip install -q $(TORCH)
+	.venv-lock/bin/python -m pip install -q -e ".[$(EXTRAS)]"
+	{ sed -n '1,2p' $(LOCK); .venv-lock/bin/python -m pip freeze --exclude-editable | grep -v '^torch=='; } > $(LOCK).tmp
+	mv $(LOCK).tmp $(LOCK)
+	rm -rf .venv-lock
+	@echo "wrote $(LOCK): run make test, then commit it"
 
 system-deps:
 	@bash scripts/system-deps.sh
