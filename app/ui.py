@@ -4,7 +4,8 @@ Everything a browser shows lives in one scene tree (``/world/robot``, ``/world/c
 ``/world/splats``, ``/world/objects/<name>/splats`` while tracked, ``/world/selection/...``,
 ``/world/grasps/<k>``) and one shared panel, so that every client sees the same state.
 Two pieces are each client's own: the operator unlock (the passcode field, checked here on
-the server, with a back-off after wrong ones) and the Approve button, made anew for every
+the server, with a back-off after wrong ones; one client holds the controls at a time,
+:mod:`app.command_lock`) and the Approve button, made anew for every
 plan so that a press names the plan its page showed. A client that has not unlocked is a
 viewer: every shared control but Stop robot refuses it, and :mod:`app.gui_guard` drops its
 changes to shared inputs (and any update that is not a fitting value) before viser applies
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from app.command_lock import CommandLock
 from app.engine import Engine, Event, VerbRefusedError
 from app.gui_guard import NOT_YOURS, guard_gui_updates, send_value
 from app.passcode import UnlockLimitConfig, UnlockLimiter, passcode_matches
@@ -133,7 +135,7 @@ class OperatorUI:
         self.config = config
         self.store = SceneStore(Path(config.scenes_dir))
         self._lock = threading.RLock()
-        self._operators: set[int] = set()
+        self._command = CommandLock()  # the one client that holds the operator controls
         self._limiter = UnlockLimiter(config.unlock)
         # client id -> its Approve button and the plan hash that button approves
         self._approve_buttons: dict[int, tuple[Any, str | None]] = {}
@@ -244,8 +246,7 @@ class OperatorUI:
             return False  # the server's own assignments are not a client's intent
         if self.config.passcode is None:
             return True
-        with self._lock:
-            return client_id in self._operators
+        return self._command.holds(client_id)
 
     def client_address(self, client_id: int) -> str:
         """The client's network address, as the websocket saw it (for the unlock log)."""
@@ -271,6 +272,9 @@ class OperatorUI:
         with client.gui.add_folder("Operator", order=-1):
             field = client.gui.add_text("Operator passcode", "")
             button = client.gui.add_button("Unlock operator controls", icon=viser.Icon.LOCK_OPEN)
+            release_button = client.gui.add_button(
+                "Release operator controls", icon=viser.Icon.LOCK
+            )
             role = client.gui.add_markdown("role: viewer")
 
         def unlock(event) -> None:
@@ -285,8 +289,15 @@ class OperatorUI:
             typed, field.value = field.value, ""
             if passcode_matches(typed, self.config.passcode):
                 self._limiter.succeeded(where)
-                with self._lock:
-                    self._operators.add(client.client_id)
+                holder = self._command.acquire(client.client_id, where)
+                if holder.client_id != client.client_id:
+                    held = f"operator controls are held by {holder.describe()}"
+                    role.content = f"role: viewer ({held})"
+                    log.info("client %s at %s unlocked, but %s", client.client_id, where, held)
+                    self._notify(
+                        client, "Operator", f"{held}; they release them with Release or by leaving"
+                    )
+                    return
                 role.content = "role: **operator**"
                 log.info("operator controls unlocked by client %s at %s", client.client_id, where)
                 self._notify(client, "Operator", "operator controls unlocked", color="green")
@@ -303,11 +314,21 @@ class OperatorUI:
             role.content = f"role: viewer (wrong passcode{note})"
             self._notify(client, "Operator", f"wrong passcode{note}")
 
+        def release(event) -> None:
+            if event.client_id != client.client_id:
+                return
+            if self._command.release(client.client_id):
+                role.content = "role: viewer"
+                log.info("operator controls released by client %s", client.client_id)
+                self._notify(client, "Operator", "operator controls released")
+
         button.on_click(unlock)
+        release_button.on_click(release)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        if self._command.release(client.client_id):
+            log.info("operator controls freed: client %s left", client.client_id)
         with self._lock:
-            self._operators.discard(client.client_id)
             self._approve_buttons.pop(client.client_id, None)
             self._approve_folders.pop(client.client_id, None)
 

@@ -282,3 +282,42 @@ def test_generated_passcodes_have_80_random_bits() -> None:
     assert len(codes) == 50
     for code in codes:
         assert len(code.replace("-", "")) == 16  # 16 base32 characters = 80 bits
+
+
+def test_a_second_operator_is_told_who_holds_the_controls_and_since_when(page) -> None:
+    ui, _, submitted = page
+    first, second = ui.connect(), ui.connect()
+    assert _unlock(ui, first) == "operator controls unlocked"
+    note = _unlock(ui, second)
+    assert note.startswith(f"operator controls are held by client {first.client_id} at ")
+    assert "since " in note and " ago)" in note
+    assert ui.is_operator(first.client_id) and not ui.is_operator(second.client_id)
+    # The second page's presses are a viewer's.
+    before = len(_notes(ui, second, "Not allowed"))
+    second.press(ui.scan_button)
+    assert "only the operator may" in _wait_notes(ui, second, before + 1, "Not allowed")[-1]
+    assert not any(verb == "scan" for verb, _ in submitted)
+    # Released, the controls go to the next client that unlocks.
+    first.press(first.own_input("Release operator controls"))
+    assert _wait_notes(ui, first, 2, "Operator")[-1] == "operator controls released"
+    assert not ui.is_operator(first.client_id)
+    assert _unlock(ui, second) == "operator controls unlocked"
+    # Leaving frees them too.
+    second.close()
+    settle(lambda: ui._command.holder is None, what="the controls freed by the leaving page")
+    assert _unlock(ui, first) == "operator controls unlocked"
+
+
+def test_the_command_lock_has_one_holder() -> None:
+    from app.command_lock import CommandLock
+
+    t = [1000.0]
+    lock = CommandLock(clock=lambda: t[0])
+    assert lock.acquire(1, "10.0.0.1").client_id == 1
+    t[0] += 90.0
+    held = lock.acquire(2, "10.0.0.2")
+    assert (held.client_id, held.address, held.since) == (1, "10.0.0.1", 1000.0)
+    assert held.describe(now=t[0]).endswith("(90 s ago)")
+    assert not lock.release(2) and lock.holds(1)
+    assert lock.release(1) and lock.holder is None
+    assert lock.acquire(2, "10.0.0.2").client_id == 2
