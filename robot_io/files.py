@@ -207,9 +207,14 @@ def replace_folder(
     try:
         # The marker goes first, so that even a killed run's temporary folder carries it.
         marker = {"format": kind, "version": MARKER_VERSION}
-        _write_file(tmp / MARKER_NAME, json.dumps(marker).encode() + b"\n")
-        for name, data in files.items():
-            _write_file(tmp / name, data)
+        writes = {MARKER_NAME: json.dumps(marker).encode() + b"\n", **files}
+        for name, data in writes.items():
+            try:
+                _write_file(tmp / name, data)
+            except OSError as e:  # disk full, quota, I/O error: say which write, keep out
+                raise OSError(
+                    e.errno, f"{label}: writing {name} failed ({e.strerror}); {out} is as it was"
+                ) from e
         _fsync_dir(tmp)
         check_out_folder(out, kind, allowed, label, legacy)  # again: it may have changed
         _swap(tmp, out)
@@ -243,20 +248,38 @@ def _sibling(out: Path, what: str) -> Path:
     return out.with_name(f".{out.name}.{what}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def restore_interrupted(out: str | os.PathLike[str]) -> bool:
+    """Put back the last complete copy of ``out`` when a write killed between the two
+    renames of :func:`_swap` left ``out`` missing; whether it did. Readers call this, so a
+    scene is loadable at once after a crash, not only after the next save."""
+    out = Path(os.path.abspath(out))
+    if os.path.lexists(out) or not out.parent.is_dir():
+        return False
+    for p, what in _dead_siblings(out):
+        if what == "old":
+            p.rename(out)  # renamed back, never deleted: even a folder without our marker
+            return True
+    return False
+
+
+def _dead_siblings(out: Path) -> list[tuple[Path, str]]:
+    """The folders named by :func:`_sibling` for ``out`` whose writing process is gone."""
+    pattern = re.compile(rf"\.{re.escape(out.name)}\.(tmp|old)-([0-9]+)-[0-9a-f]{{8}}")
+    found = []
+    for p in sorted(out.parent.iterdir()):
+        m = pattern.fullmatch(p.name)
+        if m and not p.is_symlink() and p.is_dir() and not _pid_alive(int(m[2])):
+            found.append((p, m[1]))
+    return found
+
+
 def _clean_stale(out: Path) -> None:
     """Remove what a killed write of ``out`` left beside it: its temporary folders, and the
     old copy it had moved aside (put back instead when ``out`` itself is missing). Only
     folders named by :func:`_sibling` whose process is gone and that carry our marker."""
-    pattern = re.compile(rf"\.{re.escape(out.name)}\.(tmp|old)-([0-9]+)-[0-9a-f]{{8}}")
-    for p in sorted(out.parent.iterdir()):
-        m = pattern.fullmatch(p.name)
-        if not m or p.is_symlink() or not p.is_dir() or _pid_alive(int(m[2])):
-            continue
-        if _read_marker(p) is None:
-            continue
-        if m[1] == "old" and not out.exists():
-            p.rename(out)  # the last complete folder: keep it
-        else:
+    restore_interrupted(out)
+    for p, _ in _dead_siblings(out):
+        if _read_marker(p) is not None:
             shutil.rmtree(p, ignore_errors=True)
 
 

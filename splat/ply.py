@@ -39,6 +39,7 @@ from robot_io.files import (
     read_bounded,
     read_json_file,
     replace_folder,
+    restore_interrupted,
 )
 from robot_io.files import json_kind as _kind
 from splat.decoders import (
@@ -293,6 +294,7 @@ def load_scene(path: str | os.PathLike[str]) -> GaussianScene:
     latent dimension that disagrees with ``scene.json``.
     """
     path = Path(path)
+    restore_interrupted(path)  # a save killed mid-swap: its last complete copy comes back
     ply = path / PLY_NAME if path.is_dir() else path
     sidecar = ply.with_name(JSON_NAME)
     meta = read_scene_json(sidecar) if os.path.lexists(sidecar) else None
