@@ -13,8 +13,9 @@ anything is queued. Long verbs report progress through events and stop at the ne
 report after :meth:`Engine.cancel`.
 
 Tracking is the one continuous activity: it runs on its own thread, reads the source's live
-cameras and moves the tracked object's Gaussians in place under the scene lock; verbs that
-would rebuild or move the robot refuse while it runs.
+cameras and drives a :class:`app.tracking.TrackingSession`, which moves the tracked object's
+Gaussians in place under the scene lock; verbs that would rebuild or move the robot refuse
+while it runs.
 
 Safety: the engine moves the robot only in :meth:`execute`, and only for the plan it
 prepared last, when the caller names that plan's hash (what the operator saw) — the
@@ -34,10 +35,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
 from robot_io.execute import ExecuteConfig, ExecutionResult
@@ -47,6 +47,9 @@ from splat.config import SplatConfig
 from splat.query import QueryConfig, Selection
 from splat.scene import GaussianScene
 from track.config import TrackConfig
+
+if TYPE_CHECKING:
+    from app.tracking import TrackingSession
 
 log = logging.getLogger(__name__)
 
@@ -239,11 +242,9 @@ class Engine:
         self._executor = None
         self._used_tokens: set[str] = set()
         self._query_engine = None
-        self._tracker = None
+        self._track: TrackingSession | None = None  # the last tracking session
         self._track_thread: threading.Thread | None = None
         self._track_stop = threading.Event()
-        self._track_info: dict | None = None
-        self._track_object_mask: torch.Tensor | None = None
         self.proposals: list[Selection] = []
         self._closed = False
 
@@ -294,7 +295,7 @@ class Engine:
                 if self.last_execution is None
                 else self.last_execution.to_dict(),
                 tracking=self.tracking,
-                track=None if self._track_info is None else dict(self._track_info),
+                track=None if self._track is None else self._track.info.as_dict(),
                 status=self._status,
                 error=self._error,
                 has_robot=getattr(self.source, "robot", None) is not None,
@@ -436,12 +437,14 @@ class Engine:
         return self._call("track_start")
 
     def track_stop(self) -> dict | None:
-        """Stop tracking (not queued: it must work while the worker is busy)."""
+        """Stop tracking (not queued: it must work while the worker is busy); the track info
+        then. A step or the last search can outlast the join: the final info is
+        ``state().track`` once ``tracking`` is false."""
         self._track_stop.set()
         t = self._track_thread
         if t is not None and t is not threading.current_thread():
             t.join(5.0)
-        return self._track_info
+        return None if self._track is None else self._track.info.as_dict()
 
     def stop_robot(self) -> None:
         """Stop a running motion now (not queued)."""
@@ -832,7 +835,7 @@ class Engine:
 
     # ------------------------------------------------------------------ tracking
     def _do_track_start(self) -> dict:
-        from track.object_tracker import ObjectTracker
+        from app.tracking import TrackingSession
 
         qr = self.query_result
         if qr is None or qr.object.empty:
@@ -840,116 +843,70 @@ class Engine:
         frames = self.source.live_frames()
         with self.scene_lock:
             mask = qr.object.mask(len(self.scene))
-            tracker = ObjectTracker(self.scene, mask, self.config.track)
-            points = tracker.start(frames)
+            session = TrackingSession(
+                self.scene, mask, self.config.track, name=qr.object_text, lock=self.scene_lock
+            )
+            points = session.start(frames)
         if sum(points.values()) == 0:
             raise RuntimeError(
                 f"track_start: no trackable points on {qr.object_text!r} in cameras "
                 f"{list(points)} (is it visible?)"
             )
-        self._tracker = tracker
-        self._track_object_mask = mask
+        self._track = session
         self._track_stop.clear()
-        self._track_info = {
-            "object": qr.object_text,
-            "cameras": list(tracker.camera_names),  # the ones that saw it best (tracked)
-            "points": points,
-            "steps": 0,
-            "lost_steps": 0,
-            "status": "started",
-            "rate_hz": 0.0,
-            "inliers": 0,
-            "T_total": np.eye(4).tolist(),
-            "searches": 0,  # searches over turns about the vertical (ObjectTracker.settle)
-            "turns_applied": 0,  # ... that turned the object
-        }
         # Views split the object off at its pose now, before the first step moves it.
         self._emit(
-            "track", "track_start", f"tracking {qr.object_text}", info=dict(self._track_info)
+            "track", "track_start", f"tracking {qr.object_text}", info=session.info.as_dict()
         )
         self._track_thread = threading.Thread(
-            target=self._track_loop, name="engine-track", daemon=True
+            target=self._track_loop, args=(session,), name="engine-track", daemon=True
         )
         self._track_thread.start()
-        return dict(self._track_info)
+        return session.info.as_dict()
 
-    def _track_loop(self) -> None:
+    def _track_loop(self, session: TrackingSession) -> None:
+        """Steps at ``track_rate_hz`` at most until stopped, then the session's last look."""
         period = 1.0 / max(self.config.track_rate_hz, 1e-3)
-        tracker, info = self._tracker, self._track_info
-        moved = False
-        t_prev = time.perf_counter()
+        info = session.info
         while not self._track_stop.is_set():
             t0 = time.perf_counter()
             try:
-                frames = self.source.live_frames(tracker.camera_names)
-                with self.scene_lock:
-                    step = tracker.step(frames)
+                step = session.step(self.source.live_frames(session.camera_names))
             except Exception as e:
-                info["status"], info["reason"] = "error", f"{type(e).__name__}: {e}"
-                self._emit("track", None, info["reason"], info=dict(info))
+                session.fail(f"{type(e).__name__}: {e}")
+                self._emit("track", None, info.reason, info=info.as_dict())
                 break
-            now = time.perf_counter()
-            rate = 1.0 / max(now - t_prev, 1e-6)
-            t_prev = now
-            info.update(
-                steps=info["steps"] + 1,
-                status=step.status,
-                reason=step.reason,
-                inliers=step.inliers,
-                points=step.points,
-                rate_hz=round(0.8 * info["rate_hz"] + 0.2 * rate if info["steps"] else rate, 2),
-                T_total=np.round(step.T_total, 6).tolist(),
-                lost_steps=tracker.lost_steps,
-            )
-            if step.settle is not None:
-                _record_search(info, step.settle)
-            if step.status == "ok" and not np.allclose(step.T_step, np.eye(4), atol=1e-4):
-                moved = True
+            if session.last_moved:
                 with self._lock:  # old plans point at where the object was
                     self.prepared = None
-            self._emit("track", None, step.status, info=dict(info), moved=step.status == "ok")
+            self._emit("track", None, step.status, info=info.as_dict(), moved=step.status == "ok")
             self._track_stop.wait(max(0.0, period - (time.perf_counter() - t0)))
-        if info.get("status") != "error" and self.config.track.settle_at_stop:
-            # The grasp that follows is planned on this pose: one last look for a turn the
-            # tracking missed (track.object_tracker.ObjectTracker.settle).
+        if info.status != "error":
             try:
-                frames = self.source.live_frames(tracker.camera_names)
-                with self.scene_lock:
-                    found = tracker.settle(frames)
+                found = session.stop(lambda: self.source.live_frames(session.camera_names))
             except Exception as e:
-                info["status"], info["reason"] = "error", f"settle: {type(e).__name__}: {e}"
+                session.fail(f"settle: {type(e).__name__}: {e}")
                 found = None
-            if found is not None:
-                _record_search(info, found)
-                if found.accepted:
-                    moved = True
-                    info["T_total"] = np.round(tracker.T_total, 6).tolist()
-                    with self._lock:
-                        self.prepared = None
-                    self._emit("track", None, "settled", info=dict(info), moved=True)
-        if moved:
-            self._scene_changed(f"tracked {info['object']} moved")
+            if found is not None and found.accepted:
+                with self._lock:
+                    self.prepared = None
+                self._emit("track", None, "settled", info=info.as_dict(), moved=True)
+        if session.moved:
+            self._scene_changed(f"tracked {info.object} moved")
             with self._lock:
                 self.grasps = None
-        info["status"] = "stopped" if info.get("status") != "error" else "error"
-        self._emit("track", None, "tracking stopped", info=dict(info))
+        session.finish()
+        self._emit("track", None, "tracking stopped", info=info.as_dict())
 
     def _do_refine(self) -> dict:
-        from track.refine import refine_after_move
-
-        info = self._track_info
-        if info is None or self._track_object_mask is None:
+        session = self._track
+        if session is None:
             raise VerbRefusedError("refine: nothing was tracked; track a moved object first")
-        T_total = np.asarray(info["T_total"])
         frames = self.source.live_frames()
         with self.scene_lock:
-            n0 = len(self.scene)
-            mask = self._track_object_mask
-            if len(mask) != n0:
+            if len(session.mask) != len(self.scene):
                 raise VerbRefusedError("refine: the scene changed since tracking; track again")
-            report = refine_after_move(
-                self.scene, mask, T_total, frames, self.config.track, self.config.splat
-            )
+            report = session.refine(self.scene, frames, self.config.splat)
         self._reset_selection()
         self._scene_changed("refined the moved region")
         out = asdict(report) if hasattr(report, "__dataclass_fields__") else dict(report)
@@ -967,13 +924,6 @@ def _check_approved_plan(prepared: PreparedPlan | None, plan_hash: Any) -> None:
             f"execute: the plan changed since you looked: you approved plan {named}, the plan "
             f"now is {prepared.plan_hash[:12]}; look at the plan on screen and approve again"
         )
-
-
-def _record_search(info: dict, found: Any) -> None:
-    """The track info's record of one search over turns (``track.icp.YawSearch``)."""
-    info["settle"] = found.summary()
-    info["searches"] += 1
-    info["turns_applied"] += int(found.accepted)
 
 
 def _done_message(verb: str, result: Any) -> str:

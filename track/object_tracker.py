@@ -14,8 +14,8 @@ with, or that leaves a large residual, or that moves implausibly far in one step
 reported as ``"lost"`` and nothing is applied. Points are re-sampled (from the mask at the
 tracked pose) when too few survive.
 
-The 2-D solve is then refined against the live depth (:mod:`track.icp`: the object's own
-Gaussian centres, ICP'd onto the depth of its region), which anchors the pose to the model
+The 2-D solve is then refined against the live depth (:mod:`track.icp`: the object's model,
+:mod:`track.model`, ICP'd onto the depth of its region), which anchors the pose to the model
 so that a long motion does not fall behind; the tracked points are re-anchored to the
 refined pose. When the 2-D solve is lost, the same refinement from the pose predicted at
 constant velocity (then from the last pose) may recover the step
@@ -23,9 +23,9 @@ constant velocity (then from the last pose) may recover the step
 
 A uniformly coloured mug that turns looks unchanged to the 2-D tracker except for its
 handle, so step-to-step tracking can miss most of a turn. Once the object rests (after a
-move, or every ``settle_every_s``), :meth:`ObjectTracker.settle` searches turns about the
-vertical against the live depth (:func:`track.icp.search_yaw`) and applies a clearly better
-one (``TrackStep.settle``); the engine runs it once more when tracking stops.
+move, or every ``settle.every_s``), :meth:`ObjectTracker.settle` searches turns about the
+vertical against the live depth (:func:`track.settle.search_yaw`) and applies a clearly
+better one (``TrackStep.settle``); the engine runs it once more when tracking stops.
 """
 
 from __future__ import annotations
@@ -41,18 +41,18 @@ from robot_io.frame import Frame
 from splat.render import render_object
 from splat.scene import GaussianScene
 from track.config import TrackConfig
-from track.icp import (
-    IcpResult,
-    YawSearch,
-    model_surface,
-    refine_pose,
-    search_yaw,
-    transform,
-    visible_fraction,
-)
+from track.icp import IcpResult, refine_pose
 from track.lift import filter_points, lift_points
+from track.model import model_surface, visible_fraction
 from track.points import LKTracker, PointTracker, to_gray
-from track.rigid import RigidUpdate, extrapolate_motion, ransac_rigid, stack_correspondences
+from track.rigid import (
+    RigidUpdate,
+    extrapolate_motion,
+    ransac_rigid,
+    stack_correspondences,
+    transform,
+)
+from track.settle import YawSearch, search_yaw
 
 TrackerFactory = Callable[[TrackConfig], PointTracker]
 
@@ -187,7 +187,7 @@ class ObjectTracker:
         self.model_ref: np.ndarray | None = None
         self.start_alignment: IcpResult | None = None  # the model's alignment in start()
         self._rng = np.random.default_rng(config.seed)
-        # The last applied poses (up to predict_span + 1) as (frame time [s], step, T_total),
+        # The last applied poses (up to predict.span_steps + 1) as (frame time [s], step, T_total),
         # for the prediction.
         self._applied: list[tuple[float, int, np.ndarray]] = []
         self._recent: list[np.ndarray] = []  # T_total after each recent applied step
@@ -231,13 +231,13 @@ class ObjectTracker:
         """Sample points in each camera's ``frame`` and keep the ``config.max_cameras`` with
         the most; returns the points per kept camera."""
         self.cameras = {}
-        if self.config.icp_every and self.model_ref is None:
+        if self.config.icp.every and self.model_ref is None:
             p = (
                 model_surface(self.scene, self.mask, self.config)
-                if self.config.icp_model_views
+                if self.config.icp.model_views
                 else self.mask_means()
             )
-            if self.config.icp_align_at_start:
+            if self.config.icp.align_at_start:
                 # The reconstruction may sit a little off what the tracking cameras see
                 # (scan poses, Gaussians' spread); the model is aligned to their depth once,
                 # so later corrections measure the motion, not that offset. The Gaussians
@@ -321,15 +321,15 @@ class ObjectTracker:
         T_total_before = self.T_total.copy()
         if not reason:
             T_new, source = upd.T, "tracks"
-            if cfg.icp_every and self.steps % cfg.icp_every == 0:
+            if cfg.icp.every and self.steps % cfg.icp.every == 0:
                 tracks = (src[upd.inliers], dst[upd.inliers])
                 icp = refine_pose(self.model_ref, upd.T, views, cfg, tracks)
                 if icp.accepted:
                     T_new, source = icp.T, "tracks+icp"
-        elif cfg.icp_every and cfg.icp_recover:
-            T_pred = self.predict(_stamp(views)) if cfg.predict_motion else self.T_total
+        elif cfg.icp.every and cfg.recover.enabled:
+            T_pred = self.predict(_stamp(views)) if cfg.predict.enabled else self.T_total
             seen = visible_fraction(transform(T_pred, self.model_ref), views, cfg)
-            if seen < cfg.recover_min_visible:
+            if seen < cfg.recover.min_visible:
                 # Behind an occluder the live surface is a sliver that fits many poses; the
                 # pose is held and the step reported lost rather than drifted.
                 reason = f"{reason}; occluded ({seen:.0%} of its front seen)"
@@ -343,7 +343,7 @@ class ObjectTracker:
             T_step = T_new @ np.linalg.inv(self.T_total)
             self.scene.apply_rigid(torch.as_tensor(T_step, dtype=torch.float32), self.mask)
             self.T_total = T_new
-            keep = self.config.predict_span
+            keep = self.config.predict.span_steps
             self._applied = [*self._applied[-keep:], (_stamp(views), self.steps, T_new.copy())]
             if not reason:
                 # Points the accepted motion disagrees with have slipped off the object.
@@ -356,7 +356,7 @@ class ObjectTracker:
                         if nm == name:
                             in_step[idx] = True
                     s.alive &= in_step
-            if icp is not None and icp.accepted and cfg.icp_reanchor:
+            if icp is not None and icp.accepted and cfg.icp.reanchor:
                 T_inv = np.linalg.inv(T_new)
                 for name, idx, p_cur in owners:
                     self.cameras[name].p_ref[idx] = p_cur @ T_inv[:3, :3].T + T_inv[:3, 3]
@@ -393,32 +393,32 @@ class ObjectTracker:
 
     def _settle(self, T_step: np.ndarray | None, views: list[Frame]) -> YawSearch | None:
         """Keeps the poses of the last steps (``T_step`` None: the step was lost) and, once
-        the object rests after a move, or has rested ``settle_every_s`` since the last
+        the object rests after a move, or has rested ``settle.every_s`` since the last
         search, runs :meth:`settle`."""
         cfg = self.config
         if T_step is None:
             self._recent, self._moved = [], True
             return None
-        self._recent = [*self._recent, self.T_total.copy()][-(cfg.settle_rest_steps + 1) :]
-        if len(self._recent) <= cfg.settle_rest_steps:
+        self._recent = [*self._recent, self.T_total.copy()][-(cfg.settle.rest_steps + 1) :]
+        if len(self._recent) <= cfg.settle.rest_steps:
             return None
         window = self._recent[-1] @ np.linalg.inv(self._recent[0])
-        if not self._small(window, cfg.settle_rest_deg, cfg.settle_rest_m):
+        if not self._small(window, cfg.settle.rest_deg, cfg.settle.rest_m):
             self._moved = True
             return None
-        if not cfg.settle_search:
+        if not cfg.settle.search:
             return None
         waited = _stamp(views) - self._t_searched
-        if not self._moved and not (cfg.settle_every_s > 0 and waited >= cfg.settle_every_s):
+        if not self._moved and not (cfg.settle.every_s > 0 and waited >= cfg.settle.every_s):
             return None
         return self.settle(views)
 
     def settle(self, frames: Sequence[Frame]) -> YawSearch | None:
         """Search turns of the object about the vertical against ``frames`` (one per kept
-        camera, :func:`track.icp.search_yaw`) and apply the best one if it is clearly
+        camera, :func:`track.settle.search_yaw`) and apply the best one if it is clearly
         better; the cameras' points are then sampled afresh (they were lifted at the wrong
         turn). None when there is no model to search with (ICP off)."""
-        if not (self.config.icp_every and self.model_ref is not None):
+        if not (self.config.icp.every and self.model_ref is not None):
             return None
         views = [f for f in frames if f.camera in self.cameras]
         found = search_yaw(self.model_ref, self.T_total, views, self.config)
@@ -450,7 +450,7 @@ class ObjectTracker:
         else:  # no usable stamps: one step is one interval
             fraction = (self.steps - k1) / max(1, k1 - k0)
         # The cap counts the span's mean step, not the whole span.
-        fraction = min(fraction, self.config.predict_max_fraction / max(1, k1 - k0))
+        fraction = min(fraction, self.config.predict.max_ahead_steps / max(1, k1 - k0))
         if fraction <= 0:
             return self.T_total
         return extrapolate_motion(T0, T1, self._centre(), fraction)

@@ -65,9 +65,9 @@ def region_masks(
     before.apply_rigid(torch.as_tensor(np.linalg.inv(T_total), dtype=torch.float32))
     everything = torch.ones(len(scene), dtype=torch.bool, device=scene.device)
     regions, alphas = [], []
-    k = 2 * config.refine_dilate_px + 1
+    k = 2 * config.refine.dilate_px + 1
     for f in frames:
-        W, H, s = _low_res(f, config.refine_render_width)
+        W, H, s = _low_res(f, config.refine.render_width_px)
         a_after, _ = render_object(scene, object_mask, f.K, f.T_world_cam, W, H, s)
         a_before, _ = render_object(
             before, torch.ones(len(before), dtype=torch.bool), f.K, f.T_world_cam, W, H, s
@@ -92,17 +92,17 @@ def new_surface_points(
 
     pts, cols = [], []
     for f, region, alpha in zip(frames, regions, alphas, strict=True):
-        hole = region & (alpha < config.refine_new_alpha)
+        hole = region & (alpha < config.refine.new_alpha)
         valid = (f.depth >= splat_config.depth_min) & (f.depth <= splat_config.depth_max)
         depth = np.where(hole & valid, f.depth, 0.0)
-        p, uv = backproject(depth, f.K, f.T_world_cam, config.refine_new_stride)
+        p, uv = backproject(depth, f.K, f.T_world_cam, config.refine.new_stride_px)
         pts.append(p)
         cols.append(f.rgb[uv[:, 1], uv[:, 0]].astype(np.float64) / 255.0)
     if not pts or sum(len(p) for p in pts) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
     p, c = np.concatenate(pts), np.concatenate(cols)
     if len(p) > 1:
-        p, c, _ = voxel_fuse(p, c, config.refine_max_new)
+        p, c, _ = voxel_fuse(p, c, config.refine.max_new)
     return p, c
 
 
@@ -200,13 +200,13 @@ def refine_after_move(
     changed[n0:] = True
     t2 = time.perf_counter()
     result = None
-    if config.refine_iterations > 0 and bool(changed.any()):
+    if config.refine.iterations > 0 and bool(changed.any()):
         pixel_masks: list[np.ndarray | None] = [None] * len(frames)
         for i, r in zip(train, regions, strict=True):
             pixel_masks[i] = r
         # Views that do not see the region would only spend steps on an empty loss.
         seen = [i for i, r in zip(train, regions, strict=True) if r.any()] or train
-        cfg = splat_config.with_overrides(iterations=config.refine_iterations, densify=False)
+        cfg = splat_config.with_overrides(iterations=config.refine.iterations, densify=False)
         result = optimise(
             scene,
             frames,

@@ -167,3 +167,8 @@ def extrapolate_motion(
     T[:3, :3] = R.as_matrix()
     T[:3, 3] = c + fraction * shift - T[:3, :3] @ c
     return T @ T_last
+
+
+def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:  # [4,4], [N,3] -> [N,3]
+    """Points ``p`` moved by the rigid motion ``T``."""
+    return p @ T[:3, :3].T + T[:3, 3]

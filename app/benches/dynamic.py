@@ -88,7 +88,7 @@ def make_mover(motion: str, duration_s: float, settle_s: float):
             src.move_object(trial.object, T, duration_s=duration_s)
             src.sleep(settle_s)
         finally:
-            info = eng.track_stop() or {}
+            eng.track_stop()
             # A step can outlast track_stop's join on a loaded CPU; execute refuses while
             # the tracker runs, and the final pose is only known once it has stopped.
             t_end = time.monotonic() + 120.0
@@ -96,6 +96,7 @@ def make_mover(motion: str, duration_s: float, settle_s: float):
                 time.sleep(0.05)
         if eng.tracking:
             return "the tracker did not stop within 120 s of track_stop"
+        info = eng.state().track or {}
         T1 = src.object_pose(trial.object)
         T_est = np.asarray(info.get("T_total", np.eye(4))) @ T0
         e_t, e_r = pose_error(T_est, T1)

@@ -137,7 +137,7 @@ def track_motion(
     rate_hz: float,
     drawer_m: float = 0.12,
 ) -> dict[str, Any]:
-    from track.object_tracker import ObjectTracker
+    from app.tracking import TrackingSession
     from track.rigid import pose_error
 
     steps = max(2, round(duration_s * rate_hz))
@@ -146,12 +146,12 @@ def track_motion(
     T0 = truth()
     axis = T0[:3, 0]
     frames = [world.render(c, labels=False) for c in cameras]
-    tracker = ObjectTracker(scene, mask, config)
+    session = TrackingSession(scene, mask, config, name=CABINET if drawer else OBJECT)
     t_start = time.perf_counter()
-    sampled = tracker.start(frames)
+    sampled = session.start(frames)
     start_s = time.perf_counter() - t_start
     rows, secs, cpus, lost, resampled, renders, icp_used = [], [], [], [], 0, [], 0
-    searches = []  # the tracker's searches over turns (ObjectTracker.settle), when any ran
+    searches = []  # the session's searches over turns (ObjectTracker.settle), when any ran
     moves = smoothstep(steps) * drawer_m if drawer else motion_increments(motion, steps)
     for k, move in enumerate(moves):
         if drawer:
@@ -163,7 +163,7 @@ def track_motion(
         frames = [world.render(c, labels=False) for c in cameras]
         renders.append(time.perf_counter() - t_r)
         T_true = truth()
-        st = tracker.step(frames)
+        st = session.step(frames)
         icp_used += st.source in ("tracks+icp", "icp")
         secs.append(st.seconds)
         cpus.append(st.cpu_s)
@@ -339,7 +339,7 @@ def refine_comparison(
             "added": rep.added,
             "optimised": rep.optimised,
             "of": len(refined),
-            "iterations": track_config.refine_iterations,
+            "iterations": track_config.refine.iterations,
             "seconds": rep.seconds,
         },
     }
@@ -370,7 +370,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from robot_io.sim.world import SimWorld
     from splat.build import build_scene
     from splat.config import SplatConfig
-    from track.config import TrackConfig
+    from track.config import IcpConfig, RefineConfig, TrackConfig
 
     torch.set_num_threads(args.threads)
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -383,9 +383,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         heldout_every=4,
     )
     track_config = TrackConfig(
-        refine_iterations=100 if args.quick else 150,
-        icp_every=1 if args.icp else 0,
         max_cameras=0,  # each row names its cameras: all of them are tracked
+        icp=IcpConfig(every=1 if args.icp else 0),
+        refine=RefineConfig(iterations=100 if args.quick else 150),
     )
     motions = MOTIONS if args.motion == "all" else (args.motion,)
     camera_sets = [("left",)] + ([("left", "right")] if args.cameras == 2 else [])

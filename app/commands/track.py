@@ -113,12 +113,12 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from app.tracking import TrackingSession
     from robot_io.sim.motions import drawer_pose, motion_increments, smoothstep
     from robot_io.sim.spec import load_spec, random_spec
     from robot_io.sim.world import SimWorld
     from splat.ply import load_scene, save_scene
-    from track.config import TrackConfig
-    from track.object_tracker import ObjectTracker
+    from track.config import IcpConfig, TrackConfig
     from track.rigid import pose_error
 
     torch.set_num_threads(args.threads)
@@ -154,10 +154,9 @@ def run(args: argparse.Namespace) -> int:
             truth = lambda: world.object_pose(move)  # noqa: E731
         T0 = truth()
         # --cameras names the cameras to track: all of them, not the best one.
-        tracker = ObjectTracker(
-            scene, mask, TrackConfig(icp_every=1 if args.icp else 0, max_cameras=0)
-        )
-        sampled = tracker.start([world.render(c, labels=False) for c in args.cameras])
+        config = TrackConfig(max_cameras=0, icp=IcpConfig(every=1 if args.icp else 0))
+        session = TrackingSession(scene, mask, config, name=how)
+        sampled = session.start([world.render(c, labels=False) for c in args.cameras])
         summary["points_sampled"] = sampled
         moves = (
             smoothstep(steps) * args.drawer_cm / 100
@@ -174,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 world.perturb(move, m)
             world.wait_sim(1.0 / args.rate)
-            st = tracker.step([world.render(c, labels=False) for c in args.cameras])
+            st = session.step([world.render(c, labels=False) for c in args.cameras])
             e_t, e_r = pose_error(st.T_total @ T0, truth())
             row = {
                 "step": k + 1,
@@ -198,11 +197,10 @@ def run(args: argparse.Namespace) -> int:
                 + (f"  ({st.reason})" if st.reason else "")
                 + (f"  settle: {_settle_text(st.settle)}" if st.settle is not None else "")
             )
-        found = None
-        if tracker.config.settle_at_stop:
-            found = tracker.settle([world.render(c, labels=False) for c in args.cameras])
+        # As the engine does when tracking stops: one last search for a missed turn.
+        found = session.stop(lambda: [world.render(c, labels=False) for c in args.cameras])
         if found is not None:
-            e_t, e_r = pose_error(tracker.T_total @ T0, truth())
+            e_t, e_r = pose_error(session.tracker.T_total @ T0, truth())
             rows.append(
                 {
                     **rows[-1],
@@ -224,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
         final_err_cm=rows[-1]["err_cm"],
         final_err_deg=rows[-1]["err_deg"],
         rate_hz_median=round(1000.0 / ms[len(ms) // 2], 1),
-        final_motion=np.round(tracker.T_total, 5).tolist(),
+        final_motion=np.round(session.tracker.T_total, 5).tolist(),
     )
     if args.save is not None:
         summary["saved"] = str(save_scene(scene, args.save))

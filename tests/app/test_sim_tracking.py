@@ -106,7 +106,7 @@ def test_gaussians_move_with_the_block(moved):
 
 def test_refine_only_changes_the_masked_gaussians(world, moved):
     from splat.config import SplatConfig
-    from track.config import TrackConfig
+    from track.config import RefineConfig, TrackConfig
     from track.refine import refine_after_move
 
     scene = moved["scene"].clone()
@@ -118,7 +118,7 @@ def test_refine_only_changes_the_masked_gaussians(world, moved):
         moved["mask"],
         moved["tracker"].T_total,
         frames,
-        TrackConfig(refine_iterations=20, refine_render_width=80),
+        TrackConfig(refine=RefineConfig(iterations=20, render_width_px=80)),
         SplatConfig(train_max_width=64),
     )
     assert rep.added > 0, "the table under the block's old place was never seen"

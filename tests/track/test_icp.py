@@ -9,14 +9,10 @@ import numpy as np
 import pytest
 
 from robot_io.frame import Frame
-from track.config import TrackConfig
-from track.icp import (
-    point_to_plane_icp,
-    point_to_plane_icp_open3d,
-    refine_pose,
-    transform,
-    visible_model_points,
-)
+from track.config import IcpConfig, TrackConfig
+from track.icp import point_to_plane_icp, point_to_plane_icp_open3d, refine_pose
+from track.model import visible_model_points
+from track.rigid import transform
 
 CFG = TrackConfig()
 
@@ -49,8 +45,8 @@ def test_recovers_a_small_motion_and_agrees_with_open3d():
     model = _box_surface()
     T = _motion(4.0, (0.004, -0.003, 0.002), model.mean(0))
     live = transform(T, model) + np.random.default_rng(0).normal(0, 3e-4, model.shape)
-    T_np, fit, rmse = point_to_plane_icp(model, live, CFG)
-    T_o3d, fit_o3d, _ = point_to_plane_icp_open3d(model, live, CFG)
+    T_np, fit, rmse = point_to_plane_icp(model, live, CFG.icp)
+    T_o3d, fit_o3d, _ = point_to_plane_icp_open3d(model, live, CFG.icp)
     for est in (T_np, T_o3d):
         assert _angle(est @ np.linalg.inv(T)) < 0.3
         c = model.mean(0)
@@ -64,12 +60,12 @@ def test_damping_keeps_the_prediction_where_the_surface_is_flat_and_tracks_pin_i
     plane = np.stack([a.ravel(), b.ravel(), np.zeros(a.size)], 1)
     # The live plane is 3 mm higher and shifted 5 mm along x: depth sees only the height.
     live = plane + np.array([0.005, 0.0, 0.003])
-    T, _, _ = point_to_plane_icp(plane, live, CFG)
+    T, _, _ = point_to_plane_icp(plane, live, CFG.icp)
     assert abs(T[2, 3] - 0.003) < 3e-4
     assert np.linalg.norm(T[:2, 3]) < 5e-4, "slid in the plane the depth leaves free"
     # Tracked correspondences carry the in-plane shift.
     anchors = (plane[::7], plane[::7] + np.array([0.005, 0.0, 0.003]))
-    T, _, _ = point_to_plane_icp(plane, live, CFG, anchors)
+    T, _, _ = point_to_plane_icp(plane, live, CFG.icp, anchors)
     np.testing.assert_allclose(T[:3, 3], [0.005, 0.0, 0.003], atol=3e-4)
 
 
@@ -131,7 +127,7 @@ def test_refine_pose_corrects_a_wrong_prediction_and_refuses_a_big_one():
     assert _angle(r.T @ np.linalg.inv(T_true)) < 1.0
     c = model.mean(0)[None]
     assert np.linalg.norm(transform(r.T, c) - transform(T_true, c)) < 1.5e-3
-    tight = TrackConfig(icp_max_correction_deg=1.0)
+    tight = TrackConfig(icp=IcpConfig(max_correction_deg=1.0))
     r = refine_pose(model, T_pred, frames, tight)
     assert not r.accepted and "correction" in r.reason
     np.testing.assert_array_equal(r.T, T_pred)
@@ -141,5 +137,5 @@ def test_refine_pose_corrects_a_wrong_prediction_and_refuses_a_big_one():
 
 
 def test_config_rejects_bad_icp_values():
-    with pytest.raises(ValueError, match="icp_max_points"):
-        TrackConfig(icp_max_points=3)
+    with pytest.raises(ValueError, match=r"IcpConfig: .*max_points=3"):
+        TrackConfig(icp=IcpConfig(max_points=3))

@@ -18,8 +18,8 @@ from tests.track.test_settle import (
     _turn,
     _views,
 )
-from track.icp import transform, visible_fraction
-from track.rigid import pose_error
+from track.model import visible_fraction
+from track.rigid import pose_error, transform
 
 
 def _wall_between(camera: int = 0) -> np.ndarray:  # [M,3] a 20 x 20 cm plate
@@ -73,7 +73,9 @@ def test_recovery_holds_the_pose_of_a_hidden_object_and_says_so():
     from track.object_tracker import ObjectTracker
 
     shift = (0.008, 0.0, 0.0)
-    cfg = replace(CFG, max_cameras=0, mask_scale=1.0, lk_levels=1, settle_search=False)
+    cfg = replace(
+        CFG, max_cameras=0, mask_scale=1.0, lk_levels=1, settle=replace(CFG.settle, search=False)
+    )
     for plate in (False, True):
         scene, mask = _gaussian_scene()
         world = scene.clone()
@@ -102,7 +104,9 @@ def test_prediction_uses_the_mean_velocity_over_its_span():
     centre = scene.means[mask].mean(0).numpy().astype(np.float64)
     angles = [0.0, 2.0, 4.0, 6.0, 14.0]
     for span, step_deg in ((4, 3.5), (1, 8.0)):
-        tracker = ObjectTracker(scene.clone(), mask, replace(CFG, predict_span=span))
+        tracker = ObjectTracker(
+            scene.clone(), mask, replace(CFG, predict=replace(CFG.predict, span_steps=span))
+        )
         applied = [(0.1 * k, k, _turn(a, centre)) for k, a in enumerate(angles)]
         tracker._applied = applied[-(span + 1) :]
         tracker.T_total = applied[-1][2]

@@ -11,9 +11,9 @@ import pytest
 from robot_io.frame import Frame
 from robot_io.geometry import look_at, project_points
 from tests.track.test_icp import _box_surface
-from track.config import TrackConfig
-from track.icp import pose_score, search_yaw, transform
-from track.rigid import extrapolate_motion, pose_error
+from track.config import SettleConfig, TrackConfig
+from track.rigid import extrapolate_motion, pose_error, transform
+from track.settle import pose_score, search_yaw
 
 W, H = 160, 120
 K = np.array([[170.0, 0, (W - 1) / 2], [0, 170.0, (H - 1) / 2], [0, 0, 1]])
@@ -126,7 +126,7 @@ def test_search_finds_the_handle_after_a_turn_the_tracking_missed(turn_deg):
     assert found.accepted, found.reason
     t_err, r_err = _errors_at_mug(found.T, T_true)
     assert r_err < 8.0 and t_err < 0.01, (r_err, t_err)
-    assert found.score > found.score_now + CFG.settle_min_gain
+    assert found.score > found.score_now + CFG.settle.min_gain
     live = _live(model, frames)
     assert (
         pose_score(model, found.T, frames, live, CFG)[0]
@@ -135,7 +135,7 @@ def test_search_finds_the_handle_after_a_turn_the_tracking_missed(turn_deg):
 
 
 def _live(model, frames):
-    from track.icp import live_region
+    from track.settle import live_region
 
     return live_region(model, frames, CFG)
 
@@ -162,7 +162,7 @@ def test_a_turn_that_leaves_a_symmetric_object_the_same_is_refused():
     one. The mug's handle, turned, does not."""
     from dataclasses import replace
 
-    lax = replace(CFG, settle_min_gain=-2.0)
+    lax = replace(CFG, settle=replace(CFG.settle, min_gain=-2.0))
     block = _box_surface(0.002)  # 6x6x5 cm, standing at AXIS
     found = search_yaw(block, np.eye(4), _views(block, _turn(3.0)), lax)
     assert not found.accepted and "looks the same" in found.reason, found.reason
@@ -172,8 +172,8 @@ def test_a_turn_that_leaves_a_symmetric_object_the_same_is_refused():
 
 
 def test_config_rejects_bad_settle_values():
-    with pytest.raises(ValueError, match="settle_yaw_steps"):
-        TrackConfig(settle_yaw_steps=1)
+    with pytest.raises(ValueError, match=r"SettleConfig: .*yaw_steps=1"):
+        TrackConfig(settle=SettleConfig(yaw_steps=1))
 
 
 def _gaussian_scene():
@@ -290,7 +290,9 @@ def test_engine_settles_when_tracking_stops():
 
     scene, mask = _gaussian_scene()
     world = scene.clone()
-    track = replace(CFG, max_cameras=0, mask_scale=1.0, lk_levels=1, settle_search=False)
+    track = replace(
+        CFG, max_cameras=0, mask_scale=1.0, lk_levels=1, settle=replace(CFG.settle, search=False)
+    )
     src = _TurnedMugSource(world, mask)
     with Engine(src, AppConfig(features="none", track=track, track_rate_hz=20.0)) as eng:
         eng.scene = scene
@@ -300,10 +302,11 @@ def test_engine_settles_when_tracking_stops():
         eng.track_start()
         src.turn_deg = 150.0
         time.sleep(0.5)
-        info = eng.track_stop()
+        eng.track_stop()
         t_end = time.monotonic() + 30
         while eng.tracking and time.monotonic() < t_end:
             time.sleep(0.05)
+        info = eng.state().track
     assert info["settle"]["accepted"], info["settle"]
     assert info["searches"] == 1 and info["turns_applied"] == 1  # the in-step search is off
     t_err, r_err = _errors_at_mug(np.asarray(info["T_total"]), _turn(150.0))
