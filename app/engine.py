@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
+from robot_io.camera import NoFrameError
 from robot_io.execute import ExecuteConfig, ExecutionResult
 from robot_io.frame import Frame
 from robot_io.plans import Plan, PlanConfig
@@ -871,7 +872,14 @@ class Engine:
         while not self._track_stop.is_set():
             t0 = time.perf_counter()
             try:
-                step = session.step(self.source.live_frames(session.camera_names))
+                frames = self.source.live_frames(session.camera_names)
+            except NoFrameError as e:  # a stalled camera: hold the pose, wait for frames
+                session.no_frame(f"no frame: {e}")
+                self._emit("track", None, "lost", info=info.as_dict(), moved=False)
+                self._track_stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+                continue
+            try:
+                step = session.step(frames)
             except Exception as e:
                 session.fail(f"{type(e).__name__}: {e}")
                 self._emit("track", None, info.reason, info=info.as_dict())

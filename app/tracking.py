@@ -42,6 +42,7 @@ class TrackInfo:
     T_total: np.ndarray = field(default_factory=lambda: np.eye(4))
     searches: int = 0  # searches over turns about the vertical (ObjectTracker.settle)
     turns_applied: int = 0  # ... that turned the object
+    missed_frames: int = 0  # reads of the cameras that brought no frame (pose held meanwhile)
     reason: str | None = None  # the last step's reason, or the error's (None before either)
     settle: dict[str, Any] | None = None  # the last search's YawSearch.summary()
 
@@ -59,6 +60,7 @@ class TrackInfo:
             "T_total": self.T_total.tolist(),
             "searches": self.searches,
             "turns_applied": self.turns_applied,
+            "missed_frames": self.missed_frames,
         }
         if self.reason is not None:
             out["reason"] = self.reason
@@ -148,6 +150,12 @@ class TrackingSession:
                 self.moved = True
                 self.info.T_total = np.round(self.tracker.T_total, 6)
         return found
+
+    def no_frame(self, reason: str) -> None:
+        """A camera brought no frame: the object is lost from view, its pose held, and the
+        next step with frames tracks on from there."""
+        self.info.status, self.info.reason = "lost", reason
+        self.info.missed_frames += 1
 
     def fail(self, reason: str) -> None:
         """Tracking ended on an error."""

@@ -8,6 +8,11 @@ from typing import Protocol, runtime_checkable
 from robot_io.frame import Frame
 
 
+class NoFrameError(RuntimeError):
+    """A camera delivered no frame in time (unplugged, stalled, its stream stopped). A
+    reader that can wait, like tracking, holds its state and tries again."""
+
+
 @runtime_checkable
 class Camera(Protocol):
     """Anything that yields posed RGB-D frames: RealSense, the simulator, a recording."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_io.camera import CameraBase
+from robot_io.camera import CameraBase, NoFrameError
 from robot_io.frame import Frame
 
 
@@ -32,6 +32,10 @@ class RealSenseConfig:
 
 class RealSenseError(RuntimeError):
     """No device, a wrong serial number, or a stream that stopped."""
+
+
+class RealSenseNoFrameError(RealSenseError, NoFrameError):
+    """The stream delivered no frame within ``timeout_ms``."""
 
 
 def _rs():
@@ -131,7 +135,7 @@ class RealSenseCamera(CameraBase):
         try:
             frames = self._pipeline.wait_for_frames(self.config.timeout_ms)
         except RuntimeError as e:
-            raise RealSenseError(f"camera {self.name!r}: no frame ({e})") from e
+            raise RealSenseNoFrameError(f"camera {self.name!r}: no frame ({e})") from e
         aligned = self._align.process(frames)
         color, depth = aligned.get_color_frame(), aligned.get_depth_frame()
         return frame_from_arrays(

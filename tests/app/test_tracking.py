@@ -18,6 +18,7 @@ START_KEYS = [
     "T_total",
     "searches",
     "turns_applied",
+    "missed_frames",
 ]
 
 
