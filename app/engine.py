@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -47,6 +47,9 @@ from splat.config import SplatConfig
 from splat.query import QueryConfig, Selection
 from splat.scene import GaussianScene
 from track.config import TrackConfig
+
+if TYPE_CHECKING:
+    from app.sources import Source, TableInfo
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +209,7 @@ class Engine:
 
     def __init__(
         self,
-        source: Any,  # app.sources.Source
+        source: Source,
         config: AppConfig = AppConfig(),
         *,
         feature_source: Any = None,  # splat.features.FeatureSource; None: from config.features
@@ -278,7 +281,7 @@ class Engine:
             q = self.query_result
             g = self.grasps
             return EngineState(
-                source=getattr(self.source, "description", str(self.source)),
+                source=self.source.description,
                 busy=self._busy,
                 queued=tuple(self._pending),
                 progress=self._progress,
@@ -297,9 +300,19 @@ class Engine:
                 track=None if self._track_info is None else dict(self._track_info),
                 status=self._status,
                 error=self._error,
-                has_robot=getattr(self.source, "robot", None) is not None,
+                has_robot=self.source.robot is not None,
                 has_features=self.scene is not None and self.scene.decoder is not None,
             )
+
+    @property
+    def table(self) -> TableInfo | None:
+        """The support surface, when the source knows it (views draw it)."""
+        return self.source.table
+
+    @property
+    def movable_objects(self) -> tuple[str, ...]:
+        """The objects ``move_object`` can move: the simulated ones; () elsewhere."""
+        return self.source.object_names if self.source.move_object is not None else ()
 
     @property
     def tracking(self) -> bool:
@@ -340,7 +353,7 @@ class Engine:
         if verb == "build" and not self.frames and "scan" not in [*self._pending, self._busy]:
             raise VerbRefusedError("build: no frames yet; scan first")
         if verb == "execute":
-            if getattr(self.source, "robot", None) is None:
+            if self.source.robot is None:
                 raise VerbRefusedError(f"execute: {self.source.description} has no robot")
             if self._busy == "execute" or "execute" in self._pending:
                 raise VerbRefusedError("execute: a motion is already queued or running")
@@ -510,7 +523,7 @@ class Engine:
             feature_cache=None,
             on_scene=lambda s: live.__setitem__("scene", s),
         )
-        spec = getattr(self.source, "spec", None)
+        spec = self.source.spec
         if spec is not None:  # the simulated world this scene shows (execute/serve reload it)
             result.scene.metadata["sim_spec"] = spec.to_json()
         with self.scene_lock:
@@ -608,7 +621,7 @@ class Engine:
     def _grasps_on(self, target: Selection, obj: Selection) -> GraspResult:
         from grasp import propose_on_scene
 
-        table = getattr(self.source, "table", None)
+        table = self.source.table
         cams = np.array([f.T_world_cam[:3, 3] for f in self.frames]) if self.frames else None
         with self.scene_lock:
             return propose_on_scene(
@@ -662,7 +675,7 @@ class Engine:
 
         from robot_io.reach import PlanRefusedError
 
-        robot = getattr(self.source, "robot", None)
+        robot = self.source.robot
         n = min(len(result.grasps), self.config.reach_check_top)
         if robot is None or n == 0:
             return result
@@ -695,7 +708,7 @@ class Engine:
             raise VerbRefusedError("plan_grasp: no grasps proposed; propose grasps first")
         if not 0 <= index < len(g.grasps):
             raise ValueError(f"plan_grasp: grasp {index} does not exist (0..{len(g.grasps) - 1})")
-        robot = getattr(self.source, "robot", None)
+        robot = self.source.robot
         if robot is not None:
             # Refuse out-of-reach plans now, before the operator is asked to approve them.
             plan, _ = self._reachable_plan(index, g, robot)
@@ -712,7 +725,7 @@ class Engine:
     def _do_adopt_plan(self, plan: Plan) -> PreparedPlan:
         """Make an already-shown plan (e.g. one a CLI dry run saved) the prepared plan,
         after the same reach check; executing it still needs its hash."""
-        robot = getattr(self.source, "robot", None)
+        robot = self.source.robot
         if robot is not None:
             st = robot.state()
             self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
@@ -724,8 +737,7 @@ class Engine:
 
     def _object_name(self, text: str) -> str:
         """The simulator's name of the object the operator asked for (ground truth only judges)."""
-        names = getattr(getattr(self.source, "world", None), "object_names", ())
-        return text if text in names else ""
+        return text if text in self.source.object_names else ""
 
     def _executor_for(self, robot: Any):
         if self._executor is None:
@@ -799,7 +811,7 @@ class Engine:
 
     def _do_move_object(self, name: str, T: Any = None, duration_s: float = 2.0) -> np.ndarray:
         """Simulator only: move object ``name`` as a person would (default: 8 cm, 45°)."""
-        move = getattr(self.source, "move_object", None)
+        move = self.source.move_object
         if move is None:
             raise VerbRefusedError(f"move_object: {self.source.description} is not simulated")
         if T is None:

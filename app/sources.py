@@ -1,7 +1,7 @@
 """Where the engine's frames and robot come from: the simulated FR3, a data set, RealSense.
 
-A source owns the hardware (or its stand-in) for one session. The engine only calls the
-methods of :class:`Source`; nothing here holds Gaussians or selections.
+A source owns the hardware (or its stand-in) for one session. The engine only uses the
+members of :class:`Source`; nothing here holds Gaussians or selections.
 
 - :class:`SimSource`: franky-sim's FR3 on the simulated tabletop, driven through franky on
   127.0.0.1 exactly as a real arm; scans move the wrist camera along the scan path; the
@@ -11,19 +11,25 @@ methods of :class:`Source`; nothing here holds Gaussians or selections.
 - :class:`RealSource`: RealSense cameras by serial number (poses from a calibration file)
   and, optionally, a real FR3 by IP. Scanning reads the fixed cameras without moving the
   arm: a scan path on a real arm is motion, and every motion needs an approved plan.
+- :class:`RobotOnlySource`: a real FR3 without cameras, to execute on a saved scene.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
+
+if TYPE_CHECKING:
+    from robot_io.robot import Robot
+    from robot_io.sim.spec import SceneSpec
 
 
 @dataclass(frozen=True)
@@ -40,22 +46,43 @@ class TableInfo:
         return np.array([0.0, 0.0, 1.0, -self.height_m])
 
 
-class Source(Protocol):
-    """What the engine needs from the world it works in."""
+class MoveObject(Protocol):
+    """Move a simulated object by the world motion ``T`` [4, 4] as a person would."""
 
-    kind: str  # "sim" | "dataset" | "realsense"
+    def __call__(self, name: str, T: np.ndarray, *, duration_s: float = 2.0) -> None: ...
+
+
+class Source(Protocol):
+    """What the engine needs from the world it works in.
+
+    The optional capabilities are members too, ``None`` or empty where a source lacks
+    them; the sources here subclass this protocol for those defaults.
+    """
+
+    kind: str  # "sim" | "dataset" | "realsense" | "robot"
     description: str  # one line for the operator
-    robot: Any  # robot_io.franky_robot.FrankyRobot or None
-    table: TableInfo | None
     T_world_base: np.ndarray  # [4, 4]
+    robot: Robot | None = None  # the arm the engine may move (robot_io.franky_robot)
+    table: TableInfo | None = None  # the support surface, when it is known
+    spec: SceneSpec | None = None  # the simulated scene (a built scene stores it)
+    object_names: tuple[str, ...] = ()  # the simulated objects (ground-truth names)
+    move_object: MoveObject | None = None  # simulator only
 
     def scan(self, progress: ProgressFn = no_progress) -> list[Frame]: ...
     # One frame per tracking camera (or per camera named), now.
     def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]: ...
-    def read_q(self) -> np.ndarray | None: ...  # [7] (or with fingers) joints [rad, m]
-    def object_pose(self, name: str) -> np.ndarray | None: ...  # ground truth, sim only
-    def sleep(self, seconds: float) -> None: ...  # in the robot's clock
-    def close(self) -> None: ...
+
+    def read_q(self) -> np.ndarray | None:  # [7] (or with fingers) joints [rad, m]
+        return None
+
+    def object_pose(self, name: str) -> np.ndarray | None:  # ground truth, sim only
+        return None
+
+    def sleep(self, seconds: float) -> None:  # in the robot's clock
+        time.sleep(seconds)
+
+    def close(self) -> None:
+        return None
 
 
 def _tracking_cameras(offered: tuple[str, ...], asked: Sequence[str] | None) -> tuple[str, ...]:
@@ -81,7 +108,7 @@ class SimSourceConfig:
     track_cameras: tuple[str, ...] = ("left", "right")
 
 
-class SimSource:
+class SimSource(Source):
     """franky-sim's FR3 on the simulated tabletop (see ``robot_io.sim``)."""
 
     kind = "sim"
@@ -111,6 +138,7 @@ class SimSource:
             tuple(t.center_xy_m), tuple(t.size_xy_m), float(t.height_m), tuple(t.color)
         )
         self.T_world_base = self.world.T_world_base
+        self.object_names = self.world.object_names
         self.description = (
             f"simulated FR3 (franky-sim on {self.world.hostname}), scene "
             f"{self.spec.name!r}: {', '.join(self.world.object_names)}"
@@ -158,12 +186,10 @@ class SimSource:
 
 
 # ---------------------------------------------------------------------------- data set
-class DatasetSource:
+class DatasetSource(Source):
     """A recorded data set: its frames are the scan; there is no robot and nothing live."""
 
     kind = "dataset"
-    robot = None
-    table = None
 
     def __init__(self, path: str | Path, *, color: str | None = None):
         from robot_io.importers import load_any
@@ -181,20 +207,6 @@ class DatasetSource:
     def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
         raise RuntimeError(f"{self.description} is recorded: there are no live cameras to track")
 
-    def read_q(self) -> np.ndarray | None:
-        return None
-
-    def object_pose(self, name: str) -> np.ndarray | None:
-        return None
-
-    def sleep(self, seconds: float) -> None:
-        import time
-
-        time.sleep(seconds)
-
-    def close(self) -> None:
-        pass
-
 
 # ---------------------------------------------------------------------------- real
 @dataclass(frozen=True)
@@ -210,11 +222,10 @@ class RealSourceConfig:
     frames_per_camera: int = 1  # frames each camera contributes to a scan
 
 
-class RealSource:
+class RealSource(Source):
     """Real cameras and arm. Without hardware only its refusals are tested."""
 
     kind = "realsense"
-    table = None
 
     def __init__(self, config: RealSourceConfig):
         from robot_io.calibration import load_calibration
@@ -268,17 +279,37 @@ class RealSource:
     def read_q(self) -> np.ndarray | None:
         return None if self.robot is None else self.robot.state().q
 
-    def object_pose(self, name: str) -> np.ndarray | None:
-        return None
-
-    def sleep(self, seconds: float) -> None:
-        import time
-
-        time.sleep(seconds)
-
     def close(self) -> None:
         for cam in getattr(self, "cameras", {}).values():
             cam.stop()
+
+
+class RobotOnlySource(Source):
+    """A real FR3 without cameras, posed by a calibration: ``graspsplats execute`` on a
+    scene built earlier moves the arm through it; it has nothing to scan or track."""
+
+    kind = "robot"
+
+    def __init__(self, ip: str, calibration: str | None):
+        from robot_io.calibration import load_calibration
+        from robot_io.franky_robot import FrankyRobot, RobotConfig
+
+        if not calibration:
+            raise ValueError(
+                f"--robot {ip}: needs --calibration FILE (world->base is never guessed)"
+            )
+        self.T_world_base = np.asarray(load_calibration(calibration).T_world_base, np.float64)
+        self.robot = FrankyRobot(RobotConfig(hostname=ip))
+        self.description = f"FR3 at {ip}"
+
+    def scan(self, progress: ProgressFn = no_progress) -> list[Frame]:
+        raise RuntimeError("a robot without cameras cannot scan; pass a built scene")
+
+    def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
+        raise RuntimeError("a robot without cameras has nothing live")
+
+    def read_q(self) -> np.ndarray | None:
+        return self.robot.state().q
 
 
 def _camera_serials(

@@ -194,8 +194,8 @@ class OperatorUI:
             self.track_toggle = gui.add_checkbox("Track displacements", False)
             self.track_md = gui.add_markdown("tracking: off")
             self.refine_button = gui.add_button("Re-optimise changed region")
-            if hasattr(engine.source, "move_object"):
-                names = list(engine.source.world.object_names)
+            if engine.movable_objects:
+                names = list(engine.movable_objects)
                 self.move_object = gui.add_dropdown("Object to move (sim)", names)
                 self.move_button = gui.add_button("Move it like a person would (sim)")
                 self.move_button.on_click(self._on_move)
@@ -208,7 +208,7 @@ class OperatorUI:
             on_refused=self._on_refused_update,
         )
         self.table = None
-        table = getattr(engine.source, "table", None)
+        table = engine.table
         if table is not None:
             self.table = add_table(
                 server,

@@ -170,45 +170,6 @@ def _sim_spec(args: argparse.Namespace, scene_meta: dict | None):
     )
 
 
-class _RobotOnly:
-    """A real FR3 without cameras: executes on a saved scene, posed by a calibration."""
-
-    kind = "robot"
-    table = None
-
-    def __init__(self, ip: str, calibration: str | None):
-        from robot_io.calibration import load_calibration
-        from robot_io.franky_robot import FrankyRobot, RobotConfig
-
-        if not calibration:
-            raise ValueError(
-                f"--robot {ip}: needs --calibration FILE (world->base is never guessed)"
-            )
-        self.T_world_base = np.asarray(load_calibration(calibration).T_world_base, np.float64)
-        self.robot = FrankyRobot(RobotConfig(hostname=ip))
-        self.description = f"FR3 at {ip}"
-
-    def scan(self, progress=None):
-        raise RuntimeError("a robot without cameras cannot scan; pass a built scene")
-
-    def live_frames(self, cameras=None):
-        raise RuntimeError("a robot without cameras has nothing live")
-
-    def read_q(self):
-        return self.robot.state().q
-
-    def object_pose(self, name):
-        return None
-
-    def sleep(self, seconds: float) -> None:
-        import time
-
-        time.sleep(seconds)
-
-    def close(self) -> None:
-        pass
-
-
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
@@ -220,7 +181,7 @@ def _write_atomic(path: Path, text: str) -> None:
 # ---------------------------------------------------------------------------- command
 def run(args: argparse.Namespace) -> int:
     from app.engine import AppConfig, Engine, VerbRefusedError
-    from app.sources import SimSource, SimSourceConfig
+    from app.sources import RobotOnlySource, SimSource, SimSourceConfig
     from robot_io.plans import PlanConfig
 
     scene_path = Path(args.scene)
@@ -238,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if not built:
             raise ValueError(f"--robot {args.robot}: pass a built scene of the real workspace")
-        source = _RobotOnly(args.robot, args.calibration)
+        source = RobotOnlySource(args.robot, args.calibration)
     config = AppConfig(plan=replace(PlanConfig(), lift_m=args.lift, hold_s=args.hold))
     if args.iterations is not None:
         config = replace(config, splat=replace(config.splat, iterations=args.iterations))

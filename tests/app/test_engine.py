@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from app.engine import AppConfig, Engine, VerbCancelledError, VerbRefusedError
+from app.sources import Source
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
 from splat.config import SplatConfig
@@ -33,7 +34,7 @@ def _frame(k: int) -> Frame:
     )
 
 
-class FakeSource:
+class FakeSource(Source):
     """A recorded source whose scan can be held open (to occupy the worker)."""
 
     kind = "dataset"
