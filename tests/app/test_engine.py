@@ -16,6 +16,7 @@ from app.sources import Source
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
 from splat.config import SplatConfig
+from splat.query import QueryError
 from splat.scene import GaussianScene
 
 
@@ -155,7 +156,7 @@ def test_a_query_never_changes_the_scene_and_empty_text_is_an_error() -> None:
         with pytest.raises(ValueError, match="object text is empty"):
             eng.query("  ")
         # Built without features: the query says so instead of crashing.
-        with pytest.raises(Exception, match=r"(?i)feature|decoder"):
+        with pytest.raises(QueryError, match=r"built without features \(--features none\)"):
             eng.query("mug", "handle")
         for k, v in eng.scene.params().items():
             assert torch.equal(v, before[k]), k

@@ -32,7 +32,10 @@ def test_too_wide_object_says_why():
     pts, nrm = synthetic_box((0.12, 0.12, 0.12), 0.006)  # wider than the 8 cm opening
     r = propose_grasps(pts, np.ones(len(pts), bool), normals=nrm)
     assert not r.grasps
-    assert r.reason and ("collides" in r.reason or "antipodal" in r.reason or "points" in r.reason)
+    # Opposite faces are 12 cm apart: the hands that fit close across an edge or a corner,
+    # where the two contacts' normals are far from opposed.
+    friction_deg = GraspConfig().friction_deg
+    assert r.reason == f"no grasp is antipodal within the {friction_deg}° friction cone"
 
 
 def test_no_allowed_approach():

@@ -77,11 +77,27 @@ def test_top_grasps_come_from_the_rendered_part(mug):
         assert k in res.timings
 
 
-def test_without_cameras_or_table_it_synthesises_views_and_finds_the_plane(mug):
+def test_without_cameras_or_table_it_synthesises_views_and_finds_the_plane(mug, monkeypatch):
+    import grasp.scene_grasps as scene_grasps
+
+    propose, given = scene_grasps.propose_grasps, {}
+
+    def spy(*args, **kwargs):
+        given["table_plane"] = kwargs["table_plane"]
+        return propose(*args, **kwargs)
+
+    monkeypatch.setattr(scene_grasps, "propose_grasps", spy)
     scene, g, _ = mug
     part = np.flatnonzero(g.labels == HANDLE)
     res = propose_on_scene(scene, part)
     assert res.grasps, res.reason
+    # The sampler got the fixture's table, z = 0 exactly (synthetic_mug adds no noise). The
+    # plane fit refits on every centre within its 1 cm band, the mug wall's lowest 5 mm
+    # too, which tilts and lifts it a little (measured 0.13°, 1.1 mm); a wrong plane (the
+    # mug's rim, a wall) is centimetres or tens of degrees off.
+    plane = given["table_plane"]
+    assert plane is not None
+    assert np.degrees(np.arccos(plane[2])) < 1.0 and abs(plane[3]) < 0.002, plane
 
 
 def test_empty_and_bad_selections(mug):
