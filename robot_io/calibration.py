@@ -269,6 +269,12 @@ def load_calibration(path: str | Path) -> Calibration:
 
 
 # ---------------------------------------------------------------------------- simulator
+# The board ``graspsplats calibrate --sim`` lays on the simulated table. 60 mm squares: large
+# enough for the fixed cameras a metre away to find every corner.
+SIM_BOARD = CharucoBoard(square_m=0.06, marker_m=0.045)
+SIM_BOARD_PLACEMENT = {"center_xy_m": (0.5, 0.0), "yaw_deg": 10.0}  # on the table, in view
+
+
 def board_in_sim(board: CharucoBoard, image_dir: str | Path, **placement):
     """A ``BoardSpec`` for ``SimConfig.board``: the board image written to ``image_dir``."""
     import cv2

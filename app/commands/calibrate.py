@@ -14,12 +14,6 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from robot_io.calibration import CharucoBoard
-
-# 60 mm squares: large enough for the fixed cameras a metre away to find every corner.
-SIM_BOARD = CharucoBoard(square_m=0.06, marker_m=0.045)
-SIM_BOARD_PLACEMENT = {"center_xy_m": (0.5, 0.0), "yaw_deg": 10.0}  # on the table, in view
-
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="calibrate cameras and hand-eye from a ChArUco board")
@@ -36,7 +30,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot_io.calibration import board_in_sim, calibrate_sim, save_calibration
+    from robot_io.calibration import (
+        SIM_BOARD,
+        SIM_BOARD_PLACEMENT,
+        board_in_sim,
+        calibrate_sim,
+        save_calibration,
+    )
     from robot_io.franky_robot import FrankyRobot, RobotConfig
     from robot_io.sim.spec import ObjectSpec, SceneSpec
     from robot_io.sim.world import SimConfig, SimWorld

@@ -1,4 +1,5 @@
-"""Bad point clouds and bad ``graspsplats grasp`` options: one clear error, never a traceback."""
+"""Bad point clouds: one clear error, never a traceback (bad ``graspsplats grasp`` options:
+tests/app/test_grasp_cli.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import numpy as np
 import pytest
 
 import grasp.cloud as cloud
-from app.cli import main
 from grasp.cloud import read_cloud, write_ply
 
 PTS = np.array([[0.0, 0.1, 0.2], [1.0, 1.1, 1.2], [2.0, 2.1, 2.2]])
@@ -182,48 +182,3 @@ def test_good_clouds_still_read(tmp_path: Path, kind: str) -> None:
 
 def test_empty_but_valid_cloud_is_empty(tmp_path: Path) -> None:
     assert read_cloud(write_ply(tmp_path / "c.ply", np.zeros((0, 3)))).shape == (0, 3)
-
-
-# --- grasp options: refused by the parser, naming the option, before any work -------------
-
-BAD_OPTIONS = {
-    "crop min above max": (["--crop", "0,0,1,1,1,0"], "--crop", "min is above its max"),
-    "crop nan": (["--crop", "0,0,nan,1,1,1"], "--crop", "finite"),
-    "crop five numbers": (["--crop", "0,0,0,1,1"], "--crop", "expected 6"),
-    "crop words": (["--crop", "a,b,c,d,e,f"], "--crop", "expected 6"),
-    "up zero": (["--up", "0,0,0"], "--up", "cannot be zero"),
-    "up inf": (["--up", "0,0,inf"], "--up", "finite"),
-    "camera nan": (["--camera", "nan,0,0"], "--camera", "finite"),
-    "approach nan": (["--max-approach-deg", "nan"], "--max-approach-deg", "finite"),
-    "approach zero": (["--max-approach-deg", "0"], "--max-approach-deg", "(0, 180]"),
-    "approach above 180": (["--max-approach-deg", "200"], "--max-approach-deg", "(0, 180]"),
-    "samples zero": (["--samples", "0"], "--samples", ">= 1"),
-    "samples negative": (["--samples", "-5"], "--samples", ">= 1"),
-    "top negative": (["--top", "-1"], "--top", ">= 0"),
-    "seed negative": (["--seed", "-1"], "--seed", ">= 0"),
-}
-
-
-@pytest.mark.parametrize("name", sorted(BAD_OPTIONS))
-def test_bad_grasp_option_is_refused_naming_it(
-    tmp_path: Path, capsys: pytest.CaptureFixture, name: str
-) -> None:
-    opts, option, problem = BAD_OPTIONS[name]
-    path = write_ply(tmp_path / "c.ply", PTS)
-    with pytest.raises(SystemExit) as info:
-        main(["grasp", str(path), *opts])
-    assert info.value.code == 2
-    err = capsys.readouterr().err
-    last = err.strip().splitlines()[-1]
-    assert f"argument {option}: " in last and problem in last, err
-    assert "Traceback" not in err
-
-
-def test_good_grasp_options_still_parse() -> None:
-    from app.cli import build_parser
-
-    args = build_parser().parse_args(
-        ["grasp", "c.ply", "--max-approach-deg", "-1", "--top", "0", "--crop", "0,0,0,0,1,1"]
-    )
-    assert args.max_approach_deg == -1.0  # negative: any approach, as documented
-    assert args.top == 0 and args.crop == (0.0, 0.0, 0.0, 0.0, 1.0, 1.0)

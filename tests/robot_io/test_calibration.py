@@ -77,7 +77,7 @@ def test_bad_files_say_what_is_wrong(tmp_path):
 
 @pytest.mark.sim
 def test_simulated_cameras_calibrate_to_their_true_poses(tmp_path):
-    from app.commands.calibrate import SIM_BOARD, SIM_BOARD_PLACEMENT
+    from robot_io.calibration import SIM_BOARD, SIM_BOARD_PLACEMENT
     from robot_io.franky_robot import FrankyRobot, RobotConfig
     from robot_io.sim.spec import ObjectSpec, SceneSpec
     from robot_io.sim.world import SimConfig, SimWorld

@@ -1,4 +1,7 @@
-"""Executing approved plans on franky-sim: lifts, refusals, connection loss, stop, reflex."""
+"""Executing approved plans on franky-sim: refusals, connection loss, stop, reflex, retries.
+
+Grasps proposed on a scan and then executed are the app's (tests/app/test_execute_grasps.py).
+"""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from robot_io.approval import ApprovalError
 from robot_io.plans import PlanConfig, grasp_plan
 from robot_io.reach import PlanRefusedError
 from robot_io.sim.spec import ObjectSpec, SceneSpec
-from tests.robot_io.sim_helpers import executor_on, go_home
+from tests.robot_io.sim_helpers import executor_on
 
 SPEC = SceneSpec(
     name="execute-test",
@@ -28,25 +31,6 @@ SPEC = SceneSpec(
 def sim():
     with executor_on(SPEC) as sim:
         yield sim
-
-
-@pytest.mark.sim
-def test_top_grasps_on_handles_lift_and_hold(sim):
-    from app.commands.execute import propose_sim_grasps
-
-    world, robot, gate, ex, q_home = sim
-    for obj, part in (("mug", "mug/handle"), ("screwdriver", "screwdriver/handle")):
-        start = {n: world.object_pose(n) for n in world.object_names}
-        result = propose_sim_grasps(world, robot, part, frames=5)
-        assert result.grasps, result.reason
-        g = result.grasps[0]
-        plan = grasp_plan(g.T_world_grasp, g.width_m, world.T_world_base, target=obj)
-        res = ex.execute(plan, gate.issue(plan).token)
-        touching = world.finger_contacts()
-        go_home(world, robot, q_home, start)
-        assert res.ok, (obj, res.reason, res.log)
-        assert res.lift_m >= 0.05 and res.held_lift_m >= 0.05 and res.held_s >= 3.0, res
-        assert part in touching, touching  # held by the asked part, not the body
 
 
 def _plan_above(world, dx=0.0, z=0.25):

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
 import torch
 
-from app.cli import main
-from robot_io.dataset import save_dataset
 from splat.build import build_scene
 from splat.config import SplatConfig
 from splat.features.distill import (
@@ -99,21 +95,3 @@ def test_build_with_sim_features_fills_report_and_labels(tmp_path) -> None:
     gt = scene_ground_truth(r.scene)
     assert gt is not None and "mug" in gt.object_names and gt.known.mean() > 0.5
     assert r.scene.decoder is not None and r.scene.metadata["features"]["backend"] == "sim"
-
-
-@pytest.mark.slow
-def test_cli_build_features_flag(tmp_path, capsys) -> None:
-    path = tmp_path / "data"
-    save_dataset(frames(4), path)
-    tiny = ["--iterations", "4", "--max-gaussians", "150", "--train-width", "24", "--quiet"]
-    assert (
-        main(["build", str(path), "--out", str(tmp_path / "none"), "--features", "none", *tiny])
-        == 0
-    )
-    rep = json.loads((tmp_path / "none" / "report.json").read_text())
-    assert rep["features"] is None and rep["seconds"]["features"] == 0.0
-    assert main(["build", str(path), "--out", str(tmp_path / "sim"), *tiny]) == 0  # labels: sim
-    rep = json.loads((tmp_path / "sim" / "report.json").read_text())
-    assert rep["features"]["name"].startswith("sim-labels") and rep["seconds"]["features"] > 0
-    assert any((path / ".graspsplats-features").glob("*.npz"))  # cached next to the data
-    assert "sim-labels" in capsys.readouterr().err

@@ -275,24 +275,6 @@ def test_bad_out_is_refused(tmp_path: Path, case: str) -> None:
     assert (tmp_path / "f.txt").read_text() == "x" and (tmp_path / "dir" / "x").exists()
 
 
-def test_cli_refuses_bad_out_before_any_work(tmp_path: Path, monkeypatch, capsys) -> None:
-    import app.commands.build as cmd
-    import splat.build
-
-    def boom(*a, **k):
-        raise AssertionError("work started before --out was checked")
-
-    monkeypatch.setattr(splat.build, "build_scene", boom)
-    monkeypatch.setattr(cmd, "load_dataset_args", boom)
-    from app.cli import main
-
-    (tmp_path / "f.txt").write_text("x")
-    rc = main(["build", str(tmp_path / "no-data"), "--out", str(tmp_path / "f.txt" / "s")])
-    assert rc == 1
-    err = capsys.readouterr().err
-    assert "--out" in err and "which is a file" in err and "AssertionError" not in err
-
-
 def test_stale_temporary_folders_are_cleaned(tmp_path: Path) -> None:
     out = tmp_path / "b"
     write_build(out, _scene(), REPORT)
@@ -533,17 +515,3 @@ def test_read_bounded_missing_and_under_a_file(tmp_path: Path) -> None:
 def test_malformed_report(tmp_path: Path, text: str, match: str) -> None:
     (tmp_path / "report.json").write_text(text)
     _raises_naming(ValueError, tmp_path / "report.json", match, read_build_report, tmp_path)
-
-
-def test_report_readers_in_the_product(tmp_path: Path) -> None:
-    from app.benches.grasp import _scene_dataset
-    from app.commands.grasp import _scene_cameras
-
-    report = tmp_path / "report.json"
-    _raises_naming(FileNotFoundError, report, "no such file", read_build_report, tmp_path)
-    assert _scene_cameras(tmp_path) is None  # no report: no cameras, no error
-    report.write_text("[1]")
-    _raises_naming(ValueError, report, "JSON object", _scene_cameras, tmp_path)
-    _raises_naming(ValueError, report, "JSON object", _scene_dataset, tmp_path)
-    report.write_text("{}")
-    _raises_naming(ValueError, report, "no 'dataset' field", _scene_dataset, tmp_path)

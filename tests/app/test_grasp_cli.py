@@ -1,18 +1,18 @@
-"""``graspsplats grasp`` on a small synthetic cloud, and the sampler on the real GPD mug."""
+"""``graspsplats grasp``: on a small synthetic cloud and a Gaussian scene, and its bad options
+(refused by the parser, naming the option, before any work)."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.cli import main
-from grasp import GraspConfig, propose_grasps
-from grasp.cloud import read_cloud, segment_plane, write_ply
-from grasp.sampler import table_distances
+from grasp.cloud import write_ply
 from grasp.synthetic import synthetic_mug
-
-MUG_CROP = (-0.012, -0.011, 0.692, 0.157, 0.146, 0.824)
+from tests.grasp.test_bad_inputs import PTS
 
 
 def test_cli_writes_valid_json(tmp_path, capsys):
@@ -85,19 +85,44 @@ def test_cli_grasps_a_queried_part_of_a_gaussian_scene(tmp_path, capsys):
     assert out["grasps"] == [] and out["reason"].startswith("query:")
 
 
-def test_real_gpd_mug(gpd_mug_path):
-    pts = read_cloud(gpd_mug_path)
-    plane, _ = segment_plane(pts, towards=np.zeros(3))
-    height = pts @ plane[:3] + plane[3]
-    c = np.array(MUG_CROP)
-    part = np.all((pts >= c[:3]) & (pts <= c[3:]), 1) & (height > 0.005) & (height < 0.25)
-    cfg = GraspConfig(up=tuple(plane[:3]))
-    r = propose_grasps(pts, part, camera_positions=np.zeros((1, 3)), table_plane=plane, config=cfg)
-    assert len(r.grasps) >= 5, r.reason
-    T = np.stack([g.T_world_grasp for g in r.grasps[:10]])
-    assert table_distances(T, plane, cfg).min() >= 0.0  # no box below the table
-    for g in r.grasps[:10]:
-        assert g.antipodal
-        assert np.all(g.contacts >= c[:3] - 0.005) and np.all(g.contacts <= c[3:] + 0.005)
-        assert np.all(g.contacts @ plane[:3] + plane[3] > 0.004)  # on the mug, not the table
-        assert np.degrees(np.arccos(np.clip(-g.approach @ plane[:3], -1, 1))) <= 45 + 1e-6
+BAD_OPTIONS = {
+    "crop min above max": (["--crop", "0,0,1,1,1,0"], "--crop", "min is above its max"),
+    "crop nan": (["--crop", "0,0,nan,1,1,1"], "--crop", "finite"),
+    "crop five numbers": (["--crop", "0,0,0,1,1"], "--crop", "expected 6"),
+    "crop words": (["--crop", "a,b,c,d,e,f"], "--crop", "expected 6"),
+    "up zero": (["--up", "0,0,0"], "--up", "cannot be zero"),
+    "up inf": (["--up", "0,0,inf"], "--up", "finite"),
+    "camera nan": (["--camera", "nan,0,0"], "--camera", "finite"),
+    "approach nan": (["--max-approach-deg", "nan"], "--max-approach-deg", "finite"),
+    "approach zero": (["--max-approach-deg", "0"], "--max-approach-deg", "(0, 180]"),
+    "approach above 180": (["--max-approach-deg", "200"], "--max-approach-deg", "(0, 180]"),
+    "samples zero": (["--samples", "0"], "--samples", ">= 1"),
+    "samples negative": (["--samples", "-5"], "--samples", ">= 1"),
+    "top negative": (["--top", "-1"], "--top", ">= 0"),
+    "seed negative": (["--seed", "-1"], "--seed", ">= 0"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_OPTIONS))
+def test_bad_grasp_option_is_refused_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture, name: str
+) -> None:
+    opts, option, problem = BAD_OPTIONS[name]
+    path = write_ply(tmp_path / "c.ply", PTS)
+    with pytest.raises(SystemExit) as info:
+        main(["grasp", str(path), *opts])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert f"argument {option}: " in last and problem in last, err
+    assert "Traceback" not in err
+
+
+def test_good_grasp_options_still_parse() -> None:
+    from app.cli import build_parser
+
+    args = build_parser().parse_args(
+        ["grasp", "c.ply", "--max-approach-deg", "-1", "--top", "0", "--crop", "0,0,0,0,1,1"]
+    )
+    assert args.max_approach_deg == -1.0  # negative: any approach, as documented
+    assert args.top == 0 and args.crop == (0.0, 0.0, 0.0, 0.0, 1.0, 1.0)

@@ -1,6 +1,6 @@
 """The paper's task primitives executed on franky-sim: place, reset a moved object, pull a drawer.
 
-Grasps come from the ground-truth part of a short wrist scan (as in ``test_execute``); the
+Grasps come from the ground-truth part of a short wrist scan (as in ``test_execute_grasps``); the
 plans run through the approval gate and the reach checks like every other plan, and the
 simulator's ground truth says where the object ended up.
 """
