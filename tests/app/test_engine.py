@@ -12,9 +12,11 @@ import pytest
 import torch
 
 from app.engine import AppConfig, Engine, VerbCancelledError, VerbRefusedError
+from app.sources import Source
 from robot_io.frame import Frame
 from robot_io.progress import ProgressFn, no_progress
 from splat.config import SplatConfig
+from splat.query import QueryError
 from splat.scene import GaussianScene
 
 
@@ -33,7 +35,7 @@ def _frame(k: int) -> Frame:
     )
 
 
-class FakeSource:
+class FakeSource(Source):
     """A recorded source whose scan can be held open (to occupy the worker)."""
 
     kind = "dataset"
@@ -154,7 +156,7 @@ def test_a_query_never_changes_the_scene_and_empty_text_is_an_error() -> None:
         with pytest.raises(ValueError, match="object text is empty"):
             eng.query("  ")
         # Built without features: the query says so instead of crashing.
-        with pytest.raises(Exception, match=r"(?i)feature|decoder"):
+        with pytest.raises(QueryError, match=r"built without features \(--features none\)"):
             eng.query("mug", "handle")
         for k, v in eng.scene.params().items():
             assert torch.equal(v, before[k]), k
