@@ -477,12 +477,9 @@ class Engine:
     def _feature_backend(self) -> Any:
         if self._feature_source is not None:
             return self._feature_source
-        kind = self.config.features
-        if kind == "auto":
-            kind = "sim" if any(f.labels is not None for f in self.frames) else "none"
-        from splat.features import make_feature_source
+        from splat.features import make_feature_source, resolve_backend
 
-        return make_feature_source(kind)
+        return make_feature_source(resolve_backend(self.config.features, self.frames))
 
     def _do_build(self) -> GaussianScene:
         from splat.build import build_scene
@@ -772,7 +769,7 @@ class Engine:
 
     def _do_propose_objects(self) -> list[Selection]:
         """Geometric object proposals (no language model needed): clusters on the table."""
-        from splat.query import propose_objects
+        from splat.proposals import propose_objects
 
         with self.scene_lock:
             proposals = propose_objects(self.scene)

@@ -580,7 +580,7 @@ class OperatorUI:
     def _colors(self, scene: Any) -> np.ndarray | None:
         if not self.pca_view.value or scene.decoder is None:
             return None
-        from splat.query import decode_features, pca_colors
+        from app.feature_colors import decode_features, pca_colors
 
         return pca_colors(decode_features(scene, "object")).numpy()
 

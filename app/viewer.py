@@ -23,7 +23,7 @@ import viser
 import viser.transforms as vtf
 
 from robot_io.frame import Frame
-from robot_io.geometry import backproject
+from robot_io.geometry import backproject, voxel_groups, voxel_means
 
 # Where a new browser tab looks from: the workspace in front of the robot, seen from the
 # right-front so both the arm and the objects on the table are in view.
@@ -266,15 +266,9 @@ def voxel_downsample(
     """Mean point and colour per occupied voxel of edge ``voxel_m`` ([M, 3], [M, 3] uint8)."""
     if len(points) == 0 or voxel_m <= 0:
         return points, colors
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    out_p = np.stack([np.bincount(inv, points[:, k]) for k in range(3)], 1) / counts[:, None]
-    out_c = np.stack([np.bincount(inv, colors[:, k]) for k in range(3)], 1) / counts[:, None]
-    return out_p, np.clip(np.rint(out_c), 0, 255).astype(np.uint8)
+    group, counts = voxel_groups(points, voxel_m)
+    out_c = voxel_means(colors, group, counts)
+    return voxel_means(points, group, counts), np.clip(np.rint(out_c), 0, 255).astype(np.uint8)
 
 
 def frames_point_cloud(

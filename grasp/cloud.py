@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_io.files import PLY_TYPES, read_bounded
+from robot_io.geometry import fit_plane_ransac
 
 # Files larger than this are refused before they are opened: 1 GiB holds ~89 M float xyz
 # points (binary) or ~30 M (ASCII), far more than a tabletop needs; a bigger file is almost
@@ -312,18 +313,10 @@ def segment_plane(
         o3d.utility.random.seed(seed)
         plane, _ = pcd.segment_plane(distance_m, 3, iterations)
         plane = np.asarray(plane, dtype=np.float64)
-    except ImportError:
+    except ImportError:  # open3d needs system libraries some machines lack
         rng = np.random.default_rng(seed)
-        best, plane = -1, np.array([0.0, 0.0, 1.0, 0.0])
-        for _ in range(iterations):
-            a, b, c = pts[rng.choice(len(pts), 3, replace=False)]
-            n = np.cross(b - a, c - a)
-            if np.linalg.norm(n) < 1e-12:
-                continue
-            n /= np.linalg.norm(n)
-            cnt = int((np.abs(pts @ n - n @ a) < distance_m).sum())
-            if cnt > best:
-                best, plane = cnt, np.r_[n, -n @ a]
+        n, d = fit_plane_ransac(pts, distance_m, iterations, rng, refine=False)
+        plane = np.r_[n, d]
     plane = plane / np.linalg.norm(plane[:3])
     if towards is not None and plane[:3] @ towards + plane[3] < 0:
         plane = -plane

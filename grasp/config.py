@@ -62,9 +62,9 @@ class GraspConfig:
     """World 'up'; approaches are measured against 'down' = -up."""
     max_approach_angle_deg: float | None = 45.0
     """Keep hands whose approach is within this of 'down' (released code: 45°); None = any."""
-    workspace_min: tuple[float, float, float] | None = None
+    workspace_min_m: tuple[float, float, float] | None = None
     """Optional lower corner of the box the grasp centre must lie in (world)."""
-    workspace_max: tuple[float, float, float] | None = None
+    workspace_max_m: tuple[float, float, float] | None = None
     """Optional upper corner of that box (world)."""
     table_clearance_m: float = 0.0
     """With a table plane given: every box corner must be at least this far above it."""
@@ -131,8 +131,8 @@ class GraspConfig:
             )
         if self.frame_radius_m <= 0:
             raise ValueError(f"GraspConfig.frame_radius_m must be > 0, got {self.frame_radius_m}")
-        if (self.workspace_min is None) != (self.workspace_max is None):
-            raise ValueError("GraspConfig.workspace_min and workspace_max go together")
+        if (self.workspace_min_m is None) != (self.workspace_max_m is None):
+            raise ValueError("GraspConfig.workspace_min_m and workspace_max_m go together")
 
 
 @dataclass(frozen=True)
@@ -158,7 +158,7 @@ class SurfaceConfig:
     """Pixels whose accumulated opacity is below this are not surface (edges, holes)."""
     part_threshold: float = 0.5
     """A pixel is the part where the part's share of its opacity is at least this."""
-    max_depth_jump: float = 0.03
+    max_depth_jump_fraction: float = 0.03
     """Pixels whose depth differs from a neighbour's by more than this fraction of the
     depth straddle an edge (flying pixels between surfaces): dropped."""
     normal_step_px: int = 2

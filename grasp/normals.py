@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from robot_io.geometry import quat_wxyz_to_matrix
+from robot_io.geometry import pca_normals, quat_wxyz_to_matrix, unit
 
 
 def normals_from_gaussians(
@@ -50,23 +49,7 @@ def normals_from_centres(
             n = np.asarray(pcd.normals).copy()
             if len(n) == len(points):
                 return n
-    return _pca_normals(points, radius_m, max_nn)
-
-
-def _pca_normals(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
-    tree = cKDTree(points)
-    k = min(max_nn, len(points))
-    dist, idx = tree.query(points, k=k)
-    idx = idx.reshape(len(points), k)
-    ok = dist.reshape(len(points), k) <= radius_m
-    ok[:, 0] = True  # the point itself
-    nb = points[idx] * ok[..., None]
-    cnt = ok.sum(1)[:, None]
-    mean = nb.sum(1) / cnt
-    d = (points[idx] - mean[:, None]) * ok[..., None]
-    C = np.einsum("nki,nkj->nij", d, d)
-    _, vec = np.linalg.eigh(C)
-    return vec[:, :, 0]
+    return pca_normals(points, radius_m, max_nn)
 
 
 def orient_normals(
@@ -84,17 +67,17 @@ def orient_normals(
         raise ValueError(f"normals {n.shape} must match points {points.shape}")
     if len(n) == 0:
         return n.copy()
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n = unit(n)
     if camera_positions is not None:
         cams = np.asarray(camera_positions, dtype=np.float64).reshape(-1, 3)
         if len(cams) == 0:
             raise ValueError("camera_positions must hold at least one camera")
         view = cams[None, :, :] - points[:, None, :]  # [N, C, 3]
-        view /= np.maximum(np.linalg.norm(view, axis=2, keepdims=True), 1e-12)
+        view = unit(view)
         ref = view.sum(1)
     else:
         ref = points - points.mean(0)
-        ref /= np.maximum(np.linalg.norm(ref, axis=1, keepdims=True), 1e-12)
+        ref = unit(ref)
         if up is not None:
             ref = ref + 0.5 * np.asarray(up, dtype=np.float64)
     flip = np.einsum("ij,ij->i", n, ref) < 0

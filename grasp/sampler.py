@@ -37,6 +37,7 @@ from grasp.gripper import BOX_NAMES, box_bounds, box_corners, closing_region, gr
 from grasp.kernels import closing_tier, pair_starts, push_tier, tier_entries
 from grasp.normals import compute_normals, orient_normals
 from grasp.types import STAGES, Grasp, GraspResult
+from robot_io.geometry import unit, voxel_groups, voxel_means
 
 
 @dataclass
@@ -131,25 +132,10 @@ def voxelise(
     """Merge points per voxel: mean position, mean (renormalised) normal, majority part."""
     if voxel_m <= 0 or len(points) == 0:
         return points, normals, is_part
-    key = np.floor(points / voxel_m).astype(np.int64)
-    key -= key.min(0)
-    span = key.max(0) + 1
-    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
-    _, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-
-    def mean(a: np.ndarray) -> np.ndarray:
-        return (
-            np.stack([np.bincount(inv, a[:, k], len(cnt)) for k in range(a.shape[1])], 1)
-            / (cnt[:, None])
-        )
-
-    pts = mean(points)
-    part = mean(is_part[:, None].astype(np.float64))[:, 0] >= 0.5
-    nrm = None
-    if normals is not None:
-        n = mean(normals)
-        nrm = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    group, counts = voxel_groups(points, voxel_m)
+    pts = voxel_means(points, group, counts)
+    part = voxel_means(is_part[:, None].astype(np.float64), group, counts)[:, 0] >= 0.5
+    nrm = None if normals is None else unit(voxel_means(normals, group, counts))
     return pts, nrm, part
 
 
@@ -222,7 +208,7 @@ def prepare(
         # Per-Gaussian normals first, then averaged per voxel (after orienting, so that
         # opposite signs do not cancel).
         if normals is not None and normals_oriented:
-            nrm = _unit(normals[ws])
+            nrm = unit(normals[ws])
         elif normals is not None:
             nrm = orient_normals(pts, normals[ws], camera_positions, up)
         else:
@@ -469,10 +455,6 @@ class FastHands:
         return np.sin(phi) * b[:, 1] - np.cos(phi) * b[:, 2]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
 def hand_poses(problem: Problem, hands: np.ndarray, adv: np.ndarray) -> np.ndarray:
     """``T_world_grasp`` [H, 4, 4] of hands (sample, orientation, placement) after the push."""
     pb = problem
@@ -541,10 +523,10 @@ def hands_collide(
 
 def _inside_workspace(T: np.ndarray, config: GraspConfig) -> np.ndarray:  # [H,4,4] -> [H]
     """Hand centres inside ``config``'s workspace box (all True without one)."""
-    if config.workspace_min is None:
+    if config.workspace_min_m is None:
         return np.ones(len(T), dtype=bool)
     c = T[:, :3, 3]
-    return np.all((c >= config.workspace_min) & (c <= config.workspace_max), axis=1)
+    return np.all((c >= config.workspace_min_m) & (c <= config.workspace_max_m), axis=1)
 
 
 def _recentre(
@@ -648,9 +630,9 @@ def evaluate(
     d = st.c_left - st.c_right
     short = np.linalg.norm(d, axis=1) < 1e-6
     d[short] = yw[short]
-    d = _unit(d)
-    cos_l = np.abs(np.einsum("hk,hk->h", _unit(st.n_left), d))
-    cos_r = np.abs(np.einsum("hk,hk->h", _unit(st.n_right), d))
+    d = unit(d)
+    cos_l = np.abs(np.einsum("hk,hk->h", unit(st.n_left), d))
+    cos_r = np.abs(np.einsum("hk,hk->h", unit(st.n_right), d))
     cos_f = np.cos(np.deg2rad(config.friction_deg))
     worst = np.minimum(cos_l, cos_r)
     antipodal = enough & (worst >= cos_f)

@@ -27,6 +27,7 @@ import numpy as np
 from grasp.config import SCENE_GRASP_CONFIG, GraspConfig, SurfaceConfig
 from grasp.sampler import propose_grasps
 from grasp.types import STAGES, GraspResult
+from robot_io.geometry import unit
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,6 @@ class SurfaceCloud:
     is_object: np.ndarray  # [M] bool (False everywhere without an object selection)
     rendered: np.ndarray  # [M] bool: from a depth image (else a Gaussian centre)
     cameras: np.ndarray  # [V, 3] positions of the rendered views
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def estimate_table_plane(
@@ -76,7 +73,7 @@ def pick_views(
     sin_min = np.sin(np.deg2rad(config.min_elevation_deg))
     if camera_positions is not None and len(camera_positions):
         cams = np.asarray(camera_positions, dtype=np.float64).reshape(-1, 3)
-        dirs = _unit(cams - centre)
+        dirs = unit(cams - centre)
         ok = dirs @ up >= sin_min
         if ok.any():
             cams, dirs = cams[ok], dirs[ok]
@@ -88,7 +85,7 @@ def pick_views(
             chosen.append(int(np.argmax(far)))
         return cams[chosen]
     # No cameras: synthesise them round the part (world up, any azimuth).
-    a = _unit(np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0]))
+    a = unit(np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0]))
     b = np.cross(up, a)
     n_ring = max(config.views - 1, 0)
     el = np.deg2rad(60.0)
@@ -196,7 +193,7 @@ def _depth_points(
     # A depth jump to any 4-neighbour marks an edge pixel (its expected depth mixes two
     # surfaces): those are not surface.
     jump = np.zeros_like(ok)
-    tol = config.max_depth_jump * np.where(z > 0, z, np.inf)
+    tol = config.max_depth_jump_fraction * np.where(z > 0, z, np.inf)
     for axis in (0, 1):
         d = np.abs(np.diff(z, axis=axis))
         bad = d > (tol[:-1] if axis == 0 else tol[:, :-1])
@@ -219,7 +216,7 @@ def _depth_points(
         has[s:-s, s:-s] = nb & (np.linalg.norm(c, axis=-1) > 1e-12)
     keep = ok & has
     p_cam = P[keep]
-    n_cam = _unit(n[keep])
+    n_cam = unit(n[keep])
     flip = np.einsum("ij,ij->i", n_cam, p_cam) > 0  # must face the camera (at the origin)
     n_cam[flip] *= -1.0
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]

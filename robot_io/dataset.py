@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from robot_io.files import swap_folder
 from robot_io.frame import Frame, Labels
 from robot_io.progress import ProgressFn, no_progress
 from robot_io.validate import (
@@ -252,7 +253,7 @@ def save_dataset(
             index["label_names"] = {"objects": object_names, "parts": part_names}
         index["meta"] = meta_json
         (tmp / INDEX_FILE).write_text(_format_index(index, entries), encoding="utf-8")
-        _move_into_place(tmp, path)
+        swap_folder(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -286,23 +287,6 @@ def check_destination(path: str | os.PathLike[str], overwrite: bool = False) -> 
             f"{path}: a data set already exists here. Pass overwrite=True (CLI: --overwrite) "
             "to replace it, or choose another folder."
         )
-
-
-def _move_into_place(tmp: Path, path: Path) -> None:
-    # POSIX has no portable atomic swap of two folders: move the old one aside first, so
-    # at every instant `path` is either the old complete set or the new complete set (or,
-    # for the instant between the renames, absent), and restore it if the second fails.
-    if not path.exists():
-        os.replace(tmp, path)
-        return
-    old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
-    os.replace(path, old)
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        os.replace(old, path)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def _format_index(index: dict[str, Any], entries: list[dict[str, Any]]) -> str:

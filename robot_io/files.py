@@ -189,7 +189,7 @@ def replace_folder(
     """Make ``out`` a folder holding exactly ``files`` (name -> bytes) and a ``kind`` marker.
 
     Checked first (:func:`check_out_folder`). Written into a hidden sibling
-    ``.NAME.tmp-PID-HEX``, then swapped in (:func:`_swap`); on any error the temporary
+    ``.NAME.tmp-PID-HEX``, then swapped in (:func:`swap_folder`); on any error the temporary
     folder is removed and ``out`` is as it was. What a killed earlier write left beside
     ``out`` (our marked ``.tmp-``/``.old-`` folders of a dead process) is cleaned first.
     """
@@ -212,7 +212,7 @@ def replace_folder(
             _write_file(tmp / name, data)
         _fsync_dir(tmp)
         check_out_folder(out, kind, allowed, label, legacy)  # again: it may have changed
-        _swap(tmp, out)
+        swap_folder(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -220,9 +220,11 @@ def replace_folder(
     return out
 
 
-def _swap(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``. POSIX cannot exchange two folders atomically: the old one
-    is moved aside first, put back if the second rename fails, and deleted only after."""
+def swap_folder(tmp: Path, out: Path) -> None:
+    """Rename ``tmp`` to ``out``, replacing what is there. POSIX cannot exchange two folders
+    atomically: the old one is moved aside first, put back if the second rename fails, and
+    deleted only after, so ``out`` is at every instant the old folder or the new one (or,
+    between the renames, absent)."""
     if not out.exists() or not any(out.iterdir()):
         tmp.rename(out)  # rename(2) replaces an empty folder
         return

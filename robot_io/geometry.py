@@ -1,4 +1,9 @@
-"""Small pure functions over poses and pinhole cameras (numpy)."""
+"""Small pure functions over poses, pinhole cameras and point clouds (numpy).
+
+The project's one geometry toolkit: every layer above (splat, grasp, track, app) takes its
+unit vectors, rigid transforms, projections, plane fits, PCA normals and voxel grids from
+here, so each idea has one implementation and one set of tests.
+"""
 
 from __future__ import annotations
 
@@ -144,3 +149,121 @@ def project_points(
     v = np.floor(pc[:, 1] / zs * K[1, 1] + K[1, 2] + 0.5).astype(np.int64)
     inside &= (u >= 0) & (u < width) & (v >= 0) & (v < height)
     return u, v, z, inside
+
+
+def unit(v: np.ndarray) -> np.ndarray:  # [..., K] -> [..., K]
+    """``v`` scaled to unit length along its last axis (a zero vector stays zero)."""
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+# ---------------------------------------------------------------------------- point clouds
+def fit_plane_ransac(
+    points: np.ndarray,  # [M, 3]
+    distance_m: float,
+    iterations: int,
+    rng: np.random.Generator,
+    *,
+    draw: str = "distinct",
+    refine: bool = True,
+    fallback: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    up: np.ndarray | tuple[float, float, float] | None = None,  # [3]
+) -> tuple[np.ndarray, float]:  # unit n [3], d: the plane n·p + d = 0
+    """The plane through the most points (within ``distance_m``) by RANSAC over point triples.
+
+    ``draw`` says how ``rng`` picks the triples, so that each caller keeps its random stream:
+    ``"distinct"`` draws three distinct points per iteration (``rng.choice``), ``"batch"``
+    draws all ``iterations`` triples up front (``rng.integers``; a triple with a repeat is
+    degenerate and skipped). ``refine`` replaces the best plane by the least-squares plane of
+    its inliers (when there are at least 3). ``fallback`` is the normal (with d = 0) when no
+    triple spans a plane; with ``up`` the normal is flipped to point to its side. numpy, not
+    open3d's ``segment_plane``, whose random stream is not seedable across versions.
+    """
+    m = len(points)
+    best_n, best_d, best_count = np.asarray(fallback, dtype=np.float64), 0.0, -1
+
+    def triples():
+        if draw == "batch":
+            yield from points[rng.integers(0, m, (iterations, 3))]
+        elif draw == "distinct":
+            for _ in range(iterations):
+                yield points[rng.choice(m, 3, replace=False)]
+        else:
+            raise ValueError(f"fit_plane_ransac: draw must be 'distinct' or 'batch', got {draw!r}")
+
+    for a, b, c in triples():
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-12:
+            continue
+        n = n / norm
+        d = -float(n @ a)
+        count = int((np.abs(points @ n + d) < distance_m).sum())
+        if count > best_count:
+            best_n, best_d, best_count = n, d, count
+    if refine:
+        inliers = points[np.abs(points @ best_n + best_d) < distance_m]
+        if len(inliers) >= 3:
+            centre = inliers.mean(0)
+            # full_matrices=False: the same Vt, without an [M, M] U.
+            best_n = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
+            best_d = -float(best_n @ centre)
+    if up is not None and best_n @ np.asarray(up, dtype=np.float64) < 0:
+        best_n, best_d = -best_n, -best_d
+    return best_n, best_d
+
+
+def pca_normals(
+    points: np.ndarray,  # [M, 3]
+    radius_m: float,
+    max_nn: int = 16,
+) -> np.ndarray:  # [M, 3] unit, unoriented
+    """Each point's normal: the smallest principal axis of its neighbourhood (at most
+    ``max_nn`` neighbours within ``radius_m``, the point itself always among them, as
+    open3d's hybrid search)."""
+    from scipy.spatial import cKDTree  # lazy: the rest of this module needs numpy only
+
+    m = len(points)
+    k = min(max_nn, m)
+    dist, idx = cKDTree(points).query(points, k=k)
+    idx = idx.reshape(m, k)  # k = 1 gives flat arrays
+    near = dist.reshape(m, k) <= radius_m
+    near[:, 0] = True  # the point itself
+    nb = points[idx]  # [M, k, 3]
+    mean = (nb * near[..., None]).sum(1) / near.sum(1)[:, None]
+    d = (nb - mean[:, None]) * near[..., None]
+    _, vec = np.linalg.eigh(np.einsum("mki,mkj->mij", d, d))
+    return vec[:, :, 0]
+
+
+def median_spacing(points: np.ndarray) -> float:  # points [N,3]
+    """Median distance from a point to its nearest neighbour (0 for fewer than 2 points)."""
+    if len(points) < 2:
+        return 0.0
+    from scipy.spatial import cKDTree  # lazy, as in pca_normals
+
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def voxel_groups(
+    points: np.ndarray,  # [N, 3]
+    voxel_m: float,  # > 0
+) -> tuple[np.ndarray, np.ndarray]:  # group of each point [N], points per group [G]
+    """Which occupied voxel of edge ``voxel_m`` each point falls in (groups numbered in
+    voxel order), and how many points each holds: the grid :func:`voxel_means` averages on."""
+    key = np.floor(points / voxel_m).astype(np.int64)
+    key -= key.min(0)
+    span = key.max(0) + 1
+    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+    _, group, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    return group.reshape(-1), counts
+
+
+def voxel_means(
+    values: np.ndarray,  # [N, C]
+    group: np.ndarray,  # [N] from voxel_groups
+    counts: np.ndarray,  # [G]
+) -> np.ndarray:  # [G, C] float64
+    """The mean of ``values`` over each voxel group."""
+    sums = [np.bincount(group, values[:, k], len(counts)) for k in range(values.shape[1])]
+    return np.stack(sums, 1) / counts[:, None]

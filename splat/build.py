@@ -201,7 +201,7 @@ def build_scene(
     if feat_report is not None:
         scene.metadata["features"] = {k: v for k, v in feat_report.items() if "cache" not in k}
     if any(f.labels is not None for f in frames):
-        from splat.query import label_gaussians
+        from splat.ground_truth import label_gaussians
 
         gt = label_gaussians(scene.means, [frames[i] for i in train])
         scene.metadata["gt_labels"] = gt.to_metadata()

@@ -9,6 +9,39 @@ Gaussian budget). ``SplatConfig.for_device("cuda")`` gives the paper-sized setti
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import TypeVar
+
+C = TypeVar("C")
+
+
+def with_overrides(config: C, **kw: object) -> C:
+    """A copy of the dataclass ``config`` with the given fields replaced; ``None`` values
+    are ignored, so unset command-line options keep the defaults. Every config with a
+    ``with_overrides`` method (SplatConfig, TrackConfig) answers through this one."""
+    names = {f.name for f in fields(config)}  # type: ignore[arg-type]
+    unknown = sorted(set(kw) - names)
+    if unknown:
+        raise ValueError(f"{type(config).__name__} has no field(s) {unknown}")
+    return replace(config, **{k: v for k, v in kw.items() if v is not None})  # type: ignore[type-var]
+
+
+# Fields renamed so that their names carry their units: old name -> new name. Settings
+# written before the rename (the benches' kept-scene keys) are read through
+# :func:`renamed_fields`, so kept scenes stay reusable.
+RENAMED_FIELDS = {
+    "init_voxel_size": "init_voxel_m",
+    "init_object_min_height": "init_object_min_height_m",
+    "depth_min": "depth_min_m",
+    "depth_max": "depth_max_m",
+    "near": "near_m",
+    "far": "far_m",
+    "prune_scale": "prune_scale_fraction",
+}
+
+
+def renamed_fields(values: dict[str, object]) -> dict[str, object]:
+    """A stored ``asdict(SplatConfig)`` with the old field names mapped to the new ones."""
+    return {RENAMED_FIELDS.get(k, k): v for k, v in values.items()}
 
 
 @dataclass(frozen=True)
@@ -27,19 +60,19 @@ class SplatConfig:
     """Pixel stride when back-projecting depth (speed; the voxel grid fuses the rest)."""
     max_gaussians: int = 20_000
     """Budget: the voxel size is chosen so that at most this many Gaussians survive."""
-    init_voxel_size: float = 0.0
-    """Smallest voxel edge [m] used to fuse back-projected points; 0 = only the budget."""
+    init_voxel_m: float = 0.0
+    """Smallest voxel edge used to fuse back-projected points; 0 = only the budget."""
     init_object_voxel_ratio: float = 1.0
     """Voxel edge for points above the support plane (objects) as a fraction of the edge
     used on the plane (table); < 1 moves the budget from the table onto the objects, so
     small parts get more Gaussians. 1 = one grid for everything."""
-    init_object_min_height: float = 0.005
-    """Points at least this far [m] above the RANSAC support plane count as objects for
+    init_object_min_height_m: float = 0.005
+    """Points at least this far above the RANSAC support plane count as objects for
     ``init_object_voxel_ratio``."""
-    depth_min: float = 0.05
-    """Depth below this [m] is ignored at initialisation."""
-    depth_max: float = 8.0
-    """Depth beyond this [m] is ignored at initialisation (far, noisy returns)."""
+    depth_min_m: float = 0.05
+    """Depth below this is ignored at initialisation."""
+    depth_max_m: float = 8.0
+    """Depth beyond this is ignored at initialisation (far, noisy returns)."""
     init_opacity: float = 0.1
     """Initial opacity of every Gaussian (3DGS / released code: 0.1)."""
     init_knn: int = 3
@@ -75,10 +108,10 @@ class SplatConfig:
     """Weight of the L1 depth loss on pixels with valid depth (released code: 1.0)."""
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Colour behind all Gaussians."""
-    near: float = 0.01
-    """Near plane [m]."""
-    far: float = 100.0
-    """Far plane [m]."""
+    near_m: float = 0.01
+    """Near plane."""
+    far_m: float = 100.0
+    """Far plane."""
     backend: str = "auto"
     """Rasteriser: ``"auto"`` (gsplat on CUDA, else PyTorch), ``"torch"``, ``"gsplat"``."""
 
@@ -95,7 +128,7 @@ class SplatConfig:
     """Mean position-gradient norm above which a Gaussian is cloned."""
     prune_opacity: float = 0.005
     """Gaussians with opacity below this are pruned."""
-    prune_scale: float = 0.1
+    prune_scale_fraction: float = 0.1
     """Gaussians larger than this fraction of the scene extent are pruned."""
 
     # --- evaluation ----------------------------------------------------------------------
@@ -108,10 +141,10 @@ class SplatConfig:
             "init": self.init in ("depth", "random"),
             "init_stride": self.init_stride >= 1,
             "max_gaussians": self.max_gaussians >= 1,
-            "init_voxel_size": self.init_voxel_size >= 0,
+            "init_voxel_m": self.init_voxel_m >= 0,
             "init_object_voxel_ratio": 0 < self.init_object_voxel_ratio <= 1,
-            "init_object_min_height": self.init_object_min_height >= 0,
-            "depth_min": 0 <= self.depth_min < self.depth_max,
+            "init_object_min_height_m": self.init_object_min_height_m >= 0,
+            "depth_min_m": 0 <= self.depth_min_m < self.depth_max_m,
             "init_opacity": 0 < self.init_opacity < 1,
             "init_knn": self.init_knn >= 1,
             "iterations": self.iterations >= 0,
@@ -128,11 +161,7 @@ class SplatConfig:
 
     def with_overrides(self, **kw: object) -> SplatConfig:
         """A copy with the given fields replaced; ``None`` values are ignored (CLI helper)."""
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(kw) - names)
-        if unknown:
-            raise ValueError(f"SplatConfig has no field(s) {unknown}")
-        return replace(self, **{k: v for k, v in kw.items() if v is not None})
+        return with_overrides(self, **kw)
 
     @staticmethod
     def for_device(device: str) -> SplatConfig:

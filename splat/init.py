@@ -9,13 +9,13 @@ the mean distance to its nearest neighbours.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from robot_io.frame import Frame
-from robot_io.geometry import backproject
+from robot_io.geometry import backproject, fit_plane_ransac
 from robot_io.progress import ProgressFn, no_progress
 from splat.config import SplatConfig
 from splat.scene import GaussianScene, rgb_to_sh_dc
@@ -25,8 +25,8 @@ def fuse_depth(
     frames: Sequence[Frame],
     *,
     stride: int = 2,
-    depth_min: float = 0.05,
-    depth_max: float = 8.0,
+    depth_min_m: float = 0.05,
+    depth_max_m: float = 8.0,
     progress: ProgressFn = no_progress,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All frames' valid depth in the world: points [M,3] float64, colours [M,3] in [0,1]."""
@@ -34,7 +34,7 @@ def fuse_depth(
         raise ValueError("initialise: no frames given")
     pts, cols = [], []
     for i, f in enumerate(frames):
-        depth = np.where((f.depth >= depth_min) & (f.depth <= depth_max), f.depth, 0.0)
+        depth = np.where((f.depth >= depth_min_m) & (f.depth <= depth_max_m), f.depth, 0.0)
         p, uv = backproject(depth, f.K, f.T_world_cam, stride)
         pts.append(p)
         cols.append(f.rgb[uv[:, 1], uv[:, 0]].astype(np.float64) / 255.0)
@@ -43,133 +43,42 @@ def fuse_depth(
     if len(p) == 0:
         raise ValueError(
             f"initialise: none of the {len(frames)} frames has valid depth in "
-            f"[{depth_min}, {depth_max}] m; check the depth scale and the depth images"
+            f"[{depth_min_m}, {depth_max_m}] m; check the depth scale and the depth images"
         )
     return p, c
 
 
-def voxel_fuse(
-    points: np.ndarray,  # [M,3]
-    colors: np.ndarray,  # [M,3]
-    max_points: int,
-    min_voxel: float = 0.0,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Voxel-average points and colours to at most ``max_points``; returns (points [K,3],
-    colours [K,3], voxel edge [m]). The edge starts from a surface-area estimate and grows
-    until the budget holds; a final seeded random pick trims any remainder."""
-    import open3d as o3d  # lazy: `import splat` must stay light
+Fuse = Callable[[float], tuple[np.ndarray, np.ndarray]]  # voxel edge [m] -> points, colours
 
-    pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(points)
-    pcd.colors = o3d.utility.Vector3dVector(colors)
-    extent = points.max(0) - points.min(0)
+
+def _fuse_to_budget(
+    fuse: Fuse,
+    points: np.ndarray,  # [M,3] what ``fuse`` fuses (for the extent and the count)
+    max_points: int,
+    min_voxel_m: float,
+    seed: int,
+    passes: int,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The fullest ``fuse(v)`` within ``max_points``: (points [K,3], colours [K,3], v). The
+    edge starts from a surface-area estimate and grows (secant-like) for at most ``passes``
+    more tries; a final seeded random pick trims any remainder."""
     # Points of a scan lie on surfaces: count ~ area / voxel^2, area ~ the two largest
     # bounding-box faces. Start just under that guess so one or two passes suffice.
-    e = np.sort(extent)[::-1]
-    area = max(e[0] * e[1], 1e-12)
-    voxel = max(min_voxel, 0.8 * math.sqrt(area / max_points), 1e-6)
-    out = pcd.voxel_down_sample(voxel)
-    best = None  # (count, voxel, cloud): the fullest grid within the budget so far
-    for _ in range(6):
-        n = len(out.points)
-        if n <= max_points and (best is None or n > best[0]):
-            best = (n, voxel, out)
-        # Within 10 % of the budget, or already at the smallest allowed voxel: good enough.
-        if n <= max_points and (n >= 0.9 * max_points or voxel <= min_voxel or n == len(points)):
-            break
-        voxel = max(
-            min_voxel, voxel * math.sqrt(n / max_points) * (1.02 if n > max_points else 1.0)
-        )
-        out = pcd.voxel_down_sample(voxel)
-    if best is not None:
-        _, voxel, out = best
-    p, c = np.asarray(out.points), np.asarray(out.colors)
-    if len(p) > max_points:
-        keep = np.random.default_rng(seed).choice(len(p), max_points, replace=False)
-        keep.sort()
-        p, c = p[keep], c[keep]
-    return p, c, voxel
-
-
-def above_support(
-    points: np.ndarray,  # [M,3]
-    min_height: float,
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
-    plane_distance: float = 0.01,
-    iterations: int = 200,
-    seed: int = 0,
-) -> np.ndarray:  # -> [M] bool
-    """Points more than ``min_height`` [m] above the dominant plane (the table): a seeded
-    RANSAC fit on a 5k-point subsample, refined by least squares on its inliers and
-    oriented so that ``up`` points away from it."""
-    rng = np.random.default_rng(seed)
-    fit = points if len(points) <= 5_000 else points[rng.integers(0, len(points), 5_000)]
-    best_n, best_d, best_count = np.asarray(up, dtype=np.float64), 0.0, -1
-    for a, b, c in fit[rng.integers(0, len(fit), (iterations, 3))]:
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-12:
-            continue
-        n = n / norm
-        d = -float(n @ a)
-        count = int((np.abs(fit @ n + d) < plane_distance).sum())
-        if count > best_count:
-            best_n, best_d, best_count = n, d, count
-    inl = fit[np.abs(fit @ best_n + best_d) < plane_distance]
-    if len(inl) >= 3:
-        centre = inl.mean(0)
-        best_n = np.linalg.svd(inl - centre, full_matrices=False)[2][-1]
-        best_d = -float(best_n @ centre)
-    if best_n @ np.asarray(up, dtype=np.float64) < 0:
-        best_n, best_d = -best_n, -best_d
-    return points @ best_n + best_d > min_height
-
-
-def voxel_fuse_split(
-    points: np.ndarray,  # [M,3]
-    colors: np.ndarray,  # [M,3]
-    fine: np.ndarray,  # [M] bool: points fused on the finer grid
-    max_points: int,
-    ratio: float,
-    min_voxel: float = 0.0,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """:func:`voxel_fuse` with two grids: the ``fine`` points on edge ``ratio·v``, the rest
-    on ``v``, with ``v`` chosen so that both together meet the budget. Returns (points,
-    colours, v); the fine points come first."""
-    if ratio >= 1.0 or not fine.any() or fine.all():
-        return voxel_fuse(points, colors, max_points, min_voxel, seed)
-    import open3d as o3d
-
-    def cloud(m: np.ndarray):
-        pcd = o3d.geometry.PointCloud()
-        pcd.points = o3d.utility.Vector3dVector(points[m])
-        pcd.colors = o3d.utility.Vector3dVector(colors[m])
-        return pcd
-
-    f_pcd, c_pcd = cloud(fine), cloud(~fine)
-
-    def fuse(v: float):
-        a, b = f_pcd.voxel_down_sample(ratio * v), c_pcd.voxel_down_sample(v)
-        return (
-            np.concatenate([np.asarray(a.points), np.asarray(b.points)]),
-            np.concatenate([np.asarray(a.colors), np.asarray(b.colors)]),
-        )
-
-    # The same surface-area start and secant-like growth as voxel_fuse.
     e = np.sort(points.max(0) - points.min(0))[::-1]
-    voxel = max(min_voxel, 0.8 * math.sqrt(max(e[0] * e[1], 1e-12) / max_points), 1e-6)
-    best = None
+    area = max(e[0] * e[1], 1e-12)
+    voxel = max(min_voxel_m, 0.8 * math.sqrt(area / max_points), 1e-6)
     p, c = fuse(voxel)
-    for _ in range(8):
+    best = None  # (count, voxel, points, colours): the fullest grid within the budget so far
+    for _ in range(passes):
         n = len(p)
         if n <= max_points and (best is None or n > best[0]):
             best = (n, voxel, p, c)
-        if n <= max_points and (n >= 0.9 * max_points or voxel <= min_voxel):
+        # Within 10 % of the budget, at the smallest allowed voxel, or every point kept (no
+        # finer grid can hold more): good enough.
+        if n <= max_points and (n >= 0.9 * max_points or voxel <= min_voxel_m or n == len(points)):
             break
         voxel = max(
-            min_voxel, voxel * math.sqrt(n / max_points) * (1.02 if n > max_points else 1.0)
+            min_voxel_m, voxel * math.sqrt(n / max_points) * (1.02 if n > max_points else 1.0)
         )
         p, c = fuse(voxel)
     if best is not None:
@@ -178,6 +87,80 @@ def voxel_fuse_split(
         keep = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
         p, c = p[keep], c[keep]
     return p, c, voxel
+
+
+def _open3d_cloud(points: np.ndarray, colors: np.ndarray):  # [M,3], [M,3] -> PointCloud
+    import open3d as o3d  # lazy: `import splat` must stay light
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(points)
+    pcd.colors = o3d.utility.Vector3dVector(colors)
+    return pcd
+
+
+def voxel_fuse(
+    points: np.ndarray,  # [M,3]
+    colors: np.ndarray,  # [M,3]
+    max_points: int,
+    min_voxel_m: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Voxel-average points and colours to at most ``max_points``; returns (points [K,3],
+    colours [K,3], voxel edge [m]). open3d averages positions and colours per voxel; the
+    edge is searched by :func:`_fuse_to_budget`."""
+    pcd = _open3d_cloud(points, colors)
+
+    def fuse(v: float) -> tuple[np.ndarray, np.ndarray]:
+        out = pcd.voxel_down_sample(v)
+        return np.asarray(out.points), np.asarray(out.colors)
+
+    return _fuse_to_budget(fuse, points, max_points, min_voxel_m, seed, passes=6)
+
+
+def above_support(
+    points: np.ndarray,  # [M,3]
+    min_height_m: float,
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    plane_distance_m: float = 0.01,
+    iterations: int = 200,
+    seed: int = 0,
+) -> np.ndarray:  # -> [M] bool
+    """Points more than ``min_height_m`` above the dominant plane (the table): a seeded
+    RANSAC fit on a 5k-point subsample, refined by least squares on its inliers and
+    oriented so that ``up`` points away from it."""
+    rng = np.random.default_rng(seed)
+    fit = points if len(points) <= 5_000 else points[rng.integers(0, len(points), 5_000)]
+    n, d = fit_plane_ransac(
+        fit, plane_distance_m, iterations, rng, draw="batch", fallback=up, up=up
+    )
+    return points @ n + d > min_height_m
+
+
+def voxel_fuse_split(
+    points: np.ndarray,  # [M,3]
+    colors: np.ndarray,  # [M,3]
+    fine: np.ndarray,  # [M] bool: points fused on the finer grid
+    max_points: int,
+    ratio: float,
+    min_voxel_m: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`voxel_fuse` with two grids: the ``fine`` points on edge ``ratio·v``, the rest
+    on ``v``, with ``v`` chosen so that both together meet the budget. Returns (points,
+    colours, v); the fine points come first."""
+    if ratio >= 1.0 or not fine.any() or fine.all():
+        return voxel_fuse(points, colors, max_points, min_voxel_m, seed)
+    f_pcd = _open3d_cloud(points[fine], colors[fine])
+    c_pcd = _open3d_cloud(points[~fine], colors[~fine])
+
+    def fuse(v: float) -> tuple[np.ndarray, np.ndarray]:
+        a, b = f_pcd.voxel_down_sample(ratio * v), c_pcd.voxel_down_sample(v)
+        return (
+            np.concatenate([np.asarray(a.points), np.asarray(b.points)]),
+            np.concatenate([np.asarray(a.colors), np.asarray(b.colors)]),
+        )
+
+    return _fuse_to_budget(fuse, points, max_points, min_voxel_m, seed, passes=8)
 
 
 def knn_log_scales(points: np.ndarray, k: int = 3) -> np.ndarray:
@@ -211,8 +194,8 @@ def initialise(
     p, c = fuse_depth(
         frames,
         stride=config.init_stride,
-        depth_min=config.depth_min,
-        depth_max=config.depth_max,
+        depth_min_m=config.depth_min_m,
+        depth_max_m=config.depth_max_m,
         progress=progress,
     )
     if config.init == "random":
@@ -222,13 +205,13 @@ def initialise(
         c = rng.uniform(0.0, 1.0, size=(config.max_gaussians, 3))
         voxel = float("nan")
     elif config.init_object_voxel_ratio < 1.0:
-        fine = above_support(p, config.init_object_min_height, seed=seed)
+        fine = above_support(p, config.init_object_min_height_m, seed=seed)
         p, c, voxel = voxel_fuse_split(
             p, c, fine, config.max_gaussians, config.init_object_voxel_ratio,
-            config.init_voxel_size, seed,
+            config.init_voxel_m, seed,
         )  # fmt: skip
     else:
-        p, c, voxel = voxel_fuse(p, c, config.max_gaussians, config.init_voxel_size, seed)
+        p, c, voxel = voxel_fuse(p, c, config.max_gaussians, config.init_voxel_m, seed)
     ok = np.isfinite(p).all(1) & np.isfinite(c).all(1)
     p, c = p[ok], c[ok]
     if len(p) == 0:

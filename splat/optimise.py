@@ -146,8 +146,8 @@ def render_view(
         view.height,
         features=params["latents"] if with_features else None,
         backend=config.backend,
-        near=config.near,
-        far=config.far,
+        near=config.near_m,
+        far=config.far_m,
         background=torch.tensor(config.background, device=view.rgb.device),
     )
 
@@ -352,7 +352,9 @@ def _densify_and_prune(
         avg = grad_accum / grad_count.clamp(min=1)
         max_scale = params["log_scales"].exp().max(-1).values
         opacity = torch.sigmoid(params["opacity_logits"])
-        keep = (opacity >= config.prune_opacity) & (max_scale <= config.prune_scale * extent)
+        keep = (opacity >= config.prune_opacity) & (
+            max_scale <= config.prune_scale_fraction * extent
+        )
         clone = keep & (avg > config.densify_grad_threshold) & (max_scale <= 0.01 * extent)
         kept = torch.nonzero(keep).squeeze(1)
         cloned = torch.nonzero(clone).squeeze(1)

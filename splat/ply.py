@@ -283,6 +283,16 @@ def _is_unmarked_scene(folder: Path, names: list[str]) -> bool:
 # --- loading ------------------------------------------------------------------------------
 
 
+def is_saved_scene(path: str | os.PathLike[str], *, or_file_in_one: bool = False) -> bool:
+    """True when ``path`` is a scene folder (it holds ``scene.json``); with
+    ``or_file_in_one``, also when it is a file beside a ``scene.json`` (its ``scene.ply``),
+    which :func:`load_scene` reads the same way."""
+    path = Path(path)
+    if path.is_dir():
+        return (path / JSON_NAME).is_file()
+    return or_file_in_one and path.with_name(JSON_NAME).is_file()
+
+
 def load_scene(path: str | os.PathLike[str]) -> GaussianScene:
     """Read a scene directory (or its ``scene.ply``, or any 3DGS ``.ply``).
 

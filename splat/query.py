@@ -1,5 +1,6 @@
-"""Open-vocabulary object and part queries on a feature-distilled scene, geometric object
-proposals without any language model, PCA colouring, and ground truth for simulated scenes.
+"""Open-vocabulary object and part queries on a feature-distilled scene, and the
+:class:`Selection` every way of picking Gaussians returns (geometric proposals live in
+``splat.proposals``, ground truth in ``splat.ground_truth``).
 
 Query (paper §3.4, released code's working values): decode every Gaussian's latent with the
 object head, take the cosine similarity to the positive text and the negatives ("object",
@@ -16,7 +17,6 @@ computed without materialising the C-dimensional features: with hidden ``h``, he
 
 from __future__ import annotations
 
-import base64
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,9 +26,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
-from robot_io.frame import Frame
+from robot_io.geometry import median_spacing
 from splat.features.distill import FeatureDecoder, head_gram, head_norm_sq
-from splat.features.lift import visible_pixels
 from splat.features.protocols import TextEncoder
 from splat.scene import GaussianScene
 
@@ -69,13 +68,13 @@ class QueryConfig:
     """τ for parts (paper: 0.6; released code 0.7)."""
     negatives: tuple[str, ...] = DEFAULT_NEGATIVES
     """Canonical negatives, always added before the user's (paper / released code)."""
-    object_eps: float = 0.015
-    """DBSCAN radius [m] for objects (released code: 0.015); raised to ``eps_spacing`` times
+    object_eps_m: float = 0.015
+    """DBSCAN radius for objects (released code: 0.015); raised to ``eps_spacing`` times
     the scene's median Gaussian spacing when that is larger (sparse CPU-sized scenes)."""
     object_min_samples: int = 10
     """DBSCAN core size for objects (released code: 10)."""
-    part_eps: float = 0.02
-    """DBSCAN radius [m] for parts (released code: 0.02), raised like ``object_eps``."""
+    part_eps_m: float = 0.02
+    """DBSCAN radius for parts (released code: 0.02), raised like ``object_eps_m``."""
     part_min_samples: int = 15
     """DBSCAN core size for parts (released code: 15); lowered to a third of the
     candidates when there are fewer, so a small part is not all noise."""
@@ -104,8 +103,8 @@ class QueryConfig:
             self.temperature > 0
             and 0 <= self.object_threshold < 1
             and 0 <= self.part_threshold < 1
-            and self.object_eps > 0
-            and self.part_eps > 0
+            and self.object_eps_m > 0
+            and self.part_eps_m > 0
             and self.object_min_samples >= 1
             and self.part_min_samples >= 1
             and self.keep in KEEP_MODES
@@ -185,16 +184,6 @@ def head_cosines(
 def relevancy(cos: torch.Tensor, temperature: float) -> torch.Tensor:  # [N,T] -> [N]
     """Softmax probability of column 0 (the positive) over [positive, negatives...]."""
     return torch.softmax(cos / temperature, dim=-1)[:, 0]
-
-
-def median_spacing(points: np.ndarray) -> float:  # points [N,3]
-    """Median distance from a point to its nearest neighbour (0 for fewer than 2 points)."""
-    if len(points) < 2:
-        return 0.0
-    from scipy.spatial import cKDTree
-
-    d, _ = cKDTree(points).query(points, k=2)
-    return float(np.median(d[:, 1]))
 
 
 KEEP_MODES = ("similar", "largest", "all")
@@ -476,7 +465,7 @@ class SceneQuery:
             "object",
             None,
             c.object_threshold,
-            c.object_eps,
+            c.object_eps_m,
             c.object_min_samples,
         )
 
@@ -494,269 +483,9 @@ class SceneQuery:
             "part",
             within.indices,
             c.part_threshold,
-            c.part_eps,
+            c.part_eps_m,
             c.part_min_samples,
         )
-
-
-# --- decoded features and PCA colouring -----------------------------------------------
-
-
-@torch.no_grad()
-def decode_features(
-    scene: GaussianScene, head: str = "object", chunk: int = 65_536
-) -> torch.Tensor:  # -> [N,C] unit rows
-    """Every Gaussian's decoded feature (normalised), chunked."""
-    dec = check_decoder(scene)
-    lin = dec.head(head)
-    out = [
-        F.normalize(lin(dec.hidden(scene.latents.detach()[s : s + chunk])), dim=-1)
-        for s in range(0, len(scene), chunk)
-    ]
-    return torch.cat(out) if out else torch.zeros(0, dec.out_dim)
-
-
-def pca_colors(features: torch.Tensor, max_fit: int = 20_000, seed: int = 0) -> torch.Tensor:
-    """3-channel PCA colouring [N,3] in [0,1] of features [N,C]: the top three principal
-    components (fitted on at most ``max_fit`` rows), each mapped from its 1st-99th
-    percentile range to [0, 1] so a few outliers do not wash the colours out."""
-    x = features.detach().float()
-    n = x.shape[0]
-    if n == 0:
-        return torch.zeros(0, 3)
-    gen = torch.Generator().manual_seed(seed)
-    fit = x[torch.randperm(n, generator=gen)[:max_fit]] if n > max_fit else x
-    mu = fit.mean(0)
-    _, _, V = torch.linalg.svd(fit - mu, full_matrices=False)  # V [k,C]
-    comps = V[:3]
-    if comps.shape[0] < 3:
-        comps = torch.cat([comps, torch.zeros(3 - comps.shape[0], x.shape[1])])
-    y = (x - mu) @ comps.T  # [N,3]
-    lo = torch.quantile(y[:max_fit], 0.01, dim=0)
-    hi = torch.quantile(y[:max_fit], 0.99, dim=0)
-    return ((y - lo) / (hi - lo).clamp(min=1e-8)).clamp(0.0, 1.0)
-
-
-# --- geometric proposals (no language model) -------------------------------------------
-
-
-@dataclass(frozen=True)
-class ProposalConfig:
-    """Configuration of :func:`propose_objects`."""
-
-    plane_distance: float = 0.01
-    """RANSAC inlier distance [m] of the support plane."""
-    plane_iterations: int = 1000
-    """RANSAC iterations."""
-    min_height: float = 0.01
-    """Gaussians at least this far above the plane [m] can belong to an object."""
-    max_height: float = 0.5
-    """...and at most this far (shelves, the robot's upper links are cut off)."""
-    eps: float = 0.02
-    """DBSCAN radius [m]; raised to 2.5 x the median spacing of the points above the plane."""
-    min_samples: int = 10
-    """DBSCAN core size."""
-    min_gaussians: int = 30
-    """Clusters smaller than this are not proposed."""
-    min_opacity: float = 0.05
-    """Nearly transparent Gaussians are ignored."""
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    """World up (+z by convention): which side of the plane is "above"."""
-
-
-def fit_plane(
-    points: np.ndarray, distance: float, iterations: int, seed: int = 0
-) -> tuple[np.ndarray, float]:
-    """RANSAC plane ``n·p + d = 0`` (unit ``n [3]``, ``d``) of points [M,3] (numpy; open3d's
-    ``segment_plane`` is not seedable across versions)."""
-    rng = np.random.default_rng(seed)
-    best, best_count = (np.array([0.0, 0.0, 1.0]), 0.0), -1
-    m = len(points)
-    if m < 3:
-        raise ValueError(f"proposals: {m} point(s) are too few to fit a support plane")
-    for _ in range(iterations):
-        a, b, c = points[rng.choice(m, 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-12:
-            continue
-        n = n / norm
-        d = -float(n @ a)
-        count = int((np.abs(points @ n + d) < distance).sum())
-        if count > best_count:
-            best, best_count = (n, d), count
-    n, d = best
-    inl = np.abs(points @ n + d) < distance
-    if inl.sum() >= 3:  # least-squares refinement on the inliers
-        q = points[inl]
-        c = q.mean(0)
-        n = np.linalg.svd(q - c)[2][-1]
-        d = -float(n @ c)
-    return n, d
-
-
-def propose_objects(
-    scene: GaussianScene, config: ProposalConfig = ProposalConfig(), seed: int = 0
-) -> list[Selection]:
-    """Clusters of Gaussians standing on the support plane, largest first (for picking an
-    object by clicking, without a language model). Never mutates the scene."""
-    t0 = time.perf_counter()
-    with torch.no_grad():
-        pts_all = scene.means.detach().cpu().numpy().astype(np.float64)
-        opaque = (scene.opacities.detach().cpu() >= config.min_opacity).numpy()
-    cand = np.nonzero(opaque)[0]
-    if len(cand) < 3:
-        return []
-    # Fit on a subsample: the plane is the dominant structure, and RANSAC cost scales with M.
-    rng = np.random.default_rng(seed)
-    fit_idx = cand if len(cand) <= 20_000 else rng.choice(cand, 20_000, replace=False)
-    n, d = fit_plane(pts_all[fit_idx], config.plane_distance, config.plane_iterations, seed)
-    if n @ np.asarray(config.up) < 0:
-        n, d = -n, -d
-    height = pts_all[cand] @ n + d
-    above = cand[(height >= config.min_height) & (height <= config.max_height)]
-    if len(above) == 0:
-        return []
-    pts = pts_all[above]
-    from sklearn.cluster import DBSCAN
-
-    eps = max(config.eps, 2.5 * median_spacing(pts))
-    labels = DBSCAN(eps=eps, min_samples=config.min_samples).fit_predict(pts)
-    out = []
-    for lab in np.unique(labels[labels >= 0]):
-        members = above[labels == lab]
-        if len(members) < config.min_gaussians:
-            continue
-        c = pts_all[members].mean(0)
-        out.append(
-            Selection(
-                indices=torch.from_numpy(members).long(),
-                scores=torch.ones(len(members)),
-                reason=None,
-                text=f"proposal {len(out)}",
-                level="proposal",
-                info={
-                    "centroid_m": [round(float(v), 4) for v in c],
-                    "height_m": round(float((pts_all[members] @ n + d).max()), 4),
-                },
-            )
-        )
-    out.sort(key=len, reverse=True)
-    dt = time.perf_counter() - t0
-    return [
-        Selection(s.indices, s.scores, None, f"proposal {i}", "proposal", dt, s.info)
-        for i, s in enumerate(out)
-    ]
-
-
-# --- ground truth on simulated scenes ------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class GroundTruth:
-    """Per-Gaussian majority labels: ids into the name tuples, -1 = never observed."""
-
-    object_names: tuple[str, ...]
-    part_names: tuple[str, ...]
-    object_ids: np.ndarray  # [N] int16
-    part_ids: np.ndarray  # [N] int16
-
-    def object_mask(self, name: str) -> np.ndarray | None:  # [N] bool, None if unknown name
-        if name not in self.object_names:
-            return None
-        return self.object_ids == self.object_names.index(name)
-
-    def part_mask(self, name: str) -> np.ndarray | None:  # "mug/handle"
-        if name not in self.part_names:
-            return None
-        return self.part_ids == self.part_names.index(name)
-
-    @property
-    def known(self) -> np.ndarray:  # [N] bool
-        return self.object_ids >= 0
-
-    def to_metadata(self) -> dict[str, Any]:
-        def pack(a: np.ndarray) -> str:
-            return base64.b64encode(a.astype("<i2").tobytes()).decode("ascii")
-
-        return {
-            "encoding": "base64 little-endian int16, -1 = unobserved",
-            "gaussians": len(self.object_ids),
-            "object_names": list(self.object_names),
-            "part_names": list(self.part_names),
-            "object": pack(self.object_ids),
-            "part": pack(self.part_ids),
-        }
-
-    @staticmethod
-    def from_metadata(meta: dict[str, Any]) -> GroundTruth:
-        def unpack(s: str) -> np.ndarray:
-            return np.frombuffer(base64.b64decode(s), dtype="<i2").astype(np.int16)
-
-        return GroundTruth(
-            tuple(meta["object_names"]),
-            tuple(meta["part_names"]),
-            unpack(meta["object"]),
-            unpack(meta["part"]),
-        )
-
-
-def label_gaussians(
-    means: torch.Tensor | np.ndarray,  # [N,3] world
-    frames: Sequence[Frame],
-    tolerance: float = 0.015,
-) -> GroundTruth | None:
-    """Majority object and part label of each Gaussian over the labelled ``frames``: a
-    Gaussian votes in a view when its centre projects inside the image and its depth is
-    within ``tolerance`` [m] of the sensor depth there (visible, not occluded).
-    None when no frame has labels."""
-    frames = [f for f in frames if f.labels is not None]
-    if not frames:
-        return None
-    p = np.asarray(torch.as_tensor(means).detach().cpu().numpy(), dtype=np.float64)
-    n = len(p)
-    obj_names: list[str] = []
-    part_names: list[str] = []
-    for f in frames:
-        for nm in f.labels.object_names[1:]:
-            if nm not in obj_names:
-                obj_names.append(nm)
-        for nm in f.labels.part_names[1:]:
-            if nm not in part_names:
-                part_names.append(nm)
-    ov = np.zeros((n, max(len(obj_names), 1)), np.int32)
-    pv = np.zeros((n, max(len(part_names), 1)), np.int32)
-    for f in frames:
-        L = f.labels
-        i, uv = visible_pixels(p, f, tolerance)
-        u, v = uv[:, 0], uv[:, 1]
-        o_map = np.array([-1] + [obj_names.index(x) for x in L.object_names[1:]])
-        p_map = np.array([-1] + [part_names.index(x) for x in L.part_names[1:]])
-        oid = o_map[L.object_ids[v, u]]
-        pid = p_map[L.part_ids[v, u]]
-        np.add.at(ov, (i[oid >= 0], oid[oid >= 0]), 1)
-        np.add.at(pv, (i[pid >= 0], pid[pid >= 0]), 1)
-    oid = np.where(ov.sum(1) > 0, ov.argmax(1), -1).astype(np.int16)
-    pid = np.where(pv.sum(1) > 0, pv.argmax(1), -1).astype(np.int16)
-    return GroundTruth(tuple(obj_names), tuple(part_names), oid, pid)
-
-
-def scene_ground_truth(scene: GaussianScene) -> GroundTruth | None:
-    """The per-Gaussian labels stored at build time, or None (none, or stale: N changed)."""
-    meta = scene.metadata.get("gt_labels")
-    if not meta or int(meta.get("gaussians", -1)) != len(scene):
-        return None
-    return GroundTruth.from_metadata(meta)
-
-
-def selection_iou(selection: Selection, truth: np.ndarray, known: np.ndarray) -> float | None:
-    """3-D IoU of a selection against a ground-truth mask [N], over observed Gaussians; None
-    when neither holds an observed Gaussian (nothing to score: a scene whose Gaussians
-    missed the target, as random initialisation does, is not a perfect 1.0)."""
-    sel = selection.mask(len(truth)).numpy() & known
-    gt = truth & known
-    union = int((sel | gt).sum())
-    return float((sel & gt).sum()) / union if union else None
 
 
 @torch.no_grad()

@@ -402,7 +402,7 @@ def _scene_scaling(scene, cams: np.ndarray, part: str, repeats: int) -> list[dic
     import torch
 
     from grasp.scene_grasps import propose_on_scene
-    from splat.query import scene_ground_truth
+    from splat.ground_truth import scene_ground_truth
 
     gt = scene_ground_truth(scene)
     mask = gt.part_mask(part) if gt is not None else None

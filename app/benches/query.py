@@ -87,10 +87,14 @@ def _build(name: str, ds, splat_cfg, feat_cfg, args) -> tuple[Any, dict]:
     out = args.scenes / name
     want = {"config": asdict(splat_cfg), "features": asdict(feat_cfg), "dataset": str(ds.path)}
     from splat.build import REPORT_NAME, read_build_report
+    from splat.config import renamed_fields
 
     if (out / REPORT_NAME).exists() and not args.rebuild:
         report = read_build_report(out)
-        if report.get("bench_key") == json.loads(json.dumps(want)):
+        kept = report.get("bench_key") or {}
+        if isinstance(kept.get("config"), dict):  # SplatConfig fields under their new names
+            kept = {**kept, "config": renamed_fields(kept["config"])}
+        if kept == json.loads(json.dumps(want)):
             return load_scene(out), report
     r = build_scene(
         ds.frames,
@@ -131,7 +135,8 @@ def _iou2d(scene, sel, frames, held, splat_cfg, level: str, truth_name: str):
 def _evaluate(scene, report, frames, splat_cfg, qcfg, *, part_head: bool = True) -> dict[str, Any]:
     """IoU rows per object–part pair. Without a part head the part query cannot run, so
     "part" is the best a part-less scene can do: the whole object."""
-    from splat.query import SceneQuery, scene_ground_truth, selection_iou
+    from splat.ground_truth import scene_ground_truth, selection_iou
+    from splat.query import SceneQuery
 
     gt = scene_ground_truth(scene)
     q = SceneQuery(scene, config=qcfg)
@@ -172,7 +177,8 @@ def _means(rows) -> dict[str, Any]:
 
 def _floor(scene, qcfg) -> dict[str, Any]:
     """Absent vs present words with the default floor and without one (counts, cosines)."""
-    from splat.query import SceneQuery, scene_ground_truth
+    from splat.ground_truth import scene_ground_truth
+    from splat.query import SceneQuery
 
     gt = scene_ground_truth(scene)
     q = SceneQuery(scene, config=qcfg)

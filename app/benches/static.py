@@ -245,6 +245,16 @@ def build_config(config) -> dict:
     )
 
 
+def _stored_build_config(info: dict) -> object:
+    """A kept scene's ``build_config``, its SplatConfig fields under their current names."""
+    from splat.config import renamed_fields
+
+    stored = info.get("build_config")
+    if isinstance(stored, dict) and isinstance(stored.get("splat"), dict):
+        stored = {**stored, "splat": renamed_fields(stored["splat"])}
+    return stored
+
+
 def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]) -> SeedScene:
     """Scan and build arrangement ``seed`` through the engine (or reuse the kept ones)."""
     from app.engine import Engine
@@ -255,7 +265,7 @@ def prepare_seed(seed: int, s: Settings, config, progress: Callable[[str], None]
     info_path = out / "bench.json"
     want = build_config(config)
     info = json.loads(info_path.read_text()) if info_path.exists() else None
-    if info is not None and not s.rebuild and info.get("build_config") != want:
+    if info is not None and not s.rebuild and _stored_build_config(info) != want:
         progress(f"seed {seed}: the kept scene {out} was built with other settings; rebuilding")
     elif info is not None and not s.rebuild:
         frames = list(load_dataset(out / "scan").frames)
@@ -375,7 +385,7 @@ def run_trial(
 def _trial_body(t: Trial, ss: SeedScene, s: Settings, config, before_grasp) -> None:
     from app.engine import Engine, VerbRefusedError
     from app.sources import SimSource, SimSourceConfig
-    from splat.query import scene_ground_truth, selection_iou
+    from splat.ground_truth import scene_ground_truth, selection_iou
 
     obj, part = t.object, t.part
     src = SimSource(SimSourceConfig(seed=ss.seed, scan_frames=s.scan_frames))
@@ -441,8 +451,9 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
     """3-D IoU of the Gaussian queries and of the point-based baseline, per pair."""
     from app.benches.eval.baseline_points import PointQuery, lift_point_features
     from splat.features.sim_labels import SimLabelFeatures
+    from splat.ground_truth import scene_ground_truth, selection_iou
     from splat.ply import load_scene
-    from splat.query import SceneQuery, scene_ground_truth, selection_iou
+    from splat.query import SceneQuery
 
     scene = load_scene(ss.scene_dir)
     gt = scene_ground_truth(scene)

@@ -62,11 +62,15 @@ def run(args: argparse.Namespace) -> int:
     )
     bar = (lambda *a: None) if args.quiet else terminal_progress()
     ds = load_dataset_args(args, args.dataset, progress=bar)
-    from splat.features import FeatureCache, FeatureConfig, default_cache_dir, make_feature_source
+    from splat.features import (
+        FeatureCache,
+        FeatureConfig,
+        default_cache_dir,
+        make_feature_source,
+        resolve_backend,
+    )
 
-    kind = args.features
-    if kind == "auto":
-        kind = "sim" if any(f.labels is not None for f in ds.frames) else "none"
+    kind = resolve_backend(args.features, ds.frames)
     options = {}
     if kind == "maskclip":
         options = {"weights": args.clip_weights, "mask_checkpoint": args.sam_checkpoint}

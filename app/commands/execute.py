@@ -127,12 +127,6 @@ def cli_token(plan_hash: str, scene_id: str) -> str:
     return hmac.new(CLI_SECRET, msg, hashlib.sha256).hexdigest()[:TOKEN_CHARS]
 
 
-def _is_scene(path: Path) -> bool:
-    from splat.ply import JSON_NAME
-
-    return path.is_dir() and (path / JSON_NAME).is_file()
-
-
 def _scene_id(path: Path) -> str:
     """Content hash of a saved scene: same files, same plan, same token."""
     h = hashlib.sha256()
@@ -224,11 +218,11 @@ def run(args: argparse.Namespace) -> int:
     from robot_io.plans import PlanConfig
 
     scene_path = Path(args.scene)
-    built = _is_scene(scene_path)
+    from splat.ply import JSON_NAME, is_saved_scene, read_scene_json
+
+    built = is_saved_scene(scene_path)
     meta = None
     if built:
-        from splat.ply import JSON_NAME, read_scene_json
-
         meta = read_scene_json(scene_path / JSON_NAME).get("metadata")
     if args.robot == "sim":
         spec = _sim_spec(args, meta)

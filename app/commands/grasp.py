@@ -155,7 +155,9 @@ def load_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]
     (``--object/--part`` on a splat .ply) plugs in here and returns the scene's means, the
     Selection as a mask, and quats/log_scales/camera positions.
     """
-    if _is_scene(args.cloud):
+    from splat.ply import is_saved_scene
+
+    if is_saved_scene(args.cloud, or_file_in_one=True):
         return _scene_target(args)
     if args.object or args.part:
         raise ValueError(
@@ -188,12 +190,6 @@ def load_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]
     return pts, part, extra
 
 
-def _is_scene(path: Path) -> bool:
-    from splat.ply import JSON_NAME
-
-    return (path / JSON_NAME).is_file() if path.is_dir() else path.with_name(JSON_NAME).is_file()
-
-
 def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]:
     """A Gaussian scene: means, the part's Gaussians (text query or GT label) and what
     ``propose_on_scene`` needs (the scene, the object, the build's camera positions)."""
@@ -204,7 +200,7 @@ def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dic
     n = len(means)
     extra: dict = {"scene": scene, "camera_positions": _scene_cameras(args.cloud)}
     if args.gt_part:
-        from splat.query import scene_ground_truth
+        from splat.ground_truth import scene_ground_truth
 
         gt = scene_ground_truth(scene)
         if gt is None:

@@ -52,7 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[str, Any]:
-    from splat.query import selection_iou
+    from splat.ground_truth import selection_iou
 
     out: dict[str, Any] = {"text": sel.text, "count": len(sel), "seconds": round(sel.seconds, 4)}
     if len(sel):
@@ -72,8 +72,10 @@ def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[s
 
 
 def run(args: argparse.Namespace) -> int:
+    from splat.ground_truth import scene_ground_truth
     from splat.ply import load_scene
-    from splat.query import QueryConfig, SceneQuery, propose_objects, scene_ground_truth
+    from splat.proposals import propose_objects
+    from splat.query import QueryConfig, SceneQuery
 
     scene = load_scene(args.scene)
     gt = scene_ground_truth(scene)

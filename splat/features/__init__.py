@@ -13,8 +13,10 @@ Heavy modules (transformers) are imported only when a backend is made.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
+from robot_io.frame import Frame
 from splat.features.cache import FeatureCache, default_cache_dir
 from splat.features.distill import FeatureConfig, FeatureDecoder, cosine_loss
 from splat.features.protocols import FeatureSource, ReferenceFeatures, TextEncoder
@@ -33,8 +35,17 @@ __all__ = [
     "default_cache_dir",
     "features_metadata",
     "make_feature_source",
+    "resolve_backend",
     "text_encoder_from_metadata",
 ]
+
+
+def resolve_backend(backend: str, frames: Sequence[Frame]) -> str:
+    """``backend`` with ``"auto"`` decided: ``"sim"`` when the frames carry simulator
+    labels (a simulated scan), else ``"none"``; any other name is returned as it is."""
+    if backend != "auto":
+        return backend
+    return "sim" if any(f.labels is not None for f in frames) else "none"
 
 
 def make_feature_source(backend: str, **options: Any) -> FeatureSource | None:

@@ -11,7 +11,7 @@ from app.benches.eval.baseline_points import PointBaselineConfig, PointQuery, li
 from robot_io.frame import Frame, Labels
 from splat.features.lift import sample_map_bilinear
 from splat.features.sim_labels import SimLabelConfig, SimLabelFeatures
-from splat.query import selection_iou
+from splat.ground_truth import selection_iou
 
 VOCAB = ["background", "mug", "pan", "body", "handle", "head", "object", "things", "robot"]
 

@@ -20,10 +20,10 @@ from splat.features.distill import (
     resize_reference,
 )
 from splat.features.sim_labels import SimLabelFeatures
+from splat.ground_truth import scene_ground_truth
 from splat.init import initialise
 from splat.optimise import optimise, prepare_view, render_view
 from splat.ply import load_scene, save_scene
-from splat.query import scene_ground_truth
 from tests.splat.feature_fakes import HashTextEncoder, labelled
 from tests.splat.test_init import plane_frames
 

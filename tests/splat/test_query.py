@@ -10,19 +10,15 @@ import torch
 
 from app.cli import main
 from splat.features.distill import FeatureDecoder, decoder_kwargs
+from splat.ground_truth import GroundTruth, scene_ground_truth, selection_iou
 from splat.ply import save_scene
+from splat.proposals import ProposalConfig, propose_objects
 from splat.query import (
     MIN_SIMILARITY,
-    GroundTruth,
-    ProposalConfig,
     QueryConfig,
     QueryError,
     SceneQuery,
     head_cosines,
-    pca_colors,
-    propose_objects,
-    scene_ground_truth,
-    selection_iou,
 )
 from splat.scene import GaussianScene
 from tests.splat.feature_fakes import TableTextEncoder
@@ -202,7 +198,7 @@ def test_geometric_proposals_two_blobs_on_a_plane() -> None:
     pts = torch.tensor(np.concatenate([table, a, b]), dtype=torch.float32)
     scene = GaussianScene(pts, opacity_logits=torch.full((len(pts),), 2.0))
     before = scene.means.clone()
-    props = propose_objects(scene, ProposalConfig(min_height=0.015))
+    props = propose_objects(scene, ProposalConfig(min_height_m=0.015))
     assert len(props) == 2 and len(props[0]) >= len(props[1])
     ia, ib = set(range(3000, 3300)), set(range(3300, 3450))
     for sel, want in zip(props, (ia, ib)):
@@ -210,14 +206,6 @@ def test_geometric_proposals_two_blobs_on_a_plane() -> None:
         assert len(got & want) / len(want) > 0.7 and got <= ia | ib | set(range(3000))
         assert len(got - want) < 0.05 * len(want)
     assert torch.equal(scene.means, before)
-
-
-def test_pca_colors_shape_and_range() -> None:
-    f = torch.randn(500, 32)
-    c = pca_colors(f)
-    assert c.shape == (500, 3) and float(c.min()) >= 0 and float(c.max()) <= 1
-    assert float(c.std(0).min()) > 0.05
-    assert pca_colors(torch.zeros(0, 8)).shape == (0, 3)
 
 
 def test_ground_truth_round_trip_and_iou(toy) -> None:
@@ -301,7 +289,7 @@ def test_a_thin_part_is_not_dropped_whole_by_the_density_filter() -> None:
     lat = scene.latents.detach().clone()
     lat[rest] = lat[np.nonzero(seg == 1)[0][0]].clone()
     scene.latents.data.copy_(lat)
-    cfg = QueryConfig(part_eps=0.012, part_min_samples=16, eps_spacing=0.0)
+    cfg = QueryConfig(part_eps_m=0.012, part_min_samples=16, eps_spacing=0.0)
     q = SceneQuery(scene, enc, cfg)
     part = q.part("handle", q.object("mug"))
     assert not part.empty, part.reason

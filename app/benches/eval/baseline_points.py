@@ -8,8 +8,8 @@ pixel (the upsampling a point-based method does; a point whose bilinear weight o
 cells is below ``min_valid_weight`` carries no feature). Points are fused in ``voxel_m``
 cubes: position = mean, features = mean of the valid pixel features (unit-normalised).
 Ground truth (simulated frames) is the majority of the pixels' object / part labels per
-voxel, background pixels not voting, as :func:`splat.query.label_gaussians` does for
-Gaussians, so :func:`splat.query.selection_iou` scores both the same way.
+voxel, background pixels not voting, as :func:`splat.ground_truth.label_gaussians` does for
+Gaussians, so :func:`splat.ground_truth.selection_iou` scores both the same way.
 
 Query (:class:`PointQuery`): cosine to the positive text and the negatives, softmax with the
 same temperature, the same τ, the same similarity floor and the same DBSCAN outlier
@@ -28,17 +28,16 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from robot_io.frame import Frame
-from robot_io.geometry import backproject
+from robot_io.geometry import backproject, median_spacing
 from robot_io.progress import ProgressFn, no_progress
 from splat.features.lift import sample_map_bilinear
 from splat.features.protocols import FeatureSource, TextEncoder
+from splat.ground_truth import GroundTruth
 from splat.query import (
     MIN_SIMILARITY,
-    GroundTruth,
     QueryConfig,
     Selection,
     dbscan_keep,
-    median_spacing,
     relevancy,
 )
 
@@ -51,10 +50,10 @@ class PointBaselineConfig:
     """Pixel stride of the back-projection (the Gaussians' ``SplatConfig.init_stride``)."""
     voxel_m: float = 0.005
     """Fusion voxel edge [m]."""
-    depth_min: float = 0.05
-    """Nearer depth pixels are ignored [m] (``SplatConfig.depth_min``)."""
-    depth_max: float = 8.0
-    """Farther depth pixels are ignored [m] (``SplatConfig.depth_max``)."""
+    depth_min_m: float = 0.05
+    """Nearer depth pixels are ignored [m] (``SplatConfig.depth_min_m``)."""
+    depth_max_m: float = 8.0
+    """Farther depth pixels are ignored [m] (``SplatConfig.depth_max_m``)."""
     min_valid_weight: float = 0.5
     """A pixel carries a feature when at least this share of its bilinear weight falls on
     valid reference cells."""
@@ -62,10 +61,10 @@ class PointBaselineConfig:
     def __post_init__(self) -> None:
         if self.stride < 1 or self.voxel_m <= 0 or not 0 < self.min_valid_weight <= 1:
             raise ValueError(f"PointBaselineConfig: invalid values {self}")
-        if not 0 <= self.depth_min < self.depth_max:
+        if not 0 <= self.depth_min_m < self.depth_max_m:
             raise ValueError(
-                f"PointBaselineConfig: need 0 <= depth_min < depth_max, got "
-                f"{self.depth_min}, {self.depth_max}"
+                f"PointBaselineConfig: need 0 <= depth_min_m < depth_max_m, got "
+                f"{self.depth_min_m}, {self.depth_max_m}"
             )
 
 
@@ -100,7 +99,7 @@ def lift_point_features(
     for f in frames:
         p, uv = backproject(f.depth, f.K, f.T_world_cam, config.stride)
         z = f.depth[uv[:, 1], uv[:, 0]]
-        ok = (z >= config.depth_min) & (z <= config.depth_max)
+        ok = (z >= config.depth_min_m) & (z <= config.depth_max_m)
         per_frame.append((p[ok], uv[ok]))
     allp = np.concatenate([p for p, _ in per_frame]) if per_frame else np.zeros((0, 3))
     if len(allp) == 0:
@@ -252,7 +251,13 @@ class PointQuery:
     def object(self, text: str, negatives: Sequence[str] = ()) -> Selection:
         c = self.config
         return self._select(
-            text, negatives, "object", None, c.object_threshold, c.object_eps, c.object_min_samples
+            text,
+            negatives,
+            "object",
+            None,
+            c.object_threshold,
+            c.object_eps_m,
+            c.object_min_samples,
         )
 
     def part(self, text: str, within: Selection, negatives: Sequence[str] = ()) -> Selection:
@@ -266,6 +271,6 @@ class PointQuery:
             "part",
             within.indices,
             c.part_threshold,
-            c.part_eps,
+            c.part_eps_m,
             c.part_min_samples,
         )

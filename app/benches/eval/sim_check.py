@@ -215,7 +215,7 @@ def check_scene_part(
 
     from grasp.config import SCENE_GRASP_CONFIG
     from grasp.scene_grasps import propose_on_scene
-    from splat.query import scene_ground_truth
+    from splat.ground_truth import scene_ground_truth
 
     config = SCENE_GRASP_CONFIG if config is None else config
     gt = scene_ground_truth(scene)
