@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_io.frame import Frame
-from robot_io.geometry import backproject
+from robot_io.geometry import backproject, pca_normals
 from track.config import IcpConfig, TrackConfig
 from track.model import thin, visible_model_points
 from track.rigid import transform
@@ -190,22 +190,6 @@ def _skew(a: np.ndarray) -> np.ndarray:  # [A,3] -> [A,3,3]: [a]x b = a x b
         ],
         1,
     )
-
-
-def pca_normals(p: np.ndarray, radius_m: float, max_nn: int = 16) -> np.ndarray:  # [M,3]
-    """Unit normals: the smallest principal axis of each point's neighbourhood (at most
-    ``max_nn`` neighbours within ``radius_m``, as open3d's hybrid search)."""
-    from scipy.spatial import cKDTree
-
-    d, idx = cKDTree(p).query(p, k=min(max_nn, len(p)))
-    nb = p[idx]  # [M,k,3]
-    near = (d <= radius_m)[..., None]
-    cnt = np.maximum(near.sum(1), 1)
-    mu = (nb * near).sum(1) / cnt
-    x = (nb - mu[:, None]) * near
-    cov = np.einsum("mki,mkj->mij", x, x)
-    _, vec = np.linalg.eigh(cov)
-    return vec[:, :, 0]
 
 
 def point_to_plane_icp_open3d(

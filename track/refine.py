@@ -93,7 +93,7 @@ def new_surface_points(
     pts, cols = [], []
     for f, region, alpha in zip(frames, regions, alphas, strict=True):
         hole = region & (alpha < config.refine.new_alpha)
-        valid = (f.depth >= splat_config.depth_min) & (f.depth <= splat_config.depth_max)
+        valid = (f.depth >= splat_config.depth_min_m) & (f.depth <= splat_config.depth_max_m)
         depth = np.where(hole & valid, f.depth, 0.0)
         p, uv = backproject(depth, f.K, f.T_world_cam, config.refine.new_stride_px)
         pts.append(p)

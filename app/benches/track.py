@@ -379,7 +379,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         iterations=150 if args.quick else 300,
         max_gaussians=10000 if args.quick else 15000,
         # The budget goes to the table top, not to the floor and walls behind it.
-        depth_max=1.4,
+        depth_max_m=1.4,
         heldout_every=4,
     )
     track_config = TrackConfig(

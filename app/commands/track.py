@@ -91,7 +91,7 @@ def _select(scene: Any, args: argparse.Namespace) -> tuple[Any, str]:
         if not len(sel):
             raise ValueError(f"track: --object {args.object!r} selected nothing: {sel.reason}")
         return sel.mask(len(scene)), f"text {args.object!r}"
-    from splat.query import scene_ground_truth
+    from splat.ground_truth import scene_ground_truth
 
     gt = scene_ground_truth(scene)
     if gt is None:
