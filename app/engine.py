@@ -646,7 +646,9 @@ class Engine:
             self.config.plan,
             target=self._object_name(target),
             meta={
-                "query": self.query_result.summary() if self.query_result else {},
+                # What was asked and found, not how long it took: the plan's hash covers its
+                # meta, and the same grasp planned again must hash the same.
+                "query": _without_time(self.query_result.summary()) if self.query_result else {},
                 "grasp": index,
                 "score": round(float(grasp.score), 6),
             },
@@ -927,6 +929,10 @@ class Engine:
         out = asdict(report) if hasattr(report, "__dataclass_fields__") else dict(report)
         self._emit("scene", "refine", "refined", report=out)
         return out
+
+
+def _without_time(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k != "seconds"}
 
 
 def _check_approved_plan(prepared: PreparedPlan | None, plan_hash: Any) -> None:

@@ -22,6 +22,11 @@ def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys)
     saved = json.loads(plan_file.read_text())
     token = cli_token(saved["plan_hash"], saved["scene_id"])
     assert f"approval token: {token}" in out
+    # The same query on the same scene plans the same plan: its hash holds no timings.
+    again = tmp_path / "again.json"
+    assert main([*args[:-1], str(again)]) == 0
+    capsys.readouterr()
+    assert json.loads(again.read_text())["plan_hash"] == saved["plan_hash"]
 
     assert main([*args, "--approve", "ffffffffffff"]) == 1
     assert "does not approve the plan" in capsys.readouterr().err
