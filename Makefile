@@ -7,8 +7,8 @@ VENV   ?= .venv
 # A CPU build of torch: a plain "torch" would pull a multi-GB CUDA build onto CPU machines.
 TORCH  ?= torch==2.13.0
 EXTRAS ?= dev,text
-# Every other dependency is pinned to what CI tested: constraints.txt, written by make lock.
-LOCK   := constraints.txt
+# Every other dependency is pinned to what CI tested: scripts/constraints.txt (make lock).
+LOCK   := scripts/constraints.txt
 PIP    := pip==26.3.1
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.graspsplats-installed

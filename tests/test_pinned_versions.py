@@ -1,4 +1,4 @@
-"""The environment the tests run in is the one constraints.txt pins (what make installs).
+"""The environment the tests run in is the one scripts/constraints.txt pins (what make installs).
 
 A fresh install resolving newer versions from pyproject.toml's ranges once made a test fail
 on one machine and pass on another; this test names the package that drifted instead.
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-LOCK = Path(__file__).resolve().parents[1] / "constraints.txt"
+LOCK = Path(__file__).resolve().parents[1] / "scripts" / "constraints.txt"
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==([^\s;#]+)\s*$")
 
 

@@ -181,7 +181,7 @@ def test_ui_callbacks_only_queue_and_check_the_operator_on_the_server() -> None:
         assert not ui._submit(Ev(), "execute", plan_hash="x")
         assert not ui._submit(Ev(), "build")
         assert eng.state().queued == ()
-        ui._operators.add(7)
+        ui._command.acquire(7, "127.0.0.1")
         assert ui.is_operator(7)
         # With the worker held by a long verb, a click returns at once (it only queues).
         eng.source.gate.clear()
