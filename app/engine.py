@@ -3,7 +3,16 @@
 Verbs: :meth:`Engine.scan`, :meth:`~Engine.build`, :meth:`~Engine.query`,
 :meth:`~Engine.propose_grasps`, :meth:`~Engine.plan_grasp`, :meth:`~Engine.execute`
 (approved plans only), :meth:`~Engine.track_start` / :meth:`~Engine.track_stop`,
-:meth:`~Engine.refine`, :meth:`~Engine.save` / :meth:`~Engine.load`.
+:meth:`~Engine.refine`, :meth:`~Engine.save` / :meth:`~Engine.load`; after a grasp, the
+task verbs :meth:`~Engine.plan_place`, :meth:`~Engine.plan_put_back`,
+:meth:`~Engine.plan_release`, :meth:`~Engine.plan_home`, :meth:`~Engine.plan_open_drawer` /
+:meth:`~Engine.plan_close_drawer`. Each ``plan_*`` verb only prepares a plan; it runs
+through :meth:`~Engine.execute` like a grasp.
+
+The hand: the engine knows what the hand holds (``EngineState.hand``), from what each
+executed plan did. A grasp (or a drawer) is refused while it holds something; a place,
+put-back or release while it holds nothing. After a place or put-back, the held object's
+Gaussians move by the motion the plan gave the object.
 
 Every verb runs on the engine's one worker thread. :meth:`Engine.submit` queues a verb and
 returns a future at once (what UI callbacks call); the verb methods are the same call plus a
@@ -39,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.place import PlaceConfig
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
 from robot_io.camera import NoFrameError
 from robot_io.execute import ExecuteConfig, ExecutionResult
@@ -85,6 +95,11 @@ class AppConfig:
     # this many; unreachable ones before it are dropped, so the top proposal is one the arm
     # can execute (the others are checked when picked).
     reach_check_top: int = 10
+    place: PlaceConfig = field(default_factory=PlaceConfig)  # how free a place spot must be
+    # Drawer handles are grasped from in front: grasps approaching within this angle of the
+    # handle's normal (pointing into the drawer) [deg]
+    drawer_approach_deg: float = 30.0
+    max_drawer_m: float = 0.30  # longest pull or push a drawer verb plans [m]
 
 
 def feature_config(config: AppConfig) -> Any:
@@ -190,6 +205,50 @@ class EngineState:
     error: str | None
     has_robot: bool
     has_features: bool
+    # What the hand holds: {"holding": the operator's name of it or None, "since": time.time()
+    # of the grasp or None, "grasp_plan": the hash of the plan that grasped it or None}
+    hand: dict = field(default_factory=lambda: dict(_EMPTY_HAND))
+
+
+_EMPTY_HAND = {"holding": None, "since": None, "grasp_plan": None}
+
+
+@dataclass(frozen=True)
+class Held:
+    """What the hand holds, as the engine knows it from the plans it executed."""
+
+    name: str  # the operator's words for it ("mug", "drawer handle")
+    since: float  # time.time() of the grasp
+    grasp_plan: str  # hash of the plan that closed the hand on it
+    T_world_grasp: np.ndarray  # [4, 4] where the hand closed on it (the object where it stood)
+    mask: Any = None  # bool [N] torch: its Gaussians (the object selection at grasp time)
+    # [4, 4] the motion that puts it back where it was before it was moved (a tracked
+    # move before the grasp); identity: where it was grasped
+    T_world_back: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def as_dict(self) -> dict:
+        return {"holding": self.name, "since": self.since, "grasp_plan": self.grasp_plan}
+
+
+@dataclass(frozen=True)
+class PlanStart:
+    """Where a plan starts: the arm's joints and hand pose, and what the hand holds."""
+
+    q: np.ndarray | None  # [7] [rad]; None without a robot
+    T_base_ee: np.ndarray | None  # [4, 4]
+    held: Held | None
+    drawer: dict | None = None  # the drawer opened last (grasp, width, normal, opening)
+
+
+_GRASPING = {"plan_grasp", "plan_open_drawer", "plan_close_drawer"}
+_NEEDS_HELD = {"plan_place", "plan_put_back", "plan_release"}
+_NEEDS_ROBOT = {
+    "plan_put_back",
+    "plan_release",
+    "plan_home",
+    "plan_open_drawer",
+    "plan_close_drawer",
+}
 
 
 _EXCLUSIVE_WITH_TRACKING = {"scan", "build", "load", "refine", "execute"}
@@ -203,6 +262,9 @@ _NEEDS_SCENE = {
     "track_start",
     "propose_objects",
     "select_proposal",
+    "plan_place",
+    "plan_open_drawer",
+    "plan_chain",
 }
 
 
@@ -248,6 +310,9 @@ class Engine:
         self._track_thread: threading.Thread | None = None
         self._track_stop = threading.Event()
         self.proposals: list[Selection] = []
+        self.held: Held | None = None  # what the hand holds
+        # The last drawer this engine opened: grasp, width, normal, opening (close pushes it)
+        self._drawer: dict | None = None
         self._closed = False
 
     # ------------------------------------------------------------------ listeners
@@ -302,6 +367,7 @@ class Engine:
                 error=self._error,
                 has_robot=self.source.robot is not None,
                 has_features=self.scene is not None and self.scene.decoder is not None,
+                hand=dict(_EMPTY_HAND) if self.held is None else self.held.as_dict(),
             )
 
     @property
@@ -359,6 +425,11 @@ class Engine:
                 raise VerbRefusedError("execute: a motion is already queued or running")
             # Checked again on the worker: a plan queued before this approval may replace it.
             _check_approved_plan(self.prepared, kwargs.get("plan_hash"))
+        why = _hand_refusal(verb, self.held)
+        if why:
+            raise VerbRefusedError(why)
+        if verb in _NEEDS_ROBOT and self.source.robot is None:
+            raise VerbRefusedError(f"{verb}: {self.source.description} has no robot")
         if verb == "track_start" and self.tracking:
             raise VerbRefusedError("track_start: already tracking")
         if verb == "track_start" and self._busy in ("build", "scan", "refine"):
@@ -435,6 +506,36 @@ class Engine:
 
     def execute(self, plan_hash: str) -> ExecutionResult:
         return self._call("execute", plan_hash=plan_hash)
+
+    def plan_place(self, x_m: float, y_m: float, yaw_deg: float | None = None) -> PreparedPlan:
+        """Put the held object down with its centre at table point ``(x_m, y_m)`` (world),
+        turned ``yaw_deg`` about the vertical (None: as it is held)."""
+        return self._call("plan_place", x_m=x_m, y_m=y_m, yaw_deg=yaw_deg)
+
+    def plan_put_back(self) -> PreparedPlan:
+        """Put the held object back where it was before it was moved and grasped."""
+        return self._call("plan_put_back")
+
+    def plan_release(self) -> PreparedPlan:
+        """Open the hand where it is and back off along the approach."""
+        return self._call("plan_release")
+
+    def plan_home(self) -> PreparedPlan:
+        """Rise clear, then a joint-space move to the robot's home pose."""
+        return self._call("plan_home")
+
+    def plan_open_drawer(self, distance_m: float = 0.12) -> PreparedPlan:
+        """Query the drawer's handle, grasp it, pull ``distance_m`` along its normal, let go."""
+        return self._call("plan_open_drawer", distance_m=distance_m)
+
+    def plan_close_drawer(self) -> PreparedPlan:
+        """Push the drawer this engine opened back by its opening."""
+        return self._call("plan_close_drawer")
+
+    def plan_chain(self, steps: Sequence[tuple[str, dict]]) -> list[PreparedPlan]:
+        """Plan ``steps`` (``(verb, kwargs)`` of the plan_* verbs) one after the other, each
+        from where the one before ends; the first becomes the prepared plan."""
+        return self._call("plan_chain", steps=[(v, dict(k)) for v, k in steps])
 
     def refine(self) -> dict:
         return self._call("refine")
@@ -617,7 +718,9 @@ class Engine:
         )
         return result
 
-    def _grasps_on(self, target: Selection, obj: Selection) -> GraspResult:
+    def _grasps_on(
+        self, target: Selection, obj: Selection, config: GraspConfig | None = None
+    ) -> GraspResult:
         from grasp import propose_on_scene
 
         table = self.source.table
@@ -629,7 +732,7 @@ class Engine:
                 object_indices=obj.indices.cpu().numpy(),
                 camera_positions=cams,
                 table_plane=None if table is None else table.plane,
-                config=self.config.grasp,
+                config=self.config.grasp if config is None else config,
             )
 
     def _make_plan(
@@ -655,19 +758,19 @@ class Engine:
         )
 
     def _reachable_plan(
-        self, index: int, grasps: GraspResult, robot: Any
+        self, index: int, grasps: GraspResult, robot: Any, start: PlanStart | None = None
     ) -> tuple[Plan, np.ndarray]:
         """Grasp ``index``'s plan, or its 180° twin's when only that one is reachable, and
-        the grasp pose it uses."""
+        the grasp pose it uses (from ``start``; None: where the arm is now)."""
         from robot_io.reach import reachable_plan
 
-        st = robot.state()
+        start = self._start_now() if start is None else start
         return reachable_plan(
             self._executor_for(robot).reach,
             lambda T: self._make_plan(index, grasps, T),
             grasps.grasps[index].T_world_grasp,
-            st.q,
-            st.T_base_ee,
+            start.q,
+            start.T_base_ee,
         )
 
     def _reachable_first(self, result: GraspResult) -> GraspResult:
@@ -704,6 +807,10 @@ class Engine:
         return dc_replace(result, grasps=grasps, reason=reason, counts=counts, timings=timings)
 
     def _do_plan_grasp(self, index: int = 0) -> PreparedPlan:
+        return self._prepare("plan_grasp", self._plan_grasp_at(self._start_now(), index), index)
+
+    def _plan_grasp_at(self, start: PlanStart, index: int) -> Plan:
+        _refuse_for_hand("plan_grasp", start.held)
         g = self.grasps
         if g is None or not g.grasps:
             raise VerbRefusedError("plan_grasp: no grasps proposed; propose grasps first")
@@ -712,15 +819,19 @@ class Engine:
         robot = self.source.robot
         if robot is not None:
             # Refuse out-of-reach plans now, before the operator is asked to approve them.
-            plan, _ = self._reachable_plan(index, g, robot)
+            plan, _ = self._reachable_plan(index, g, robot, start)
         else:
             plan = self._make_plan(index, g)
+        return plan
+
+    def _prepare(self, verb: str, plan: Plan, index: int = -1) -> PreparedPlan:
+        """Make ``plan`` the one shown and the only one ``execute`` runs."""
         prepared = PreparedPlan(
             plan, plan.content_hash(), index, self.scene_version, plan.describe()
         )
         with self._lock:
             self.prepared = prepared
-        self._emit("plan", "plan_grasp", f"plan {prepared.plan_hash[:12]}", prepared=prepared)
+        self._emit("plan", verb, f"plan {prepared.plan_hash[:12]}", prepared=prepared)
         return prepared
 
     def _do_adopt_plan(self, plan: Plan) -> PreparedPlan:
@@ -730,11 +841,7 @@ class Engine:
         if robot is not None:
             st = robot.state()
             self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
-        prepared = PreparedPlan(plan, plan.content_hash(), -1, self.scene_version, plan.describe())
-        with self._lock:
-            self.prepared = prepared
-        self._emit("plan", "adopt_plan", f"plan {prepared.plan_hash[:12]}", prepared=prepared)
-        return prepared
+        return self._prepare("adopt_plan", plan)
 
     def _object_name(self, text: str) -> str:
         """The simulator's name of the object the operator asked for (ground truth only judges)."""
@@ -764,6 +871,9 @@ class Engine:
         _check_approved_plan(prepared, plan_hash)
         if prepared.scene_version != self.scene_version:
             raise VerbRefusedError("execute: the scene changed since the plan was made; plan again")
+        why = _hand_refusal(_PLAN_VERB.get(prepared.plan.kind, ""), self.held, "execute")
+        if why:
+            raise VerbRefusedError(why)
         approval = self.gate.issue(prepared.plan)
         with self._lock:
             if approval.token in self._used_tokens:
@@ -772,6 +882,7 @@ class Engine:
         result = self._executor_for(robot).execute(prepared.plan, approval.token)
         with self._lock:
             self.last_execution = result
+        self._after_execution(prepared, result)
         # The world changed (an object was lifted, or the arm stopped somewhere).
         self._scene_changed(f"executed {prepared.plan.kind} plan")
         self._emit(
@@ -782,6 +893,349 @@ class Engine:
             plan_hash=prepared.plan_hash,
         )
         return result
+
+    # ------------------------------------------------------------------ the hand and tasks
+    def _start_now(self) -> PlanStart:
+        robot = self.source.robot
+        if robot is None:
+            return PlanStart(None, None, self.held, self._drawer)
+        st = robot.state()
+        return PlanStart(st.q, st.T_base_ee, self.held, self._drawer)
+
+    def _reach_end(self, verb: str, plan: Plan, start: PlanStart) -> np.ndarray | None:
+        """Refuse ``plan`` unless the arm can follow it from ``start``; its last joints."""
+        from robot_io.reach import PlanRefusedError
+
+        robot = self.source.robot
+        if robot is None or start.q is None:
+            return None
+        try:
+            report = self._executor_for(robot).reach.check_plan(plan, start.q, start.T_base_ee)
+        except PlanRefusedError as e:
+            raise VerbRefusedError(f"{verb}: {e}") from None
+        return report.q_path[-1]
+
+    def _after(self, plan: Plan, start: PlanStart, q_end: np.ndarray | None) -> PlanStart:
+        """Where the next plan of a chain starts, if ``plan`` runs as planned."""
+        from robot_io.plans import Move, MoveJoints
+
+        T = start.T_base_ee
+        for step in plan.steps:
+            if isinstance(step, Move):
+                T = step.T_base_ee
+            elif isinstance(step, MoveJoints) and q_end is not None:
+                T = self._executor_for(self.source.robot).reach.fk(q_end)
+        held = self._held_after(plan, start.held, plan.steps)
+        drawer = _drawer_after(plan, start.drawer)
+        return PlanStart(start.q if q_end is None else q_end, T, held, drawer)
+
+    def _held_after(self, plan: Plan, held: Held | None, steps: Sequence[Any]) -> Held | None:
+        """What the hand holds after ``steps`` of ``plan`` ran: a close takes the plan's
+        object, an open lets go."""
+        from robot_io.plans import Close, Open
+
+        for step in steps:
+            if isinstance(step, Open):
+                held = None
+            elif isinstance(step, Close):
+                held = self._held_by(plan)
+        return held
+
+    def _held_by(self, plan: Plan) -> Held:
+        """What a grasp (or drawer) plan's close takes into the hand."""
+        approach = next(m for m in plan.moves if m.label == "approach")
+        T_world_grasp = plan.T_world_base @ approach.T_base_ee
+        if plan.kind == "drawer":
+            return Held("the drawer handle", time.time(), plan.content_hash(), T_world_grasp)
+        asked = (plan.meta.get("query") or {}).get("object")
+        name = asked or plan.target or "the object"
+        mask, back = None, np.eye(4)
+        qr, scene = self.query_result, self.scene
+        if qr is not None and scene is not None and not qr.object.empty and asked == qr.object_text:
+            mask = qr.object.mask(len(scene))
+            back = self._tracked_back(mask)
+        return Held(name, time.time(), plan.content_hash(), T_world_grasp, mask, back)
+
+    def _tracked_back(self, mask: Any) -> np.ndarray:
+        """The motion back to where a tracked, moved object stood before it was moved."""
+        session = self._track
+        if session is None or not session.moved or len(session.mask) != len(mask):
+            return np.eye(4)
+        a, b = session.mask.bool(), mask.bool()
+        inter, union = int((a & b).sum()), int((a | b).sum())
+        if union == 0 or inter / union < 0.5:
+            return np.eye(4)
+        return np.linalg.inv(np.asarray(session.info.T_total, dtype=np.float64))
+
+    def _after_execution(self, prepared: PreparedPlan, result: ExecutionResult) -> None:
+        """The hand, the drawer and the held object's Gaussians after ``prepared`` ran."""
+        from robot_io.plans import Open
+
+        plan = prepared.plan
+        before = self.held
+        done = plan.steps[: result.steps_done]
+        held = self._held_after(plan, before, done)
+        if result.error_kind == "drop":
+            held = None
+        released = any(isinstance(s, Open) for s in done)
+        moved = False
+        motion = plan.meta.get("T_world_object_motion")
+        if (
+            plan.kind in ("place", "reset")
+            and released
+            and motion is not None
+            and before is not None
+            and before.mask is not None
+        ):
+            import torch
+
+            with self.scene_lock:
+                if self.scene is not None and len(self.scene) == len(before.mask):
+                    M = torch.as_tensor(np.asarray(motion), dtype=torch.float32)
+                    self.scene.apply_rigid(M, before.mask.to(self.scene.device))
+                    moved = True
+        with self._lock:
+            self.held = held
+            if result.ok:
+                self._drawer = _drawer_after(plan, self._drawer)
+            if moved:  # grasps on the object point at where it was
+                self.grasps = None
+        if moved:
+            self._emit("scene", "execute", f"moved the Gaussians of {before.name} where it was put")
+            self._emit("grasps", None, "cleared", result=None)
+        self._emit("hand", "execute", _hand_text(held), hand=self.state().hand)
+
+    def _held_points(self, verb: str, held: Held) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The held object's Gaussian centres [K, 3] and every other one's centres [M, 3]
+        and opacities [M]."""
+        if held.mask is None:
+            raise VerbRefusedError(
+                f"{verb}: the Gaussians of {held.name} are not known (its grasp came from a "
+                "plan file): release it, or put it back"
+            )
+        with self.scene_lock:
+            if self.scene is None or len(self.scene) != len(held.mask):
+                raise VerbRefusedError(
+                    f"{verb}: the scene was rebuilt or loaded since {held.name} was grasped: "
+                    "release it, or put it back"
+                )
+            means = self.scene.means.detach().cpu().numpy().astype(np.float64)
+            opacity = self.scene.opacities.detach().cpu().numpy()
+        m = held.mask.cpu().numpy().astype(bool)
+        return means[m], means[~m], opacity[~m]
+
+    def _carry(
+        self, verb: str, start: PlanStart, held: Held, M: np.ndarray, kind: str, meta: dict
+    ) -> Plan:
+        """Spot check and plan: carry ``held`` so that the object moves by ``M`` [4, 4]."""
+        from app.place import check_spot
+        from robot_io.plans import carry_plan
+
+        if held.mask is not None or kind == "place":
+            pts, others, opacity = self._held_points(verb, held)
+            moved = pts @ M[:3, :3].T + M[:3, 3]
+            why = check_spot(
+                moved,
+                others,
+                opacity,
+                self.table,
+                self.config.place,
+                name=held.name,
+                grasped_points=pts,
+            )
+            if why:
+                raise VerbRefusedError(f"{verb}: {why}")
+        plan = carry_plan(
+            M @ held.T_world_grasp,
+            self.source.T_world_base,
+            self.config.plan,
+            kind=kind,
+            target=self._object_name(held.name),
+            meta={**meta, "holding": held.name, "T_world_object_motion": np.round(M, 6).tolist()},
+        )
+        self._reach_end(verb, plan, start)
+        return plan
+
+    def _plan_place_at(
+        self, start: PlanStart, x_m: float, y_m: float, yaw_deg: float | None = None
+    ) -> Plan:
+        from app.place import place_motion
+
+        verb = "plan_place"
+        held = _refuse_for_hand(verb, start.held)
+        x, y = _finite(verb, "x_m", x_m), _finite(verb, "y_m", y_m)
+        yaw = None if yaw_deg is None else _finite(verb, "yaw_deg", yaw_deg)
+        pts, _, _ = self._held_points(verb, held)
+        M = place_motion(pts, x, y, yaw)
+        return self._carry(verb, start, held, M, "place", {"place_at": [x, y, yaw]})
+
+    def _plan_put_back_at(self, start: PlanStart) -> Plan:
+        held = _refuse_for_hand("plan_put_back", start.held)
+        return self._carry("plan_put_back", start, held, held.T_world_back, "reset", {})
+
+    def _hand_pose(self, verb: str, start: PlanStart) -> np.ndarray:
+        if start.T_base_ee is None:
+            raise VerbRefusedError(f"{verb}: {self.source.description} has no robot")
+        return self.source.T_world_base @ start.T_base_ee
+
+    def _plan_release_at(self, start: PlanStart) -> Plan:
+        from robot_io.plans import release_plan
+
+        held = _refuse_for_hand("plan_release", start.held)
+        plan = release_plan(
+            self._hand_pose("plan_release", start),
+            self.source.T_world_base,
+            self.config.plan,
+            target=self._object_name(held.name),
+        )
+        self._reach_end("plan_release", plan, start)
+        return plan
+
+    def _plan_home_at(self, start: PlanStart) -> Plan:
+        from robot_io.franky_robot import RobotConfig
+        from robot_io.plans import home_plan
+
+        T_world_ee = self._hand_pose("plan_home", start)
+        rcfg = getattr(self.source.robot, "config", None)
+        q_home = getattr(rcfg, "home_q_rad", RobotConfig().home_q_rad)
+        plan = home_plan(T_world_ee, np.asarray(q_home), self.source.T_world_base, self.config.plan)
+        self._reach_end("plan_home", plan, start)
+        return plan
+
+    def _plan_open_drawer_at(self, start: PlanStart, distance_m: float = 0.12) -> Plan:
+        verb = "plan_open_drawer"
+        _refuse_for_hand(verb, start.held)
+        d = _finite(verb, "distance_m", distance_m)
+        if not 0 < d <= self.config.max_drawer_m:
+            raise ValueError(
+                f"{verb}: distance_m={d:g} must be in (0, {self.config.max_drawer_m:g}] m"
+            )
+        qr = self._do_query("drawer", "handle")
+        if qr.reason:
+            raise VerbRefusedError(f"{verb}: the drawer's handle was not found: {qr.reason}")
+        with self.scene_lock:
+            means = self.scene.means.detach().cpu().numpy().astype(np.float64)
+        handle = means[qr.part.indices.cpu().numpy()].mean(axis=0)
+        body = means[qr.object.indices.cpu().numpy()].mean(axis=0)
+        n = handle - body
+        n[2] = 0.0
+        if np.linalg.norm(n) < 0.01:
+            raise VerbRefusedError(
+                f"{verb}: the handle's centre lies {np.linalg.norm(n) * 100:.1f} cm from the "
+                "drawer's (in x/y): cannot tell which way the drawer opens"
+            )
+        n /= np.linalg.norm(n)
+        # Grasped from in front: fingers above and below the bar, approaching into the front.
+        config = replace(self.config.grasp, max_approach_angle_deg=None)
+        grasps = self._grasps_on(qr.part, qr.object, config)
+        cos_max = np.cos(np.deg2rad(self.config.drawer_approach_deg))
+        front = [g for g in grasps.grasps if g.T_world_grasp[:3, 2] @ -n >= cos_max]
+        if not front:
+            raise VerbRefusedError(
+                f"{verb}: no grasp on the handle approaches it from in front (within "
+                f"{self.config.drawer_approach_deg:g}° of {np.round(-n, 2).tolist()}) of "
+                f"{len(grasps.grasps)} proposed{': ' + grasps.reason if grasps.reason else ''}"
+            )
+        return self._drawer_grasp(verb, start, front, n, d)
+
+    def _drawer_grasp(self, verb, start, grasps, n, d) -> Plan:
+        """The first of ``grasps`` (or its twin) whose pull of ``d`` along ``n`` the arm can
+        follow."""
+        from robot_io.plans import drawer_plan
+        from robot_io.reach import PlanRefusedError, reachable_plan
+
+        def make(T, w):
+            return drawer_plan(
+                T, w, n, d, self.source.T_world_base, self.config.plan, target="drawer"
+            )
+
+        robot = self.source.robot
+        first = None
+        for g in grasps[: self.config.reach_check_top]:
+            w = min(g.width_m, self.config.plan.open_width_m)
+            if robot is None or start.q is None:
+                return make(g.T_world_grasp, w)
+            try:
+                plan, _ = reachable_plan(
+                    self._executor_for(robot).reach,
+                    lambda T, w=w: make(T, w),
+                    g.T_world_grasp,
+                    start.q,
+                    start.T_base_ee,
+                )
+                return plan
+            except PlanRefusedError as e:
+                first = first or str(e)
+        raise VerbRefusedError(f"{verb}: no handle grasp is reachable; the first: {first}")
+
+    def _plan_close_drawer_at(self, start: PlanStart) -> Plan:
+        from robot_io.plans import drawer_plan
+
+        verb = "plan_close_drawer"
+        _refuse_for_hand(verb, start.held)
+        dr = start.drawer
+        if dr is None:
+            raise VerbRefusedError(
+                f"{verb}: no drawer was opened in this session; the handle's pose after a pull "
+                "is known only for a drawer this engine opened"
+            )
+        n = np.asarray(dr["n_world"])
+        T = np.asarray(dr["T_world_grasp"]).copy()
+        T[:3, 3] += n * dr["opening_m"]
+        plan = drawer_plan(
+            T,
+            dr["width_m"],
+            n,
+            -dr["opening_m"],
+            self.source.T_world_base,
+            self.config.plan,
+            target="drawer",
+        )
+        self._reach_end(verb, plan, start)
+        return plan
+
+    def _do_plan_place(self, x_m: float, y_m: float, yaw_deg: float | None = None):
+        return self._prepare(
+            "plan_place", self._plan_place_at(self._start_now(), x_m, y_m, yaw_deg)
+        )
+
+    def _do_plan_put_back(self) -> PreparedPlan:
+        return self._prepare("plan_put_back", self._plan_put_back_at(self._start_now()))
+
+    def _do_plan_release(self) -> PreparedPlan:
+        return self._prepare("plan_release", self._plan_release_at(self._start_now()))
+
+    def _do_plan_home(self) -> PreparedPlan:
+        return self._prepare("plan_home", self._plan_home_at(self._start_now()))
+
+    def _do_plan_open_drawer(self, distance_m: float = 0.12) -> PreparedPlan:
+        plan = self._plan_open_drawer_at(self._start_now(), distance_m)
+        return self._prepare("plan_open_drawer", plan)
+
+    def _do_plan_close_drawer(self) -> PreparedPlan:
+        return self._prepare("plan_close_drawer", self._plan_close_drawer_at(self._start_now()))
+
+    def _do_plan_chain(self, steps: Sequence[tuple[str, dict]]) -> list[PreparedPlan]:
+        if not steps:
+            raise ValueError("plan_chain: no steps")
+        start, out = self._start_now(), []
+        for i, (verb, kwargs) in enumerate(steps):
+            name = _PLANNERS.get(verb)
+            if name is None:
+                raise ValueError(
+                    f"plan_chain: step {i + 1} {verb!r} is not one of {sorted(_PLANNERS)}"
+                )
+            try:
+                plan = getattr(self, name)(start, **kwargs)
+                q_end = self._reach_end(verb, plan, start)
+            except (VerbRefusedError, ValueError) as e:
+                raise VerbRefusedError(f"plan_chain: step {i + 1} ({verb}): {e}") from None
+            out.append(
+                PreparedPlan(plan, plan.content_hash(), -1, self.scene_version, plan.describe())
+            )
+            start = self._after(plan, start, q_end)
+        self._prepare("plan_chain", out[0].plan)
+        return out
 
     def _do_propose_objects(self) -> list[Selection]:
         """Geometric object proposals (no language model needed): clusters on the table."""
@@ -931,6 +1385,78 @@ class Engine:
         return out
 
 
+# The task verbs' planners (Engine methods), each (start, **kwargs) -> Plan.
+_PLANNERS = {
+    "plan_grasp": "_plan_grasp_at",
+    "plan_place": "_plan_place_at",
+    "plan_put_back": "_plan_put_back_at",
+    "plan_release": "_plan_release_at",
+    "plan_home": "_plan_home_at",
+    "plan_open_drawer": "_plan_open_drawer_at",
+    "plan_close_drawer": "_plan_close_drawer_at",
+}
+
+_PLAN_VERB = {
+    "grasp": "plan_grasp",
+    "drawer": "plan_open_drawer",
+    "place": "plan_place",
+    "reset": "plan_put_back",
+    "release": "plan_release",
+}
+
+
+def _hand_refusal(verb: str, held: Held | None, label: str | None = None) -> str | None:
+    """Why ``verb`` cannot run with the hand as it is, or None."""
+    label = label or verb
+    if verb in _GRASPING and held is not None:
+        return f"{label}: the hand holds {held.name}: place or release it first"
+    if verb in _NEEDS_HELD and held is None:
+        return f"{label}: the hand is empty: grasp something first"
+    return None
+
+
+def _refuse_for_hand(verb: str, held: Held | None) -> Held | None:
+    why = _hand_refusal(verb, held)
+    if why:
+        raise VerbRefusedError(why)
+    return held
+
+
+def _hand_text(held: Held | None) -> str:
+    return "the hand is empty" if held is None else f"the hand holds {held.name}"
+
+
+def _finite(verb: str, name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{verb}: {name}={value!r} is not a number") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{verb}: {name}={value!r} is not a finite number")
+    return v
+
+
+def _drawer_after(plan: Plan, drawer: dict | None) -> dict | None:
+    """The drawer's known state after ``plan`` ran: a pull records the grasp, the handle's
+    normal and the opening; a push by the whole opening closes it."""
+    if plan.kind != "drawer":
+        return drawer
+    from robot_io.plans import Close
+
+    d = float(plan.meta["distance_m"])
+    if d < 0:
+        opening = (drawer or {}).get("opening_m", 0.0) + d
+        return None if opening < 1e-3 else {**drawer, "opening_m": opening}
+    approach = next(m for m in plan.moves if m.label == "approach")
+    close = next(s for s in plan.steps if isinstance(s, Close))
+    return {
+        "T_world_grasp": plan.T_world_base @ approach.T_base_ee,
+        "width_m": close.expected_width_m,
+        "n_world": np.asarray(plan.meta["n_world"]),
+        "opening_m": d,
+    }
+
+
 def _without_time(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "seconds"}
 
@@ -960,9 +1486,13 @@ def _done_message(verb: str, result: Any) -> str:
         return f"selected {s['object_count']} Gaussians of {s['object']!r}{part}"
     if verb == "propose_grasps" and isinstance(result, GraspResult):
         return f"{len(result.grasps)} grasps" if result.grasps else f"no grasp: {result.reason}"
-    if verb == "plan_grasp" and isinstance(result, PreparedPlan):
-        return f"plan {result.plan_hash[:12]} ready: approve to execute"
+    if verb.startswith("plan_") and isinstance(result, PreparedPlan):
+        return f"{result.plan.kind} plan {result.plan_hash[:12]} ready: approve to execute"
+    if verb == "plan_chain" and isinstance(result, list):
+        return f"{len(result)} plans ready: approve each to execute"
     if verb == "execute" and isinstance(result, ExecutionResult):
+        if result.ok and result.kind != "grasp":
+            return f"executed the {result.kind} plan"
         if result.ok:
             return f"executed: lifted {result.lift_m or 0:.3f} m and held {result.held_s:.1f} s"
         return f"execution failed: {result.reason}"

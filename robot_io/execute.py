@@ -23,7 +23,7 @@ import numpy as np
 
 from robot_io.approval import ApprovalGate
 from robot_io.franky_robot import FrankyRobot, MotionError
-from robot_io.plans import Close, Move, Open, Plan, Wait
+from robot_io.plans import Close, Move, MoveJoints, Open, Plan, Wait
 from robot_io.progress import ProgressFn, no_progress
 from robot_io.reach import ReachChecker
 
@@ -167,6 +167,9 @@ class Executor:
         if isinstance(step, Move):
             robot.move(step.T_base_ee, dynamics=step.dynamics)
             res.log.append(f"{step.label}: reached")
+        elif isinstance(step, MoveJoints):
+            robot.move_joints(step.q_rad)
+            res.log.append(f"{step.label}: reached the joints")
         elif isinstance(step, Open):
             robot.open(step.width_m)
             res.log.append(f"{step.label}: opened to {step.width_m * 1000:.0f} mm")

@@ -40,6 +40,9 @@ class RobotConfig:
     # target from where the arm stopped, this many times; 0 reports the first failure. A
     # failure the target itself causes fails every try and is reported as kind "planner".
     planner_retries: int = 2
+    # Where "home" sends the arm (a joint-space move) [rad]: franky-sim's "home" keyframe,
+    # where the simulated arm starts; set the real arm's own here.
+    home_q_rad: tuple[float, ...] = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
 
 
 class MotionError(RuntimeError):
@@ -116,6 +119,8 @@ class FrankyRobot:
             raise ValueError(
                 f"relative_dynamics_factor must be in (0, 1], got {config.relative_dynamics_factor}"
             )
+        if len(config.home_q_rad) != 7:
+            raise ValueError(f"home_q_rad must be 7 joint angles [rad], got {config.home_q_rad}")
         if config.planner_retries < 0:
             raise ValueError(f"planner_retries must be >= 0, got {config.planner_retries}")
         self.config = config

@@ -42,6 +42,9 @@ class PlanConfig:
     transit_dynamics: float = 1.0  # free-space moves (0, 1]
     place_clearance_m: float = 0.01  # release this far above the place pose [m]
     retreat_m: float = 0.10  # after releasing, back off this far along -approach [m]
+    # Before the joint-space move home, rise straight up to at least this height in the base
+    # frame, clear of what stands on the table [m].
+    home_rise_base_z_m: float = 0.25
 
     def __post_init__(self) -> None:
         for name in ("approach_dynamics", "transit_dynamics"):
@@ -118,7 +121,18 @@ class Wait:
         }
 
 
-Step = Move | Open | Close | Wait
+@dataclass(frozen=True)
+class MoveJoints:
+    """Joint-space move to ``q_rad`` [7] (e.g. the home pose)."""
+
+    label: str
+    q_rad: np.ndarray  # [7] joint angles [rad]
+
+    def to_dict(self) -> dict:
+        return {"op": "joints", "label": self.label, "q_rad": np.round(self.q_rad, 6).tolist()}
+
+
+Step = Move | Open | Close | Wait | MoveJoints
 
 
 # ---------------------------------------------------------------------------------- plans
@@ -126,7 +140,8 @@ Step = Move | Open | Close | Wait
 class Plan:
     """An ordered list of steps with what they are for; built by the functions below.
 
-    ``kind`` is ``"grasp"``, ``"place"``, ``"reset"`` or ``"drawer"``; ``target`` names the
+    ``kind`` is ``"grasp"``, ``"place"``, ``"reset"``, ``"drawer"``, ``"release"`` or
+    ``"home"``; ``target`` names the
     object (or "" when unknown). ``T_world_base`` lets checks work in the world frame.
     """
 
@@ -172,6 +187,9 @@ class Plan:
                 )
             elif isinstance(s, Open):
                 lines.append(f"  {i:2d} open   {s.label:<12} to {s.width_m * 1000:.1f} mm")
+            elif isinstance(s, MoveJoints):
+                q = ", ".join(f"{v:+.2f}" for v in s.q_rad)
+                lines.append(f"  {i:2d} joints {s.label:<12} to ({q}) rad")
             else:
                 lines.append(f"  {i:2d} wait   {s.label:<12} {s.duration_s:g} s")
         return "\n".join(lines)
@@ -205,8 +223,10 @@ def plan_from_dict(data: dict) -> Plan:
                 )
             elif op == "wait":
                 steps.append(Wait(s["label"], float(s["duration_s"]), bool(s.get("hold", False))))
+            elif op == "joints":
+                steps.append(MoveJoints(s["label"], _check_q(f"steps[{i}].q_rad", s["q_rad"])))
             else:
-                raise ValueError(f"steps[{i}].op {op!r} is not move/open/close/wait")
+                raise ValueError(f"steps[{i}].op {op!r} is not move/open/close/wait/joints")
         return Plan(
             kind=str(data["kind"]),
             target=str(data.get("target", "")),
@@ -223,6 +243,13 @@ def _check_pose(name: str, T: np.ndarray) -> np.ndarray:
     if not is_rigid(T, atol=PLAN_POSE_ATOL):
         raise ValueError(f"{name} is not a rigid 4x4 transform:\n{T}")
     return T
+
+
+def _check_q(name: str, q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (7,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"{name} must be 7 finite joint angles [rad], got {q.tolist()}")
+    return q
 
 
 def _offset(T: np.ndarray, d_world: np.ndarray) -> np.ndarray:
@@ -375,3 +402,59 @@ def drawer_plan(
     ]
     meta = {"n_world": np.round(n, 6).tolist(), "distance_m": round(float(distance_m), 6)}
     return Plan("drawer", target, tuple(steps), T_world_base, meta)
+
+
+def carry_plan(
+    T_world_release: np.ndarray,  # [4, 4] hand pose at which the held object stands where asked
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    kind: str = "place",
+    target: str = "",
+    meta: dict | None = None,
+) -> Plan:
+    """For an object already in the hand: carry it above ``T_world_release``, put it down,
+    release, retreat along -approach (``kind`` "place", or "reset" to put it back)."""
+    T_world_release = _check_pose("T_world_release", T_world_release)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    steps = _release_steps(T_world_release, np.linalg.inv(T_world_base), config)
+    return Plan(kind, target, tuple(steps), T_world_base, dict(meta or {}))
+
+
+def release_plan(
+    T_world_ee: np.ndarray,  # [4, 4] where the hand is when it opens
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+) -> Plan:
+    """Open the gripper where the hand is, then back off ``retreat_m`` along -approach."""
+    T_world_ee = _check_pose("T_world_ee", T_world_ee)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    back = _offset(T_world_ee, -T_world_ee[:3, 2] * config.retreat_m)
+    steps = (
+        Open("release", config.open_width_m),
+        Move("retreat", np.linalg.inv(T_world_base) @ back, config.transit_dynamics),
+    )
+    return Plan("release", target, steps, T_world_base, {})
+
+
+def home_plan(
+    T_world_ee: np.ndarray,  # [4, 4] where the hand starts
+    q_home_rad: np.ndarray,  # [7] the home joints [rad]
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+) -> Plan:
+    """Rise straight up to ``home_rise_base_z_m`` (base frame) if lower, then a joint-space
+    move to ``q_home_rad``. The gripper stays as it is."""
+    T_world_ee = _check_pose("T_world_ee", T_world_ee)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    q = _check_q("q_home_rad", q_home_rad)
+    T_base_ee = np.linalg.inv(T_world_base) @ T_world_ee
+    steps: list[Step] = []
+    if T_base_ee[2, 3] < config.home_rise_base_z_m:
+        up = T_base_ee.copy()
+        up[2, 3] = config.home_rise_base_z_m
+        steps.append(Move("rise", up, config.transit_dynamics))
+    steps.append(MoveJoints("home", q))
+    return Plan("home", "", tuple(steps), T_world_base, {})

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_io.plans import Move, Plan
+from robot_io.plans import Move, MoveJoints, Plan
 
 # franky's default end effector for the Franka Hand: the TCP (between the fingertips) is
 # 0.1034 m along the flange z axis and turned -45° about it (F_T_EE).
@@ -157,28 +157,66 @@ class ReachChecker:
         T_prev = self.fk(q) if T_base_ee_start is None else np.asarray(T_base_ee_start)
         path = [q]
         margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
-        for i, m in enumerate(plan.moves):
-            for T in _interpolate(T_prev, m.T_base_ee, cfg.step_m, cfg.step_rad):
-                q_new = self.ik(T, q)
-                if q_new is None:
-                    raise PlanRefusedError(
-                        f"{plan.kind} plan refused before any motion: move {i} ({m.label}) to "
-                        f"{_fmt(m.T_base_ee[:3, 3])} m (base) is out of reach: no joint "
-                        f"solution within the FR3's limits (less {cfg.joint_margin_rad:g} rad) "
-                        f"near {_fmt(T[:3, 3])} m"
-                    )
-                jump = float(np.max(np.abs(q_new - q)))
-                if jump > cfg.max_joint_jump_rad:
-                    raise PlanRefusedError(
-                        f"{plan.kind} plan refused before any motion: move {i} ({m.label}) "
-                        f"needs a joint to jump {jump:.2f} rad near {_fmt(T[:3, 3])} m (base): "
-                        "the arm would flip its elbow or wrist on a straight line"
-                    )
+        motions = [s for s in plan.steps if isinstance(s, Move | MoveJoints)]
+        for i, m in enumerate(motions):
+            if isinstance(m, MoveJoints):
+                samples = self._joint_path(plan, i, m, q)
+            else:
+                samples = self._cartesian_path(plan, i, m, T_prev, q)
+            for q_new in samples:
                 q = q_new
                 path.append(q)
                 margin = min(margin, float(np.min(np.minimum(q - self.lower, self.upper - q))))
-            T_prev = m.T_base_ee
+            T_prev = self.fk(q) if isinstance(m, MoveJoints) else m.T_base_ee
         return ReachReport(np.stack(path), margin, len(path))
+
+    def _cartesian_path(self, plan: Plan, i: int, m: Move, T_prev: np.ndarray, q: np.ndarray):
+        """Joints along the straight move ``m`` from ``T_prev``, seeded from ``q``."""
+        cfg = self.config
+        for T in _interpolate(T_prev, m.T_base_ee, cfg.step_m, cfg.step_rad):
+            q_new = self.ik(T, q)
+            if q_new is None:
+                raise PlanRefusedError(
+                    f"{plan.kind} plan refused before any motion: move {i} ({m.label}) to "
+                    f"{_fmt(m.T_base_ee[:3, 3])} m (base) is out of reach: no joint "
+                    f"solution within the FR3's limits (less {cfg.joint_margin_rad:g} rad) "
+                    f"near {_fmt(T[:3, 3])} m"
+                )
+            jump = float(np.max(np.abs(q_new - q)))
+            if jump > cfg.max_joint_jump_rad:
+                raise PlanRefusedError(
+                    f"{plan.kind} plan refused before any motion: move {i} ({m.label}) "
+                    f"needs a joint to jump {jump:.2f} rad near {_fmt(T[:3, 3])} m (base): "
+                    "the arm would flip its elbow or wrist on a straight line"
+                )
+            q = q_new
+            yield q
+
+    def _joint_path(self, plan: Plan, i: int, m: MoveJoints, q: np.ndarray):
+        """Joints along the joint-space move ``m`` from ``q``: its target within the limits
+        (less the margin), and the EE inside the workspace box all along."""
+        cfg = self.config
+        target = np.asarray(m.q_rad, dtype=np.float64)
+        lo, hi = self.lower + cfg.joint_margin_rad, self.upper - cfg.joint_margin_rad
+        bad = np.flatnonzero((target < lo) | (target > hi))
+        if bad.size:
+            j = int(bad[0])
+            raise PlanRefusedError(
+                f"{plan.kind} plan refused before any motion: move {i} ({m.label}) sets joint "
+                f"{j + 1} to {target[j]:+.3f} rad, outside the FR3's limits "
+                f"{self.lower[j]:+.3f} .. {self.upper[j]:+.3f} rad (less {cfg.joint_margin_rad:g})"
+            )
+        n = max(1, math.ceil(float(np.max(np.abs(target - q))) / cfg.step_rad))
+        for t in np.linspace(0, 1, n + 1)[1:]:
+            q_t = (1 - t) * q + t * target
+            p = self.fk(q_t)[:3, 3]
+            if not cfg.workspace.contains(p):
+                raise PlanRefusedError(
+                    f"{plan.kind} plan refused before any motion: move {i} ({m.label}) passes "
+                    f"{_fmt(p)} m (base), outside the workspace box {_fmt(cfg.workspace.min_m)} "
+                    f".. {_fmt(cfg.workspace.max_m)} m"
+                )
+            yield q_t
 
 
 def _fmt(v) -> str:
