@@ -125,6 +125,36 @@ def gripper_mesh(
     return np.concatenate(verts).astype(np.float32), np.asarray(faces, np.int32)
 
 
+def table_point(
+    ray_origin: Any,  # [3] world
+    ray_direction: Any,  # [3] world
+    height_m: float,  # the table top's z
+) -> tuple[float, float] | None:
+    """Where a click's ray meets the table top (x, y) [m]; None if it points away from it."""
+    o = np.asarray(ray_origin, np.float64)
+    d = np.asarray(ray_direction, np.float64)
+    if o.shape != (3,) or d.shape != (3,) or not (np.isfinite(o).all() and np.isfinite(d).all()):
+        return None
+    if abs(d[2]) < 1e-9:
+        return None
+    t = (height_m - o[2]) / d[2]
+    if t <= 0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])
+
+
+def _plan_kind(prepared: Any) -> str:
+    plan = getattr(prepared, "plan", None)
+    return f"{plan.kind} plan" if plan is not None else "plan"
+
+
+def _hand_text(hand: dict | None) -> str:
+    if not hand or not hand.get("holding"):
+        return "hand: empty"
+    return f"hand: holds **{hand['holding']}** (place, put back or release it)"
+
+
 # ---------------------------------------------------------------------------- the app
 class OperatorUI:
     """The operator page for ``engine`` on ``server``; see the module docstring."""
@@ -191,6 +221,24 @@ class OperatorUI:
             self.stop_button = gui.add_button("Stop robot", icon=viser.Icon.HAND_STOP)
             self.execution_md = gui.add_markdown("execution: none")
         # Each client's own "Approve" folder goes between these two (see _refresh_approval).
+        self.task_folder = gui.add_folder("Next steps")
+        with self.task_folder:
+            self.hand_md = gui.add_markdown("hand: empty")
+            self.place_xy = gui.add_vector2(
+                "Place at x, y [m]",
+                (0.5, 0.0),
+                step=0.005,
+                hint="world frame; or shift+click a point on the table in the 3-D view",
+            )
+            self.place_keep_yaw = gui.add_checkbox("Keep the object's yaw", True)
+            self.place_yaw = gui.add_slider("Yaw [deg]", -180.0, 180.0, 5.0, 0.0)
+            self.place_button = gui.add_button("Plan place", icon=viser.Icon.ARROW_DOWN)
+            self.put_back_button = gui.add_button("Plan put back", icon=viser.Icon.ARROW_BACK_UP)
+            self.release_button = gui.add_button("Plan release", icon=viser.Icon.HAND_FINGER)
+            self.home_button = gui.add_button("Plan home", icon=viser.Icon.HOME)
+            self.drawer_m = gui.add_slider("Drawer distance [m]", 0.02, 0.25, 0.01, 0.12)
+            self.open_drawer_button = gui.add_button("Plan open drawer")
+            self.close_drawer_button = gui.add_button("Plan close drawer")
         self.tracking_folder = gui.add_folder("Tracking")
         with self.tracking_folder:
             self.track_toggle = gui.add_checkbox("Track displacements", False)
@@ -457,6 +505,34 @@ class OperatorUI:
         self.refine_button.on_click(lambda e: self._submit(e, "refine"))
         self.pca_view.on_update(lambda e: self._redraw_splats())
         self.show_splats.on_update(self._on_show_splats)
+        self.place_button.on_click(self._on_place)
+        self.put_back_button.on_click(lambda e: self._submit(e, "plan_put_back"))
+        self.release_button.on_click(lambda e: self._submit(e, "plan_release"))
+        self.home_button.on_click(lambda e: self._submit(e, "plan_home"))
+        self.open_drawer_button.on_click(
+            lambda e: self._submit(e, "plan_open_drawer", distance_m=float(self.drawer_m.value))
+        )
+        self.close_drawer_button.on_click(lambda e: self._submit(e, "plan_close_drawer"))
+        self.server.scene.on_click(modifier="shift")(self._on_table_click)
+
+    def _on_place(self, event: Any) -> None:
+        x_m, y_m = (float(v) for v in self.place_xy.value)
+        yaw = None if self.place_keep_yaw.value else float(self.place_yaw.value)
+        self._submit(event, "plan_place", x_m=x_m, y_m=y_m, yaw_deg=yaw)
+
+    def _on_table_click(self, event: Any) -> None:
+        """Shift+click on the table: the operator's place point (a viewer is told no)."""
+        if not self._operator_only(event, "place point"):
+            return
+        table = self.engine.table
+        hit = table_point(event.ray_origin, event.ray_direction, table.height_m if table else 0.0)
+        if hit is None:
+            self._tell(event.client, "Refused", "place point: the click does not hit the table")
+            return
+        self.place_xy.value = (round(hit[0], 4), round(hit[1], 4))
+        self._notify(
+            event.client, "Place", f"place point x {hit[0]:.3f} m, y {hit[1]:.3f} m", color="blue"
+        )
 
     def _on_cancel(self, event: Any) -> None:
         if self._operator_only(event, "cancel"):
@@ -569,8 +645,9 @@ class OperatorUI:
             self._draw_grasps(ev.data.get("result"))
         elif kind == "plan":
             p = ev.data["prepared"]
+            what = f"grasp #{p.grasp_index}" if p.grasp_index >= 0 else _plan_kind(p)
             self.plan_md.content = (
-                f"plan `{p.plan_hash[:12]}` (grasp #{p.grasp_index}); approve to execute:\n\n```\n"
+                f"plan `{p.plan_hash[:12]}` ({what}); approve to execute:\n\n```\n"
                 f"{p.description}\n```"
             )
             self._refresh_approvals()
@@ -582,7 +659,10 @@ class OperatorUI:
                 + (f" — {r.reason}" if r.reason else "")
             )
             self.plan_md.content = "plan: none (the scene changed)"
+            self.hand_md.content = _hand_text(self.engine.state().hand)
             self._refresh_approvals()
+        elif kind == "hand":
+            self.hand_md.content = _hand_text(ev.data.get("hand"))
         elif kind == "track":
             self._on_track(ev)
         elif kind == "log" and "scene version" in ev.message:

@@ -103,3 +103,17 @@ def drain(server: viser.ViserServer, client: HostileClient) -> None:
     client.update(marker, {"value": "done"})
     settle(lambda: marker.value == "done", what="the marker update")
     marker.remove()
+
+
+def shift_click(client: HostileClient, origin, direction) -> None:
+    """A shift+click in the 3-D view along the ray ``origin`` + t ``direction`` (world)."""
+    client.send(
+        {
+            "type": "ScenePointerMessage",
+            "event_type": "click",
+            "ray_origin": list(map(float, origin)),
+            "ray_direction": list(map(float, direction)),
+            "screen_pos": [[0.5, 0.5]],
+            "modifier": "shift",
+        }
+    )

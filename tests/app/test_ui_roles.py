@@ -14,7 +14,7 @@ import pytest
 from app.engine import Event, PreparedPlan, VerbRefusedError
 from app.passcode import UnlockLimitConfig, UnlockLimiter, generate_passcode
 from app.scene_store import SceneNameError, SceneStore
-from tests.app.hostile_client import HostileClient, drain, settle
+from tests.app.hostile_client import HostileClient, drain, settle, shift_click
 from tests.app.test_engine import _engine, _FakeRobot
 
 PASSCODE = "correct-horse-battery"
@@ -321,3 +321,90 @@ def test_the_command_lock_has_one_holder() -> None:
     assert not lock.release(2) and lock.holds(1)
     assert lock.release(1) and lock.holder is None
     assert lock.acquire(2, "10.0.0.2").client_id == 2
+
+
+def test_the_next_steps_are_the_operators_and_name_what_was_asked(page) -> None:
+    from app.ui import table_point
+
+    ui, _, submitted = page
+    viewer, op = ui.connect(), ui.connect()
+    buttons = (ui.place_button, ui.put_back_button, ui.release_button, ui.home_button)
+    for b in (*buttons, ui.open_drawer_button, ui.close_drawer_button):
+        viewer.press(b)
+    refusals = _wait_notes(ui, viewer, 6, "Not allowed")
+    assert all("only the operator may" in r for r in refusals), refusals
+    shift_click(viewer, (0.4, 0.1, 1.0), (0.0, 0.0, -1.0))  # a viewer's place point: refused
+    assert "only the operator may" in _wait_notes(ui, viewer, 7, "Not allowed")[-1]
+    assert tuple(ui.place_xy.value) == (0.5, 0.0) and submitted == []
+
+    assert _unlock(ui, op) == "operator controls unlocked"
+    height = ui.engine.table.height_m if ui.engine.table is not None else 0.0
+    # Shift+click on the table sets the place point where the ray meets the table top.
+    shift_click(op, (0.30, 0.20, height + 1.0), (0.1, -0.2, -1.0))
+    settle(lambda: tuple(ui.place_xy.value) == (0.4, 0.0), what="the clicked place point")
+    op.press(ui.place_button)
+    settle(lambda: any(v == "plan_place" for v, _ in submitted), what="the place verb")
+    assert ("plan_place", {"x_m": 0.4, "y_m": 0.0, "yaw_deg": None}) in submitted
+    op.update(ui.place_keep_yaw, {"value": False})
+    op.update(ui.place_yaw, {"value": 45.0})
+    op.update(ui.drawer_m, {"value": 0.1})
+    drain(ui.server, op)
+    for b in (ui.place_button, ui.open_drawer_button, ui.home_button):
+        op.press(b)
+    settle(lambda: len(submitted) >= 4, what="three more verbs")
+    assert submitted[1:4] == [
+        ("plan_place", {"x_m": 0.4, "y_m": 0.0, "yaw_deg": 45.0}),
+        ("plan_open_drawer", {"distance_m": 0.1}),
+        ("plan_home", {}),
+    ]
+    # The ray meets the table top in front of the camera only.
+    assert table_point((0, 0, 1), (0, 0, 1), 0.0) is None
+    assert table_point((0, 0, 1), (1, 0, 0), 0.0) is None
+    assert table_point((0, 0, 1), (0.5, 0, -1), 0.2) == (0.4, 0.0)
+
+
+def test_a_page_that_leaves_mid_motion_lets_it_finish_and_the_next_page_sees_it(page) -> None:
+    """The operator's browser goes away while the arm moves: the motion runs to its end (the
+    engine's worker owns it, not the page), the controls are freed, and a page that opens
+    afterwards shows the execution's true result and no plan to approve."""
+    import threading
+
+    import numpy as np
+
+    from app.engine import PreparedPlan
+    from robot_io.execute import ExecutionResult
+    from robot_io.plans import grasp_plan
+
+    ui, eng, _ = page
+    del eng.submit  # the fixture records execute; here it runs (on a slow fake executor)
+    moving, finish = threading.Event(), threading.Event()
+
+    class SlowExecutor:
+        def execute(self, plan, token):
+            moving.set()
+            assert finish.wait(30), "the test never let the motion finish"
+            return ExecutionResult(
+                True, plan.kind, plan.target, token, len(plan.steps), lift_m=0.08, held_s=3.0
+            )
+
+    eng._executor_for = lambda robot: SlowExecutor()
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.0, 0.1)
+    plan = grasp_plan(T, 0.03, np.eye(4), target="mug")
+    prepared = PreparedPlan(plan, plan.content_hash(), 0, eng.scene_version, plan.describe())
+    eng.prepared = prepared
+    ui._on_event(Event("plan", "plan_grasp", data={"prepared": prepared}))
+
+    op = ui.connect()
+    assert _unlock(ui, op) == "operator controls unlocked"
+    op.press(op.own_input(f"Approve & execute plan {prepared.plan_hash[:12]}"))
+    assert moving.wait(10), "the approved plan never started"
+    op.close()  # the page leaves mid-motion
+    settle(lambda: ui._command.holder is None, what="the controls freed")
+    assert eng.state().executing and eng.last_execution is None
+    finish.set()
+    settle(lambda: eng.last_execution is not None and not eng.state().executing, what="the end")
+    settle(lambda: "execution: **success**" in ui.execution_md.content, what="the page's result")
+    late = ui.connect()
+    assert ui._approve_buttons[late.client_id][1] is None  # nothing left to approve
+    assert "execution: **success**" in ui.execution_md.content
