@@ -304,7 +304,7 @@ def refine_comparison(
     scan_s = time.perf_counter() - t0
     train, held = split_heldout(len(after), splat_config.heldout_every)
     # Region: where the block is now or was (labels now, the stale scene's block before).
-    from track.object_tracker import render_object
+    from splat.render import render_object
 
     regions = []
     for i in held:
