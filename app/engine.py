@@ -524,9 +524,11 @@ class Engine:
         """Rise clear, then a joint-space move to the robot's home pose."""
         return self._call("plan_home")
 
-    def plan_open_drawer(self, distance_m: float = 0.12) -> PreparedPlan:
+    def plan_open_drawer(
+        self, distance_m: float = 0.12, object: str = "drawer", part: str = "handle"
+    ) -> PreparedPlan:
         """Query the drawer's handle, grasp it, pull ``distance_m`` along its normal, let go."""
-        return self._call("plan_open_drawer", distance_m=distance_m)
+        return self._call("plan_open_drawer", distance_m=distance_m, object=object, part=part)
 
     def plan_close_drawer(self) -> PreparedPlan:
         """Push the drawer this engine opened back by its opening."""
@@ -1102,7 +1104,13 @@ class Engine:
         self._reach_end("plan_home", plan, start)
         return plan
 
-    def _plan_open_drawer_at(self, start: PlanStart, distance_m: float = 0.12) -> Plan:
+    def _plan_open_drawer_at(
+        self,
+        start: PlanStart,
+        distance_m: float = 0.12,
+        object: str = "drawer",
+        part: str = "handle",
+    ) -> Plan:
         verb = "plan_open_drawer"
         _refuse_for_hand(verb, start.held)
         d = _finite(verb, "distance_m", distance_m)
@@ -1110,9 +1118,9 @@ class Engine:
             raise ValueError(
                 f"{verb}: distance_m={d:g} must be in (0, {self.config.max_drawer_m:g}] m"
             )
-        qr = self._do_query("drawer", "handle")
+        qr = self._do_query(object, part)
         if qr.reason:
-            raise VerbRefusedError(f"{verb}: the drawer's handle was not found: {qr.reason}")
+            raise VerbRefusedError(f"{verb}: the {object}'s {part} was not found: {qr.reason}")
         with self.scene_lock:
             means = self.scene.means.detach().cpu().numpy().astype(np.float64)
         handle = means[qr.part.indices.cpu().numpy()].mean(axis=0)
@@ -1208,8 +1216,10 @@ class Engine:
     def _do_plan_home(self) -> PreparedPlan:
         return self._prepare("plan_home", self._plan_home_at(self._start_now()))
 
-    def _do_plan_open_drawer(self, distance_m: float = 0.12) -> PreparedPlan:
-        plan = self._plan_open_drawer_at(self._start_now(), distance_m)
+    def _do_plan_open_drawer(
+        self, distance_m: float = 0.12, object: str = "drawer", part: str = "handle"
+    ) -> PreparedPlan:
+        plan = self._plan_open_drawer_at(self._start_now(), distance_m, object, part)
         return self._prepare("plan_open_drawer", plan)
 
     def _do_plan_close_drawer(self) -> PreparedPlan:

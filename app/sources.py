@@ -103,6 +103,9 @@ class SimSourceConfig:
     seed: int = 0  # random arrangement of this seed (when no spec is given)
     spec: str | None = None  # scene spec JSON path instead of a random arrangement
     scan_frames: int = 30  # wrist frames per scan
+    # Extra views of each cabinet's front per scan (the scan arc looks down and barely sees
+    # a drawer's handle; ScanConfig.front_views)
+    front_views: int = 0
     # Fixed cameras the tracker may read; it keeps the one that sees the object best
     # (TrackConfig.max_cameras).
     track_cameras: tuple[str, ...] = ("left", "right")
@@ -149,7 +152,9 @@ class SimSource(Source):
         from robot_io.scan import ScanConfig
         from robot_io.sim.capture import capture_scan
 
-        config = replace(ScanConfig(), frames=self.config.scan_frames)
+        config = replace(
+            ScanConfig(), frames=self.config.scan_frames, front_views=self.config.front_views
+        )
         return capture_scan(self.world, config, robot=self.robot, progress=progress)
 
     def live_frames(self, cameras: Sequence[str] | None = None) -> list[Frame]:
@@ -355,5 +360,5 @@ def parse_source(text: str, **options: Any) -> Source:
     return DatasetSource(path)
 
 
-_SIM_FIELDS = {"seed", "spec", "scan_frames", "track_cameras"}
+_SIM_FIELDS = {"seed", "spec", "scan_frames", "front_views", "track_cameras"}
 _RS = {"calibration", "cameras", "robot_ip", "track_cameras", "frames_per_camera"}

@@ -171,7 +171,8 @@ class Plan:
 
     def describe(self) -> str:
         """A few human-readable lines: one per step, positions in the world frame [m]."""
-        lines = [f"{self.kind} plan for {self.target or '?'} ({len(self.steps)} steps)"]
+        what = "" if self.kind == "home" else f" for {self.target or '?'}"
+        lines = [f"{self.kind} plan{what} ({len(self.steps)} steps)"]
         for i, s in enumerate(self.steps):
             if isinstance(s, Move):
                 T = self.T_world_base @ s.T_base_ee
@@ -278,11 +279,18 @@ def _release_steps(T_world_place: np.ndarray, T_base_world: np.ndarray, cfg: Pla
     up = np.array([0.0, 0.0, 1.0])
     above = _offset(T_world_place, up * max(cfg.lift_m, cfg.place_clearance_m))
     release = _offset(T_world_place, up * cfg.place_clearance_m)
-    back = _offset(release, -T_world_place[:3, 2] * cfg.retreat_m)
     return [
         Move("above-place", T_base_world @ above, cfg.transit_dynamics),
         Move("place", T_base_world @ release, cfg.approach_dynamics),
         Wait("settle", cfg.settle_s),
+        *_let_go_steps(release, T_base_world, cfg),
+    ]
+
+
+def _let_go_steps(T_world_ee: np.ndarray, T_base_world: np.ndarray, cfg: PlanConfig):
+    """Open where the hand is (``T_world_ee``), back off ``retreat_m`` along -approach."""
+    back = _offset(T_world_ee, -T_world_ee[:3, 2] * cfg.retreat_m)
+    return [
         Open("release", cfg.open_width_m),
         Move("retreat", T_base_world @ back, cfg.transit_dynamics),
     ]
@@ -393,12 +401,10 @@ def drawer_plan(
     n = n / np.linalg.norm(n)
     T_base_world = np.linalg.inv(T_world_base)
     moved = _offset(T_world_grasp, n * distance_m)
-    back = _offset(moved, -moved[:3, 2] * config.retreat_m)
     steps = [
         *_approach_steps(T_world_grasp, width_m, T_base_world, config),
         Move("pull" if distance_m >= 0 else "push", T_base_world @ moved, config.approach_dynamics),
-        Open("release", config.open_width_m),
-        Move("retreat", T_base_world @ back, config.transit_dynamics),
+        *_let_go_steps(moved, T_base_world, config),
     ]
     meta = {"n_world": np.round(n, 6).tolist(), "distance_m": round(float(distance_m), 6)}
     return Plan("drawer", target, tuple(steps), T_world_base, meta)
@@ -429,14 +435,11 @@ def release_plan(
     target: str = "",
 ) -> Plan:
     """Open the gripper where the hand is, then back off ``retreat_m`` along -approach."""
-    T_world_ee = _check_pose("T_world_ee", T_world_ee)
     T_world_base = _check_pose("T_world_base", T_world_base)
-    back = _offset(T_world_ee, -T_world_ee[:3, 2] * config.retreat_m)
-    steps = (
-        Open("release", config.open_width_m),
-        Move("retreat", np.linalg.inv(T_world_base) @ back, config.transit_dynamics),
+    steps = _let_go_steps(
+        _check_pose("T_world_ee", T_world_ee), np.linalg.inv(T_world_base), config
     )
-    return Plan("release", target, steps, T_world_base, {})
+    return Plan("release", target, tuple(steps), T_world_base, {})
 
 
 def home_plan(

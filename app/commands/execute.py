@@ -12,6 +12,15 @@ the renders, which would need a new approval). A JSON result is printed at the e
 ``--robot sim`` runs franky-sim's FR3 on the scene's tabletop (the spec stored with the
 scene, or ``--seed``/``--spec``); ``--robot IP`` drives a real FR3, with the world→base
 transform from ``--calibration``.
+
+Tasks: after the grasp, ``--place-at X,Y[,YAW]`` puts the object down with its centre at
+table point (X, Y) [m, world] turned YAW [deg], ``--put-back`` puts it back where it was,
+``--release`` opens the hand where it is; ``--home`` ends with a joint-space move home.
+``--open-m D`` (with ``--object drawer --part handle``) pulls the drawer's handle D m, and
+``--close`` pushes it back. The dry run plans the whole chain, each plan from where the one
+before ends, and shows every plan; one token approves them all, and ``--approve`` runs them
+in order, each through the engine's gate, stopping at the first that fails. With
+``--robot sim`` the result carries the simulator's ground truth under ``truth``.
 """
 
 from __future__ import annotations
@@ -69,8 +78,76 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--lift", type=nonnegative_float, default=0.10, help="lift height [m] (0.10)")
     p.add_argument("--hold", type=nonnegative_float, default=3.0, help="hold time [s] (3)")
+    after = p.add_mutually_exclusive_group()
+    after.add_argument(
+        "--place-at",
+        type=place_at,
+        metavar="X,Y[,YAW]",
+        help="after the grasp, put the object down with its centre at table point X,Y [m, "
+        "world], turned YAW [deg] (default 0)",
+    )
+    after.add_argument(
+        "--put-back", action="store_true", help="after the grasp, put it back where it was"
+    )
+    after.add_argument(
+        "--release", action="store_true", help="after the grasp, open the hand where it is"
+    )
+    p.add_argument("--home", action="store_true", help="end with a joint-space move home")
+    p.add_argument(
+        "--open-m",
+        type=positive_float,
+        default=None,
+        metavar="D",
+        help="open the drawer: grasp --object's --part (drawer, handle) and pull D m",
+    )
+    p.add_argument("--close", action="store_true", help="then push the drawer shut again")
     p.set_defaults(func=run)
     return p
+
+
+def place_at(text: str) -> tuple[float, float, float | None]:
+    """``X,Y`` or ``X,Y,YAW`` [m, m, deg] -> (x_m, y_m, yaw_deg or None)."""
+    parts = [t.strip() for t in text.split(",")]
+    try:
+        values = [float(t) for t in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not np.all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(
+            f"--place-at {text!r}: expected X,Y or X,Y,YAW (numbers, metres and degrees)"
+        )
+    return values[0], values[1], values[2] if len(values) == 3 else None
+
+
+def positive_float(text: str) -> float:
+    v = nonnegative_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def task_steps(args: argparse.Namespace) -> list[tuple[str, dict]]:
+    """The engine's plan_* verbs the options ask for, in order."""
+    if args.close and args.open_m is None:
+        raise ValueError("--close pushes back the drawer this run opens: pass --open-m D too")
+    if args.open_m is not None:
+        if args.place_at or args.put_back or args.release:
+            raise ValueError("--open-m opens a drawer: it takes no --place-at/--put-back/--release")
+        texts = {"object": args.object, "part": args.part or "handle"}
+        steps = [("plan_open_drawer", {"distance_m": args.open_m, **texts})]
+        steps += [("plan_close_drawer", {})] if args.close else []
+    else:
+        steps = [("plan_grasp", {"index": args.rank})]
+        if args.place_at:
+            x, y, yaw = args.place_at
+            steps.append(("plan_place", {"x_m": x, "y_m": y, "yaw_deg": yaw}))
+        elif args.put_back:
+            steps.append(("plan_put_back", {}))
+        elif args.release:
+            steps.append(("plan_release", {}))
+    if args.home:
+        steps.append(("plan_home", {}))
+    return steps
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -217,80 +294,153 @@ def run(args: argparse.Namespace) -> int:
             # A fresh scan is a new scene: its token only works within this run.
             scene_id = f"scan-{os.getpid()}-{id(engine):x}"
         if args.approve:
-            # Execute exactly the plan the token approved (saved by the dry run); re-planning
+            # Execute exactly the plans the token approved (saved by the dry run); re-planning
             # could differ by float noise in the renders and would need a new approval.
-            refusal, plan = _approved_plan(args.plan_file, args.approve, scene_id)
+            refusal, plans = _approved_plans(args.plan_file, args.approve, scene_id)
             if refusal:
                 print(f"graspsplats execute: refused: {refusal}", file=sys.stderr)
                 return 1
-            prepared = engine.submit("adopt_plan", plan=plan).result()
-            print(prepared.description)
             q = None
         else:
-            q = engine.query(args.object, args.part, args.negatives)
-            if q.reason:
-                print(
-                    json.dumps({"ok": False, "reason": f"query: {q.reason}", "query": q.summary()})
-                )
+            steps = task_steps(args)
+            q = None
+            if steps[0][0] == "plan_grasp":
+                q = engine.query(args.object, args.part, args.negatives)
+                if q.reason:
+                    reason = f"query: {q.reason}"
+                    print(json.dumps({"ok": False, "reason": reason, "query": q.summary()}))
+                    return 1
+                grasps = engine.propose_grasps()
+                if not grasps.grasps:
+                    print(json.dumps({"ok": False, "reason": grasps.reason, "query": q.summary()}))
+                    return 1
+                if not 0 <= args.rank < len(grasps.grasps):
+                    raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
+            try:
+                chain = engine.plan_chain(steps)
+            except VerbRefusedError as e:
+                print(json.dumps({"ok": False, "reason": str(e)}))
                 return 1
-            grasps = engine.propose_grasps()
-            if not grasps.grasps:
-                print(json.dumps({"ok": False, "reason": grasps.reason, "query": q.summary()}))
-                return 1
-            if not 0 <= args.rank < len(grasps.grasps):
-                raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
-            prepared = engine.plan_grasp(args.rank)
-            token = cli_token(prepared.plan_hash, scene_id)
-            print(prepared.description)
-            print(f"plan hash {prepared.plan_hash[:16]}, scene {scene_id}")
+            plans = [p.plan for p in chain]
+            joined = "+".join(p.plan_hash for p in chain)
+            token = cli_token(joined, scene_id)
+            for p in chain:
+                print(p.description)
+            print(f"plan hash {joined[:16]}, scene {scene_id}")
             _write_atomic(
                 args.plan_file,
                 json.dumps(
                     {
-                        "plan": prepared.plan.to_dict(),
-                        "plan_hash": prepared.plan_hash,
+                        "plans": [p.to_dict() for p in plans],
+                        "plan_hash": joined,  # the plans' hashes, joined by "+"
                         "scene_id": scene_id,
                     },
                     indent=1,
                 ),
             )
+            what = "plan" if len(plans) == 1 else f"{len(plans)} plans"
             if not sys.stdin.isatty():
                 print(f"approval token: {token}")
                 print(
-                    f"dry run: nothing moved; saved the plan to {args.plan_file}; run again "
-                    f"with --approve {token} to execute it"
+                    f"dry run: nothing moved; saved the {what} to {args.plan_file}; run again "
+                    f"with --approve {token} to execute"
                 )
                 return 0
-            typed = input(f"type the token {token} to execute this plan (anything else aborts): ")
+            typed = input(f"type the token {token} to execute the {what} (anything else aborts): ")
             if typed.strip() != token:
                 print("not approved; nothing moved")
                 return 1
-        try:
-            result = engine.execute(prepared.plan_hash)
-        except VerbRefusedError as e:
-            print(f"graspsplats execute: refused: {e}", file=sys.stderr)
-            return 1
+        truth = _Truth(source) if args.robot == "sim" else None
+        results = []
+        for i, plan in enumerate(plans):
+            try:
+                # The hash names what was shown; executing needs it, through the same gate.
+                prepared = engine.submit("adopt_plan", plan=plan).result()
+                if args.approve:
+                    print(prepared.description)
+                result = engine.execute(prepared.plan_hash)
+            except VerbRefusedError as e:
+                print(f"graspsplats execute: refused at plan {i + 1}: {e}", file=sys.stderr)
+                return 1
+            results.append(result)
+            if not result.ok:
+                break
+        ok = len(results) == len(plans) and all(r.ok for r in results)
         out = {
-            "ok": result.ok,
+            "ok": ok,
             "query": None if q is None else q.summary(),
-            "execution": result.to_dict(),
+            "execution": results[-1].to_dict() if len(plans) == 1 else None,
+            "hand": engine.state().hand,
         }
+        if len(plans) > 1:
+            out["executions"] = [r.to_dict() for r in results]
+            if not ok:
+                failed = len(results) - 1
+                out["failed_plan"] = failed + 1
+                out["reason"] = f"plan {failed + 1} ({plans[failed].kind}): {results[-1].reason}"
+        if truth is not None:
+            out["truth"] = truth.report(plans, engine.config.execute)
         print(json.dumps(out, indent=2))
-        return 0 if result.ok else 1
+        return 0 if ok else 1
 
 
-def _approved_plan(plan_file: Path, token: str, scene_id: str):
-    """``(None, plan)`` when ``token`` approves the plan saved in ``plan_file`` for this
+class _Truth:
+    """The simulator's ground truth about a task: where the object ended, the hand, the arm,
+    the drawers (judges only; the engine never reads it)."""
+
+    def __init__(self, source):
+        self.source = source
+        self.start = {n: source.object_pose(n) for n in source.object_names}
+
+    def report(self, plans, execute_config) -> dict:
+        from robot_io.franky_robot import RobotConfig
+
+        world, robot = self.source.world, self.source.robot
+        st = robot.state()
+        home = np.asarray(getattr(robot, "config", RobotConfig()).home_q_rad)
+        out: dict = {
+            "gripper_empty": not world.finger_contacts(),
+            "gripper_width_m": round(float(st.gripper_width_m), 4),
+            "arm_home": bool(np.max(np.abs(st.q - home)) < 0.02),
+        }
+        name = next((p.target for p in plans if p.target in self.start), "")
+        if name:
+            T = world.object_pose(name)
+            out["object"] = name
+            out["pose"] = np.round(T, 4).tolist()
+            out["tilt_deg"] = round(float(np.degrees(np.arccos(np.clip(T[2, 2], -1, 1)))), 2)
+            motion = next(
+                (
+                    p.meta["T_world_object_motion"]
+                    for p in plans
+                    if "T_world_object_motion" in p.meta
+                ),
+                None,
+            )
+            if motion is not None:
+                target = (np.asarray(motion) @ self.start[name])[:2, 3]
+                out["target_xy_m"] = np.round(target, 4).tolist()
+                out["xy_error_m"] = round(float(np.linalg.norm(T[:2, 3] - target)), 4)
+        drawers = [o.name for o in self.source.spec.objects if o.type == "cabinet"]
+        if drawers:
+            out["drawer_opening_m"] = {n: round(world.drawer_opening(n), 4) for n in drawers}
+        return out
+
+
+def _approved_plans(plan_file: Path, token: str, scene_id: str):
+    """``(None, plans)`` when ``token`` approves the plans saved in ``plan_file`` for this
     scene, else ``(reason, None)``."""
     from robot_io.plans import plan_from_dict
 
     if not plan_file.is_file():
         return f"no saved plan at {plan_file}: run without --approve first", None
     saved = json.loads(plan_file.read_text())
-    plan = plan_from_dict(saved["plan"])
+    if not isinstance(saved.get("plans"), list) or not saved["plans"]:
+        return f"{plan_file} holds no plans (written by another version?): plan again", None
+    plans = [plan_from_dict(d) for d in saved["plans"]]
     token = token.strip().lower()
-    if plan.content_hash() != saved.get("plan_hash"):
-        return f"{plan_file} was edited after the dry run (its plan no longer matches)", None
+    if "+".join(p.content_hash() for p in plans) != saved.get("plan_hash"):
+        return f"{plan_file} was edited after the dry run (its plans no longer match)", None
     if not hmac.compare_digest(token, cli_token(saved["plan_hash"], saved.get("scene_id", ""))):
         return f"token {token} does not approve the plan in {plan_file} (mistyped?)", None
     if saved.get("scene_id") != scene_id:
@@ -298,4 +448,4 @@ def _approved_plan(plan_file: Path, token: str, scene_id: str):
             f"token {token} approved the plan for scene {saved.get('scene_id')}; the scene is "
             f"now {scene_id} (stale): run without --approve and approve again"
         ), None
-    return None, plan
+    return None, plans

@@ -10,13 +10,17 @@ import pytest
 from robot_io.plans import (
     Close,
     Move,
+    MoveJoints,
     Open,
     PlanConfig,
     Wait,
+    carry_plan,
     drawer_plan,
     grasp_plan,
+    home_plan,
     place_plan,
     plan_from_dict,
+    release_plan,
     reset_plan,
 )
 
@@ -103,6 +107,52 @@ def test_drawer_pulls_along_the_handle_normal():
     np.testing.assert_allclose(pull.T_base_ee[:3, 3], T[:3, 3] + [0.12, 0, 0])
     push = drawer_plan(T, 0.012, (2.0, 0.0, 0.0), -0.05, np.eye(4))
     assert any(m.label == "push" for m in push.moves)
+
+
+Q_HOME = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
+
+
+def test_the_task_plans_after_a_grasp_release_carry_and_go_home():
+    T = _top_down((0.5, 0.1, 0.15))
+    release = release_plan(T, T_WORLD_BASE, target="mug")
+    assert [type(s) for s in release.steps] == [Open, Move] and release.kind == "release"
+    back = T_WORLD_BASE @ release.moves[0].T_base_ee
+    np.testing.assert_allclose(back[:3, 3], T[:3, 3] + [0, 0, 0.10])  # -approach is up
+    carry = carry_plan(_top_down((0.4, 0.2, 0.05)), T_WORLD_BASE, kind="reset", meta={"a": 1})
+    assert [s.label for s in carry.steps] == [
+        "above-place",
+        "place",
+        "settle",
+        "release",
+        "retreat",
+    ]
+    assert carry.kind == "reset" and carry.meta == {"a": 1}
+    low = home_plan(_top_down((0.5, 0.1, 0.05)), Q_HOME, T_WORLD_BASE)
+    assert [type(s) for s in low.steps] == [Move, MoveJoints]
+    assert low.moves[0].T_base_ee[2, 3] == pytest.approx(0.25)  # rises first, straight up
+    high = home_plan(_top_down((0.5, 0.1, 0.5)), Q_HOME, T_WORLD_BASE)
+    assert [type(s) for s in high.steps] == [MoveJoints]
+    again = plan_from_dict(low.to_dict())
+    assert again.content_hash() == low.content_hash()
+    np.testing.assert_allclose(again.steps[-1].q_rad, Q_HOME, atol=1e-6)
+    assert "joints home" in low.describe()
+    with pytest.raises(ValueError, match="q_home_rad must be 7 finite joint angles"):
+        home_plan(T, Q_HOME[:6], T_WORLD_BASE)
+
+
+def test_a_joint_move_is_reach_checked_along_its_way():
+    from robot_io.reach import PlanRefusedError, ReachChecker
+
+    checker = ReachChecker()
+    start = Q_HOME + np.array([0.3, 0.2, 0.0, 0.2, 0.0, 0.0, 0.0])
+    plan = home_plan(checker.fk(start), Q_HOME, np.eye(4))
+    report = checker.check_plan(plan, start)
+    np.testing.assert_allclose(report.q_path[-1], Q_HOME)
+    past = Q_HOME.copy()
+    past[3] = 0.5  # joint 4 bends the other way: past its limit
+    bad = home_plan(checker.fk(start), past, np.eye(4))
+    with pytest.raises(PlanRefusedError, match=r"sets joint 4 to \+0\.500 rad, outside"):
+        checker.check_plan(bad, start)
 
 
 def test_bad_input_says_what_is_wrong():
