@@ -1177,7 +1177,7 @@ class Engine:
         raise VerbRefusedError(f"{verb}: no handle grasp is reachable; the first: {first}")
 
     def _plan_close_drawer_at(self, start: PlanStart) -> Plan:
-        from robot_io.plans import drawer_plan
+        from robot_io.plans import push_plan
 
         verb = "plan_close_drawer"
         _refuse_for_hand(verb, start.held)
@@ -1187,14 +1187,10 @@ class Engine:
                 f"{verb}: no drawer was opened in this session; the handle's pose after a pull "
                 "is known only for a drawer this engine opened"
             )
-        n = np.asarray(dr["n_world"])
-        T = np.asarray(dr["T_world_grasp"]).copy()
-        T[:3, 3] += n * dr["opening_m"]
-        plan = drawer_plan(
-            T,
-            dr["width_m"],
-            n,
-            -dr["opening_m"],
+        plan = push_plan(
+            dr["T_world_grasp"],
+            dr["n_world"],
+            dr["opening_m"],
             self.source.T_world_base,
             self.config.plan,
             target="drawer",

@@ -45,6 +45,12 @@ class PlanConfig:
     # Before the joint-space move home, rise straight up to at least this height in the base
     # frame, clear of what stands on the table [m].
     home_rise_base_z_m: float = 0.25
+    # Closing a drawer pushes its handle with the fingers shut, from this far in front of
+    # where the handle should be [m] (a pull can slip: the drawer opens less than asked) ...
+    push_standoff_m: float = 0.05
+    # ... to this far short of the grasp pose on the closed drawer's handle, where the
+    # fingertips meet the closed front [m]
+    push_stop_m: float = 0.015
 
     def __post_init__(self) -> None:
         for name in ("approach_dynamics", "transit_dynamics"):
@@ -253,6 +259,13 @@ def _check_q(name: str, q) -> np.ndarray:
     return q
 
 
+def _unit(name: str, v) -> np.ndarray:
+    n = np.asarray(v, dtype=np.float64)
+    if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+        raise ValueError(f"{name} must be a non-zero 3-vector, got {v!r}")
+    return n / np.linalg.norm(n)
+
+
 def _offset(T: np.ndarray, d_world: np.ndarray) -> np.ndarray:
     out = T.copy()
     out[:3, 3] = T[:3, 3] + d_world
@@ -395,10 +408,7 @@ def drawer_plan(
     """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off."""
     T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
     T_world_base = _check_pose("T_world_base", T_world_base)
-    n = np.asarray(n_world, dtype=np.float64)
-    if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
-        raise ValueError(f"n_world must be a non-zero 3-vector, got {n_world!r}")
-    n = n / np.linalg.norm(n)
+    n = _unit("n_world", n_world)
     T_base_world = np.linalg.inv(T_world_base)
     moved = _offset(T_world_grasp, n * distance_m)
     steps = [
@@ -461,3 +471,33 @@ def home_plan(
         steps.append(Move("rise", up, config.transit_dynamics))
     steps.append(MoveJoints("home", q))
     return Plan("home", "", tuple(steps), T_world_base, {})
+
+
+def push_plan(
+    T_world_grasp: np.ndarray,  # [4, 4] grasp on the handle of the closed drawer
+    n_world: np.ndarray,  # [3] handle normal, pointing out of the drawer front
+    opening_m: float,  # how far the drawer is believed open [m]
+    T_world_base: np.ndarray,
+    config: PlanConfig = PlanConfig(),
+    *,
+    target: str = "",
+) -> Plan:
+    """Close a drawer without grasping it: shut the fingers, stand off in front of the
+    handle, push along -n until ``push_stop_m`` short of the closed handle, back off."""
+    T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
+    T_world_base = _check_pose("T_world_base", T_world_base)
+    n = _unit("n_world", n_world)
+    if not opening_m > 0:
+        raise ValueError(f"opening_m={opening_m} must be > 0 (the drawer is closed)")
+    T_base_world = np.linalg.inv(T_world_base)
+    front = _offset(T_world_grasp, n * (opening_m + config.push_standoff_m))
+    shut = _offset(T_world_grasp, n * config.push_stop_m)
+    back = _offset(shut, n * config.retreat_m)
+    steps = (
+        Open("shut fingers", 0.0),
+        Move("pre-push", T_base_world @ front, config.transit_dynamics),
+        Move("push", T_base_world @ shut, config.approach_dynamics),
+        Move("retreat", T_base_world @ back, config.transit_dynamics),
+    )
+    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": -round(float(opening_m), 6)}
+    return Plan("drawer", target, steps, T_world_base, meta)

@@ -20,6 +20,7 @@ from robot_io.plans import (
     home_plan,
     place_plan,
     plan_from_dict,
+    push_plan,
     release_plan,
     reset_plan,
 )
@@ -153,6 +154,19 @@ def test_a_joint_move_is_reach_checked_along_its_way():
     bad = home_plan(checker.fk(start), past, np.eye(4))
     with pytest.raises(PlanRefusedError, match=r"sets joint 4 to \+0\.500 rad, outside"):
         checker.check_plan(bad, start)
+
+
+def test_closing_a_drawer_pushes_its_handle_with_the_fingers_shut():
+    T = _top_down((0.55, -0.4, 0.1))
+    plan = push_plan(T, (-2.0, 0.0, 0.0), 0.10, np.eye(4), target="drawer")
+    assert [s.label for s in plan.steps] == ["shut fingers", "pre-push", "push", "retreat"]
+    assert plan.steps[0].width_m == 0.0 and plan.meta["distance_m"] == -0.10
+    front, push, back = (m.T_base_ee[:3, 3] for m in plan.moves)
+    np.testing.assert_allclose(front, T[:3, 3] + [-0.15, 0, 0])  # in front of the open handle
+    np.testing.assert_allclose(push, T[:3, 3] + [-0.015, 0, 0])  # short of the closed one
+    np.testing.assert_allclose(back - push, [-0.10, 0, 0], atol=1e-12)
+    with pytest.raises(ValueError, match="opening_m=0 must be > 0"):
+        push_plan(T, (1.0, 0.0, 0.0), 0, np.eye(4))
 
 
 def test_bad_input_says_what_is_wrong():
