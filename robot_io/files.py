@@ -220,7 +220,7 @@ def replace_folder(
         swap_folder(tmp, out)
     finally:
         if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+            _remove_ours(tmp)
     _fsync_dir(out.parent)
     return out
 
@@ -243,7 +243,7 @@ def swap_folder(tmp: Path, out: Path) -> None:
     if old.is_symlink():  # out was a link to a folder: drop the link, keep what it pointed to
         old.unlink()
     else:
-        shutil.rmtree(old, ignore_errors=True)
+        _remove_ours(old)
 
 
 def _sibling(out: Path, what: str) -> Path:
@@ -278,11 +278,32 @@ def _dead_siblings(out: Path) -> list[tuple[Path, str]]:
 def _clean_stale(out: Path) -> None:
     """Remove what a killed write of ``out`` left beside it: its temporary folders, and the
     old copy it had moved aside (put back instead when ``out`` itself is missing). Only
-    folders named by :func:`_sibling` whose process is gone and that carry our marker."""
+    folders named by :func:`_sibling` whose process is gone and that carry our marker (or
+    are empty: a removal killed after its marker went)."""
     restore_interrupted(out)
     for p, _ in _dead_siblings(out):
         if _read_marker(p) is not None:
+            _remove_ours(p)
+        elif not any(p.iterdir()):
+            p.rmdir()
+
+
+def _remove_ours(folder: Path) -> None:
+    """Delete a folder we wrote, its marker last: a removal killed half-way leaves a folder
+    that still says it is ours (and is cleaned next time), never an unmarked half."""
+    marker = folder / MARKER_NAME
+    for p in folder.iterdir():
+        if p == marker:
+            continue
+        if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    marker.unlink(missing_ok=True)
+    try:
+        folder.rmdir()
+    except OSError:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _pid_alive(pid: int) -> bool:

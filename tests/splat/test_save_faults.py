@@ -134,3 +134,19 @@ def test_a_full_disk_during_a_save_is_one_clear_error_and_the_old_scene_stays(
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not _siblings(out)  # the half-written copy is gone: the space is free again
     assert load_scene(out).metadata == {"seed": 0}
+
+
+def test_a_removal_killed_after_its_marker_leaves_nothing_behind(tmp_path: Path) -> None:
+    # The old copy's files go first and its marker last: what a kill can leave is a folder
+    # that still carries the marker, or an empty one; the next save removes either.
+    out = tmp_path / "scene"
+    save_scene(_scene(10, seed=0), out)
+    code = "import os; print(os.getpid())"
+    pid = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout)
+    (tmp_path / f".scene.old-{pid}-{uuid.uuid4().hex[:8]}").mkdir()  # emptied, then killed
+    keep = tmp_path / f".scene.old-{pid}-{uuid.uuid4().hex[:8]}"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("not ours: no marker")  # never deleted
+    save_scene(_scene(10, seed=1), out)
+    assert load_scene(out).metadata == {"seed": 1}
+    assert _siblings(out) == [keep.name]
