@@ -743,13 +743,15 @@ class Engine:
         from robot_io.plans import grasp_plan
 
         grasp = grasps.grasps[index]
-        target = self.query_result.object_text if self.query_result else ""
+        qr = self.query_result
+        target = qr.object_text if qr else ""
+        mask = qr.object.mask(len(self.scene)) if qr and self.scene is not None else None
         return grasp_plan(
             grasp.T_world_grasp if T_world_grasp is None else T_world_grasp,
             min(grasp.width_m, self.config.plan.open_width_m),
             self.source.T_world_base,
             self.config.plan,
-            target=self._object_name(target),
+            target=self._object_name(target, mask),
             meta={
                 # What was asked and found, not how long it took: the plan's hash covers its
                 # meta, and the same grasp planned again must hash the same.
@@ -845,9 +847,26 @@ class Engine:
             self._executor_for(robot).reach.check_plan(plan, st.q, st.T_base_ee)
         return self._prepare("adopt_plan", plan)
 
-    def _object_name(self, text: str) -> str:
-        """The simulator's name of the object the operator asked for (ground truth only judges)."""
-        return text if text in self.source.object_names else ""
+    def _object_name(self, text: str, mask: Any = None) -> str:
+        """The simulator's name of the object the operator asked for (ground truth only
+        judges): the words when they are its name ("mug"), else the name most of the
+        selected Gaussians ``mask`` [N] carry in the scene's ground-truth labels (the
+        operator's "cup"); "" without either."""
+        names = self.source.object_names
+        if text in names or not names or mask is None or self.scene is None:
+            return text if text in names else ""
+        from splat.ground_truth import scene_ground_truth
+
+        gt = scene_ground_truth(self.scene)
+        sel = np.asarray(mask.cpu() if hasattr(mask, "cpu") else mask, dtype=bool)
+        if gt is None or sel.shape != gt.object_ids.shape:
+            return ""
+        ids = gt.object_ids[sel]
+        ids = ids[ids >= 0]
+        if not len(ids):
+            return ""
+        name = gt.object_names[int(np.bincount(ids).argmax())]
+        return name if name in names else ""
 
     def _executor_for(self, robot: Any):
         if self._executor is None:
@@ -1052,7 +1071,7 @@ class Engine:
             self.source.T_world_base,
             self.config.plan,
             kind=kind,
-            target=self._object_name(held.name),
+            target=self._object_name(held.name, held.mask),
             meta={**meta, "holding": held.name, "T_world_object_motion": np.round(M, 6).tolist()},
         )
         self._reach_end(verb, plan, start)
@@ -1088,7 +1107,7 @@ class Engine:
             self._hand_pose("plan_release", start),
             self.source.T_world_base,
             self.config.plan,
-            target=self._object_name(held.name),
+            target=self._object_name(held.name, held.mask),
         )
         self._reach_end("plan_release", plan, start)
         return plan

@@ -177,7 +177,13 @@ class Plan:
 
     def describe(self) -> str:
         """A few human-readable lines: one per step, positions in the world frame [m]."""
-        what = "" if self.kind == "home" else f" for {self.target or '?'}"
+        # The operator's words when they differ from the object's name (the query's text).
+        query = self.meta.get("query") if isinstance(self.meta, dict) else None
+        asked = query.get("object") if isinstance(query, dict) else None
+        name = self.target or asked or "?"
+        if asked and self.target and asked != self.target:
+            name = f"{asked} ({self.target})"
+        what = "" if self.kind == "home" else f" for {name}"
         lines = [f"{self.kind} plan{what} ({len(self.steps)} steps)"]
         for i, s in enumerate(self.steps):
             if isinstance(s, Move):

@@ -275,9 +275,13 @@ def run(args: argparse.Namespace) -> int:
     if args.iterations is not None:
         config = replace(config, splat=replace(config.splat, iterations=args.iterations))
     with Engine(source, config) as engine:
+        kept = _kept_scene(args.plan_file, spec) if not built and args.approve else None
         if built:
             engine.load(scene_path)
             scene_id = _scene_id(scene_path)
+        elif kept is not None:  # the scene the dry run scanned, built and planned on
+            engine.load(kept)
+            scene_id = _scene_id(kept)
         else:
             from app.terminal import terminal_progress
 
@@ -291,8 +295,13 @@ def run(args: argparse.Namespace) -> int:
             )
             engine.scan()
             engine.build()
-            # A fresh scan is a new scene: its token only works within this run.
-            scene_id = f"scan-{os.getpid()}-{id(engine):x}"
+            if args.approve:  # nothing kept to approve on: the token is refused as stale
+                scene_id = f"scan-{os.getpid()}-{id(engine):x}"
+            else:  # kept beside the plan file, so that --approve runs on the same scene
+                kept = kept_scene_dir(args.plan_file)
+                engine.save(kept)
+                scene_id = _scene_id(kept)
+                print(f"kept the scene the plan is made on in {kept} (--approve reuses it)")
         if args.approve:
             # Execute exactly the plans the token approved (saved by the dry run); re-planning
             # could differ by float noise in the renders and would need a new approval.
@@ -427,14 +436,33 @@ class _Truth:
         return out
 
 
+def kept_scene_dir(plan_file: Path) -> Path:
+    """Where a dry run on a scan made in that run (``seed:N``, a spec, a simulated data set)
+    keeps the scene it planned on, for ``--approve`` to execute on the same scene."""
+    return plan_file.with_name(plan_file.stem + "-scene")
+
+
+def _kept_scene(plan_file: Path, spec) -> Path | None:
+    """The kept scene of ``plan_file``'s dry run, if it was built on ``spec``'s tabletop."""
+    from splat.ply import JSON_NAME, is_saved_scene, read_scene_json
+
+    folder = kept_scene_dir(plan_file)
+    if not is_saved_scene(folder):
+        return None
+    meta = read_scene_json(folder / JSON_NAME).get("metadata") or {}
+    same = json.loads(json.dumps(spec.to_json()))
+    return folder if meta.get("sim_spec") == same else None
+
+
 def _approved_plans(plan_file: Path, token: str, scene_id: str):
     """``(None, plans)`` when ``token`` approves the plans saved in ``plan_file`` for this
     scene, else ``(reason, None)``."""
+    from robot_io.files import read_json_file
     from robot_io.plans import plan_from_dict
 
     if not plan_file.is_file():
         return f"no saved plan at {plan_file}: run without --approve first", None
-    saved = json.loads(plan_file.read_text())
+    saved = read_json_file(plan_file)
     if not isinstance(saved.get("plans"), list) or not saved["plans"]:
         return f"{plan_file} holds no plans (written by another version?): plan again", None
     plans = [plan_from_dict(d) for d in saved["plans"]]

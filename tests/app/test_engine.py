@@ -200,3 +200,26 @@ def test_ui_callbacks_only_queue_and_check_the_operator_on_the_server() -> None:
     finally:
         eng.close()
         server.stop()
+
+
+def test_a_query_in_other_words_is_judged_on_the_object_its_gaussians_are() -> None:
+    """The operator's "cup" is the simulator's "mug" when most of the selected Gaussians are
+    labelled mug (the lift check then follows the mug, not a name match)."""
+    from splat.ground_truth import GroundTruth
+
+    with _engine() as eng:
+        eng.source.object_names = ("mug", "block")
+        eng.scan()
+        eng.build()
+        n = len(eng.scene)
+        ids = np.full(n, -1, np.int16)
+        ids[: n // 2] = 0  # mug
+        ids[n // 2 :] = 1  # block
+        gt = GroundTruth(("mug", "block"), ("mug/body",), ids, np.full(n, -1, np.int16))
+        eng.scene.metadata["gt_labels"] = gt.to_metadata()
+        mostly_mug = torch.zeros(n, dtype=torch.bool)
+        mostly_mug[: n // 2 + 2] = True
+        assert eng._object_name("cup", mostly_mug) == "mug"
+        assert eng._object_name("block", mostly_mug) == "block"  # a name is taken as said
+        assert eng._object_name("cup", None) == ""
+        assert eng._object_name("cup", ~mostly_mug) == "block"

@@ -39,3 +39,39 @@ def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys)
     assert result["execution"]["approval"] and result["execution"]["steps_done"] > 0
     assert result["ok"], result
     assert result["execution"]["lift_m"] >= 0.05 and rc == 0
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_dry_run_on_a_fresh_scan_keeps_its_scene_for_the_approval(
+    built_tabletop, tmp_path, capsys, monkeypatch
+):
+    """``execute SPEC.json`` scans and builds in the run: the dry run keeps that scene beside
+    the plan file, so the approving run executes on the scene the plan was made on (before,
+    it scanned and built again, got a new scene and refused every token as stale)."""
+    from app.cli import main
+    from app.commands.execute import cli_token, kept_scene_dir
+    from app.engine import Engine
+    from robot_io.execute import ExecutionResult
+    from splat.ply import is_saved_scene
+
+    plan_file = tmp_path / "plan.json"
+    args = ["execute", str(built_tabletop.spec), "--object", "mug", "--robot", "sim"]
+    args += ["--frames", "6", "--iterations", "150", "--plan-file", str(plan_file)]
+    assert main(args) == 0, capsys.readouterr()
+    out = capsys.readouterr().out
+    kept = kept_scene_dir(plan_file)
+    assert f"kept the scene the plan is made on in {kept}" in out and is_saved_scene(kept)
+    saved = json.loads(plan_file.read_text())
+    token = cli_token(saved["plan_hash"], saved["scene_id"])
+    ran: list[str] = []
+
+    def execute(
+        self, plan_hash
+    ):  # the motion itself is test_dry_run_then_only_the_shown_plan_runs'
+        ran.append(plan_hash)
+        return ExecutionResult(True, "grasp", "mug", token, steps_done=1)
+
+    monkeypatch.setattr(Engine, "execute", execute)
+    assert main([*args, "--approve", token]) == 0, capsys.readouterr()
+    assert ran == [saved["plan_hash"]]
