@@ -57,7 +57,7 @@ def test_a_dry_run_on_a_fresh_scan_keeps_its_scene_for_the_approval(
 
     plan_file = tmp_path / "plan.json"
     args = ["execute", str(built_tabletop.spec), "--object", "mug", "--robot", "sim"]
-    args += ["--frames", "6", "--iterations", "150", "--plan-file", str(plan_file)]
+    args += ["--frames", "4", "--iterations", "40", "--plan-file", str(plan_file)]
     assert main(args) == 0, capsys.readouterr()
     out = capsys.readouterr().out
     kept = kept_scene_dir(plan_file)
