@@ -325,10 +325,23 @@ def run(args: argparse.Namespace) -> int:
                     return 1
                 if not 0 <= args.rank < len(grasps.grasps):
                     raise ValueError(f"--rank {args.rank}: only {len(grasps.grasps)} grasps")
-            try:
-                chain = engine.plan_chain(steps)
-            except VerbRefusedError as e:
-                print(json.dumps({"ok": False, "reason": str(e)}))
+            chain, refusals = None, []
+            ranks = [args.rank]
+            if steps[0][0] == "plan_grasp" and len(steps) > 1:
+                # A grasp whose later steps (the place, the way home) the arm cannot follow
+                # gives way to the next ones, as plan_grasp passes over unreachable grasps.
+                ranks += list(range(args.rank + 1, min(len(grasps.grasps), args.rank + 5)))
+            for r in ranks:
+                tried = steps
+                if steps[0][0] == "plan_grasp":
+                    tried = [("plan_grasp", {**steps[0][1], "index": r}), *steps[1:]]
+                try:
+                    chain = engine.plan_chain(tried)
+                    break
+                except VerbRefusedError as e:
+                    refusals.append(f"grasp {r}: {e}" if len(ranks) > 1 else str(e))
+            if chain is None:
+                print(json.dumps({"ok": False, "reason": "; ".join(refusals[:2])}))
                 return 1
             plans = [p.plan for p in chain]
             joined = "+".join(p.plan_hash for p in chain)
