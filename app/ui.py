@@ -659,7 +659,6 @@ class OperatorUI:
                 + (f" — {r.reason}" if r.reason else "")
             )
             self.plan_md.content = "plan: none (the scene changed)"
-            self.hand_md.content = _hand_text(self.engine.state().hand)
             self._refresh_approvals()
         elif kind == "hand":
             self.hand_md.content = _hand_text(ev.data.get("hand"))

@@ -71,6 +71,23 @@ class GroundTruth:
         )
 
 
+def label_names(frames: Sequence[Frame]) -> tuple[list[str], list[str]]:
+    """The object and part names the labelled ``frames`` use, in order of first sight
+    (without each frame's background entry 0); frames without labels are passed over."""
+    obj_names: list[str] = []
+    part_names: list[str] = []
+    for f in frames:
+        if f.labels is None:
+            continue
+        for nm in f.labels.object_names[1:]:
+            if nm not in obj_names:
+                obj_names.append(nm)
+        for nm in f.labels.part_names[1:]:
+            if nm not in part_names:
+                part_names.append(nm)
+    return obj_names, part_names
+
+
 def label_gaussians(
     means: torch.Tensor | np.ndarray,  # [N,3] world
     frames: Sequence[Frame],
@@ -85,15 +102,7 @@ def label_gaussians(
         return None
     p = np.asarray(torch.as_tensor(means).detach().cpu().numpy(), dtype=np.float64)
     n = len(p)
-    obj_names: list[str] = []
-    part_names: list[str] = []
-    for f in frames:
-        for nm in f.labels.object_names[1:]:
-            if nm not in obj_names:
-                obj_names.append(nm)
-        for nm in f.labels.part_names[1:]:
-            if nm not in part_names:
-                part_names.append(nm)
+    obj_names, part_names = label_names(frames)
     ov = np.zeros((n, max(len(obj_names), 1)), np.int32)
     pv = np.zeros((n, max(len(part_names), 1)), np.int32)
     for f in frames:

@@ -32,7 +32,7 @@ from robot_io.geometry import backproject, median_spacing
 from robot_io.progress import ProgressFn, no_progress
 from splat.features.lift import sample_map_bilinear
 from splat.features.protocols import FeatureSource, TextEncoder
-from splat.ground_truth import GroundTruth
+from splat.ground_truth import GroundTruth, label_names
 from splat.query import (
     MIN_SIMILARITY,
     QueryConfig,
@@ -114,17 +114,7 @@ def lift_point_features(
     points /= counts[:, None]
     # Pass 2: features and labels, frame by frame, accumulated per voxel.
     obj_acc = part_acc = None
-    obj_names: list[str] = []
-    part_names: list[str] = []
-    for f in frames:
-        if f.labels is None:
-            continue
-        for nm in f.labels.object_names[1:]:
-            if nm not in obj_names:
-                obj_names.append(nm)
-        for nm in f.labels.part_names[1:]:
-            if nm not in part_names:
-                part_names.append(nm)
+    obj_names, part_names = label_names(frames)
     labelled = bool(obj_names)
     ov = np.zeros((n_vox, max(len(obj_names), 1)), np.int32)
     pv = np.zeros((n_vox, max(len(part_names), 1)), np.int32)
