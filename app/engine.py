@@ -182,6 +182,71 @@ class PreparedPlan:
     description: str
 
 
+def chain_hash(plan_hashes: Sequence[str]) -> str:
+    """The hash that names a chain: its plans' hashes, in order (one approval covers them)."""
+    import hashlib
+
+    return hashlib.sha256("+".join(plan_hashes).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class PreparedChain:
+    """A chain of plans shown to the operator (:meth:`Engine.plan_chain`): one approval of
+    ``chain_hash`` runs them in order (:meth:`Engine.execute_chain`), or each step is
+    approved on its own as the prepared plan (``next_step`` becomes it after each)."""
+
+    steps: tuple[PreparedPlan, ...]
+    verbs: tuple[str, ...]  # each step's plan_* verb
+    chain_hash: str
+    # The scene version the next step must find: the one planned on, then the one each of
+    # the chain's own steps left; any other change makes the chain stale.
+    scene_version: str
+    query: Any = None  # the QueryResult planned with (a grasp step's object and Gaussians)
+    done: int = 0  # steps executed, each successfully
+    failed: dict | None = None  # {"step": 1-based, "kind", "reason"} of the step that failed
+
+    @property
+    def finished(self) -> bool:
+        return self.failed is not None or self.done == len(self.steps)
+
+    @property
+    def next_step(self) -> PreparedPlan | None:
+        return None if self.finished else self.steps[self.done]
+
+    def summary(self) -> dict:
+        return {
+            "chain_hash": self.chain_hash,
+            "steps": [
+                {"verb": v, "kind": p.plan.kind, "plan_hash": p.plan_hash}
+                for v, p in zip(self.verbs, self.steps, strict=True)
+            ],
+            "done": self.done,
+            "failed": self.failed,
+        }
+
+
+@dataclass(frozen=True)
+class ChainResult:
+    """What :meth:`Engine.execute_chain` ran: one result per step that ran, in order."""
+
+    ok: bool  # every step ran and succeeded
+    chain_hash: str
+    first_step: int  # 1-based number of the first step this run executed
+    results: tuple[ExecutionResult, ...]
+    failed_step: int | None = None  # 1-based; None when none failed
+    reason: str | None = None  # "step 3 (place): ..." when one failed or was refused
+
+    def to_dict(self) -> dict:
+        return {
+            "ok": self.ok,
+            "chain_hash": self.chain_hash,
+            "first_step": self.first_step,
+            "executions": [r.to_dict() for r in self.results],
+            "failed_step": self.failed_step,
+            "reason": self.reason,
+        }
+
+
 @dataclass(frozen=True)
 class EngineState:
     """A snapshot for views (any thread)."""
@@ -208,6 +273,7 @@ class EngineState:
     # What the hand holds: {"holding": the operator's name of it or None, "since": time.time()
     # of the grasp or None, "grasp_plan": the hash of the plan that grasped it or None}
     hand: dict = field(default_factory=lambda: dict(_EMPTY_HAND))
+    chain: dict | None = None  # the planned chain (PreparedChain.summary) or None
 
 
 _EMPTY_HAND = {"holding": None, "since": None, "grasp_plan": None}
@@ -251,7 +317,8 @@ _NEEDS_ROBOT = {
 }
 
 
-_EXCLUSIVE_WITH_TRACKING = {"scan", "build", "load", "refine", "execute"}
+_MOTIONS = ("execute", "execute_chain")  # the verbs that move the robot, one at a time
+_EXCLUSIVE_WITH_TRACKING = {"scan", "build", "load", "refine", *_MOTIONS}
 _NEEDS_SCENE = {
     "adopt_plan",
     "query",
@@ -311,6 +378,7 @@ class Engine:
         self._track_stop = threading.Event()
         self.proposals: list[Selection] = []
         self.held: Held | None = None  # what the hand holds
+        self.chain: PreparedChain | None = None  # the chain planned last (plan_chain)
         # The last drawer this engine opened: grasp, width, normal, opening (close pushes it)
         self._drawer: dict | None = None
         self._closed = False
@@ -357,7 +425,7 @@ class Engine:
                 grasps=0 if g is None else len(g.grasps),
                 grasp_reason=None if g is None else g.reason,
                 plan_hash=None if self.prepared is None else self.prepared.plan_hash,
-                executing=self._busy == "execute" or "execute" in self._pending,
+                executing=self._motion_queued(),
                 last_execution=None
                 if self.last_execution is None
                 else self.last_execution.to_dict(),
@@ -368,7 +436,11 @@ class Engine:
                 has_robot=self.source.robot is not None,
                 has_features=self.scene is not None and self.scene.decoder is not None,
                 hand=dict(_EMPTY_HAND) if self.held is None else self.held.as_dict(),
+                chain=None if self.chain is None else self.chain.summary(),
             )
+
+    def _motion_queued(self) -> bool:
+        return any(v in _MOTIONS for v in (self._busy, *self._pending))
 
     @property
     def table(self) -> TableInfo | None:
@@ -418,13 +490,16 @@ class Engine:
             raise VerbRefusedError(f"{verb}: there is no scene yet; scan and build (or load) first")
         if verb == "build" and not self.frames and "scan" not in [*self._pending, self._busy]:
             raise VerbRefusedError("build: no frames yet; scan first")
-        if verb == "execute":
+        if verb in _MOTIONS:
             if self.source.robot is None:
-                raise VerbRefusedError(f"execute: {self.source.description} has no robot")
-            if self._busy == "execute" or "execute" in self._pending:
-                raise VerbRefusedError("execute: a motion is already queued or running")
+                raise VerbRefusedError(f"{verb}: {self.source.description} has no robot")
+            if self._motion_queued():
+                raise VerbRefusedError(f"{verb}: a motion is already queued or running")
+        if verb == "execute":
             # Checked again on the worker: a plan queued before this approval may replace it.
             _check_approved_plan(self.prepared, kwargs.get("plan_hash"))
+        if verb == "execute_chain":
+            self._check_chain(kwargs.get("chain_hash"), kwargs.get("from_step"))
         why = _hand_refusal(verb, self.held)
         if why:
             raise VerbRefusedError(why)
@@ -536,8 +611,16 @@ class Engine:
 
     def plan_chain(self, steps: Sequence[tuple[str, dict]]) -> list[PreparedPlan]:
         """Plan ``steps`` (``(verb, kwargs)`` of the plan_* verbs) one after the other, each
-        from where the one before ends; the first becomes the prepared plan."""
+        from where the one before ends; they become :attr:`chain` (approved as a whole with
+        :meth:`execute_chain`), and the first becomes the prepared plan (approved alone with
+        :meth:`execute`; after it runs, the next step is prepared)."""
         return self._call("plan_chain", steps=[(v, dict(k)) for v, k in steps])
+
+    def execute_chain(self, chain_hash: str, from_step: int | None = None) -> ChainResult:
+        """Approve and run the planned chain named by ``chain_hash`` from its next step
+        (``from_step``, 0-based: refused unless it is that step; None: whichever it is),
+        in order, stopping at the first step that fails."""
+        return self._call("execute_chain", chain_hash=chain_hash, from_step=from_step)
 
     def refine(self) -> dict:
         return self._call("refine")
@@ -913,6 +996,7 @@ class Engine:
             result=result,
             plan_hash=prepared.plan_hash,
         )
+        self._chain_step_done(prepared, result)
         return result
 
     # ------------------------------------------------------------------ the hand and tasks
@@ -1240,27 +1324,174 @@ class Engine:
     def _do_plan_close_drawer(self) -> PreparedPlan:
         return self._prepare("plan_close_drawer", self._plan_close_drawer_at(self._start_now()))
 
+    # ------------------------------------------------------------------ chains
     def _do_plan_chain(self, steps: Sequence[tuple[str, dict]]) -> list[PreparedPlan]:
         if not steps:
             raise ValueError("plan_chain: no steps")
         start, out = self._start_now(), []
-        for i, (verb, kwargs) in enumerate(steps):
-            name = _PLANNERS.get(verb)
-            if name is None:
-                raise ValueError(
-                    f"plan_chain: step {i + 1} {verb!r} is not one of {sorted(_PLANNERS)}"
+        # A drawer step queries the handle; the chain's grasp and place steps are the
+        # operator's selection's, so it is put back after each step.
+        qr, grasps = self.query_result, self.grasps
+        try:
+            for i, (verb, kwargs) in enumerate(steps):
+                name = _PLANNERS.get(verb)
+                if name is None:
+                    raise ValueError(
+                        f"plan_chain: step {i + 1} {verb!r} is not one of {sorted(_PLANNERS)}"
+                    )
+                try:
+                    plan = getattr(self, name)(start, **kwargs)
+                    q_end = self._reach_end(verb, plan, start)
+                except (VerbRefusedError, ValueError) as e:
+                    raise VerbRefusedError(f"plan_chain: step {i + 1} ({verb}): {e}") from None
+                finally:
+                    self._keep_selection(qr, grasps)
+                out.append(
+                    PreparedPlan(plan, plan.content_hash(), -1, self.scene_version, plan.describe())
                 )
-            try:
-                plan = getattr(self, name)(start, **kwargs)
-                q_end = self._reach_end(verb, plan, start)
-            except (VerbRefusedError, ValueError) as e:
-                raise VerbRefusedError(f"plan_chain: step {i + 1} ({verb}): {e}") from None
-            out.append(
-                PreparedPlan(plan, plan.content_hash(), -1, self.scene_version, plan.describe())
-            )
-            start = self._after(plan, start, q_end)
+                start = self._after(plan, start, q_end)
+        except Exception:
+            with self._lock:
+                self.chain = None
+            self._emit("chain", "plan_chain", "chain dropped", chain=None)
+            raise
+        chain = PreparedChain(
+            tuple(out),
+            tuple(v for v, _ in steps),
+            chain_hash([p.plan_hash for p in out]),
+            self.scene_version,
+            query=qr,
+        )
+        with self._lock:
+            self.chain = chain
         self._prepare("plan_chain", out[0].plan)
+        self._emit("chain", "plan_chain", f"chain {chain.chain_hash[:12]} planned", chain=chain)
         return out
+
+    def _keep_selection(self, qr: QueryResult | None, grasps: GraspResult | None) -> None:
+        """Put the operator's selection and grasps back if a chain step replaced them."""
+        if self.query_result is qr and self.grasps is grasps:
+            return
+        with self._lock:
+            self.query_result, self.grasps = qr, grasps
+        self._emit("selection", "plan_chain", "selection kept", result=qr)
+        self._emit("grasps", "plan_chain", "grasps kept", result=grasps)
+
+    def chain_refusal(self, chain_hash: Any = None, from_step: Any = None) -> str | None:
+        """Why the planned chain cannot run now (named by ``chain_hash`` from ``from_step``,
+        when given), or None."""
+        ch = self.chain
+        if ch is None:
+            return "execute_chain: no chain is planned; queue steps and plan the chain"
+        name = ch.chain_hash[:12]
+        if chain_hash is not None and (
+            not isinstance(chain_hash, str) or chain_hash.strip() != ch.chain_hash
+        ):
+            named = chain_hash[:12] if isinstance(chain_hash, str) and chain_hash else "(none)"
+            return (
+                f"execute_chain: the chain changed since you looked: you approved chain {named}, "
+                f"the chain now is {name}; look at the chain on screen and approve again"
+            )
+        if ch.failed is not None:
+            return f"execute_chain: chain {name} stopped at step {ch.failed['step']}; plan again"
+        if ch.finished:
+            return f"execute_chain: chain {name} has run to its end; plan a new one"
+        if from_step is not None and from_step != ch.done:
+            return (
+                f"execute_chain: you approved chain {name} from step {_step_no(from_step)}, its "
+                f"next step now is {ch.done + 1}; look at the chain on screen and approve again"
+            )
+        if ch.scene_version != self.scene_version:
+            return f"execute_chain: the scene changed since chain {name} was planned; plan again"
+        if self.query_result is not ch.query:
+            return (
+                f"execute_chain: the selection changed since chain {name} was planned; plan again"
+            )
+        return None
+
+    def _check_chain(self, chain_hash: Any, from_step: Any) -> PreparedChain:
+        why = self.chain_refusal("" if chain_hash is None else chain_hash, from_step)
+        if why:
+            raise VerbRefusedError(why)
+        return self.chain
+
+    def _do_execute_chain(self, chain_hash: str, from_step: int | None = None) -> ChainResult:
+        """Each remaining step through :meth:`_do_execute` (the gate, the hand, the scene),
+        prepared at the scene version its step before left; the first failure stops it."""
+        from robot_io.approval import ApprovalError
+        from robot_io.reach import PlanRefusedError
+
+        chain = self._check_chain(chain_hash, from_step)
+        first, results, why = chain.done, [], None
+        for k in range(first, len(chain.steps)):
+            why = self.chain_refusal(chain_hash, k)
+            if why is None and self._cancel.is_set():
+                why = "cancelled"
+            if why is not None:  # the world changed under the chain, or the operator stopped
+                self._chain_failed(k, chain.steps[k], f"refused before any motion: {why}")
+                break
+            step = chain.steps[k]
+            with self._lock:
+                self.prepared = replace(step, scene_version=self.scene_version)
+            try:
+                result = self._do_execute(step.plan_hash)
+            except (VerbRefusedError, ApprovalError, PlanRefusedError) as e:
+                why = f"refused before any motion: {e}"
+                self._chain_failed(k, step, why)
+                break
+            except Exception as e:
+                self._chain_failed(k, step, f"{type(e).__name__}: {e}")
+                raise
+            results.append(result)
+            if not result.ok:
+                break
+        ch = self.chain
+        failed = None if ch is None or ch.failed is None else ch.failed
+        return ChainResult(
+            ok=failed is None and ch is not None and ch.done == len(ch.steps),
+            chain_hash=chain.chain_hash,
+            first_step=first + 1,
+            results=tuple(results),
+            failed_step=None if failed is None else failed["step"],
+            reason=None
+            if failed is None
+            else f"step {failed['step']} ({failed['kind']}): {failed['reason']}",
+        )
+
+    def _chain_failed(self, k: int, step: PreparedPlan, reason: str) -> None:
+        with self._lock:
+            ch = self.chain
+            if ch is None or ch.failed is not None:
+                return
+            ch = replace(ch, failed={"step": k + 1, "kind": step.plan.kind, "reason": reason})
+            self.chain = ch
+        self._emit("chain", self._busy, f"chain stopped at step {k + 1}: {reason}", chain=ch)
+
+    def _chain_step_done(self, prepared: PreparedPlan, result: ExecutionResult) -> None:
+        """After an execution: when it was the chain's next step (approved alone or with the
+        chain), the chain moves on, or stops at it; alone, the next step is prepared."""
+        with self._lock:
+            ch = self.chain
+            nxt = None if ch is None else ch.next_step
+            if nxt is None or nxt.plan_hash != prepared.plan_hash:
+                return
+            if ch.scene_version != prepared.scene_version:
+                return  # the chain was stale: this ran as a plan of its own
+            if result.ok:
+                ch = replace(ch, done=ch.done + 1, scene_version=self.scene_version)
+            else:
+                reason = result.reason or result.error_kind or "failed"
+                at = f" at {result.failed_step}" if result.failed_step else ""
+                failed = {"step": ch.done + 1, "kind": prepared.plan.kind, "reason": reason + at}
+                ch = replace(ch, failed=failed)
+            self.chain = ch
+        if ch.failed is not None:
+            msg = f"chain stopped at step {ch.failed['step']}: {ch.failed['reason']}"
+        else:
+            msg = f"chain step {ch.done}/{len(ch.steps)} done"
+        self._emit("chain", "execute", msg, chain=ch)
+        if ch.next_step is not None and self._busy != "execute_chain":
+            self._prepare("plan_chain", ch.next_step.plan)
 
     def _do_propose_objects(self) -> list[Selection]:
         """Geometric object proposals (no language model needed): clusters on the table."""
@@ -1482,6 +1713,11 @@ def _drawer_after(plan: Plan, drawer: dict | None) -> dict | None:
     }
 
 
+def _step_no(value: Any) -> str:
+    """A 0-based step index as the operator counts it (1-based), whatever was sent."""
+    return str(value + 1) if isinstance(value, int) else repr(value)
+
+
 def _without_time(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "seconds"}
 
@@ -1514,7 +1750,11 @@ def _done_message(verb: str, result: Any) -> str:
     if verb.startswith("plan_") and isinstance(result, PreparedPlan):
         return f"{result.plan.kind} plan {result.plan_hash[:12]} ready: approve to execute"
     if verb == "plan_chain" and isinstance(result, list):
-        return f"{len(result)} plans ready: approve each to execute"
+        return f"{len(result)} plans ready: approve the chain, or each step on its own"
+    if verb == "execute_chain" and isinstance(result, ChainResult):
+        if result.ok:
+            return f"chain {result.chain_hash[:12]}: every step executed"
+        return f"chain {result.chain_hash[:12]} stopped at {result.reason}"
     if verb == "execute" and isinstance(result, ExecutionResult):
         if result.ok and result.kind != "grasp":
             return f"executed the {result.kind} plan"

@@ -57,15 +57,36 @@ def check_update(handle: Any, updates: Any) -> str | None:
             return f"{value!r} is not one of the options"
         return None
     if isinstance(current, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return f"expected a number, got {value!r}"
-        if not math.isfinite(value):
-            return f"expected a finite number, got {value!r}"
         lo, hi = getattr(handle, "min", None), getattr(handle, "max", None)
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            return f"{value} is outside [{lo}, {hi}]"
+        return _number_problem(value, lo, hi)
+    if isinstance(current, tuple) and current and all(_is_number(v) for v in current):
+        # A vector input (the place point): as many finite numbers, each within its bounds.
+        if not isinstance(value, (list, tuple)) or len(value) != len(current):
+            return f"expected {len(current)} numbers, got {value!r}"
+        n = len(current)
+        los = getattr(handle, "min", None) or (None,) * n
+        his = getattr(handle, "max", None) or (None,) * n
+        for v, lo, hi in zip(value, los, his, strict=False):
+            why = _number_problem(v, lo, hi)
+            if why:
+                return why
         return None
     return f"inputs of type {type(current).__name__} are not accepted from a client"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _number_problem(value: Any, lo: Any, hi: Any) -> str | None:
+    """Why ``value`` is not a finite number in [lo, hi] (None: unbounded there), or None."""
+    if not _is_number(value):
+        return f"expected a number, got {value!r}"
+    if not math.isfinite(value):
+        return f"expected a finite number, got {value!r}"
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        return f"{value} is outside [{lo}, {hi}]"
+    return None
 
 
 def guard_gui_updates(

@@ -155,6 +155,63 @@ def _hand_text(hand: dict | None) -> str:
     return f"hand: holds **{hand['holding']}** (place, put back or release it)"
 
 
+# The steps a chain can queue (the "Chain step" choices), each one of the engine's plan_* verbs.
+CHAIN_STEPS = {
+    "Open drawer": "plan_open_drawer",
+    "Pick (the chosen grasp)": "plan_grasp",
+    "Place at x, y": "plan_place",
+    "Put back": "plan_put_back",
+    "Release": "plan_release",
+    "Close drawer": "plan_close_drawer",
+    "Home": "plan_home",
+}
+MAX_CHAIN_STEPS = 12  # the longest chain the page queues
+
+
+def _chain_text(
+    queue: list[tuple[str, dict, str]],  # (verb, kwargs, what the operator reads)
+    chain: Any,  # app.engine.PreparedChain or None
+    planned_queue: list | None,  # the queue as it was when the chain was planned
+    blocker: str | None,  # why the chain cannot run now (Engine.chain_refusal)
+    running: bool,  # the engine is running the chain now
+) -> str:
+    """The chain panel: the queued steps, then the planned chain's plans and where it is."""
+    lines = ["**chain** queued: " + (" → ".join(t for _, _, t in queue) if queue else "none")]
+    if chain is None:
+        return "\n\n".join(lines)
+    n = len(chain.steps)
+    lines.append(
+        f"planned chain `{chain.chain_hash[:12]}` ({n} steps): approve it once, or each step "
+        "on its own (the plan above)"
+    )
+    if planned_queue is not None and planned_queue != queue:
+        lines.append("the queue changed since this chain was planned: plan the chain again")
+    failed = (chain.failed or {}).get("step")
+    for k, p in enumerate(chain.steps):
+        if k < chain.done:
+            mark = "done"
+        elif failed == k + 1:
+            mark = "**failed**"
+        elif failed is not None:
+            mark = "not run"
+        else:
+            mark = "running" if running and k == chain.done else ("next" if k == chain.done else "")
+        lines.append(
+            f"{k + 1}. {p.plan.kind} plan `{p.plan_hash[:12]}` {mark}\n```\n{p.description}\n```"
+        )
+    if chain.failed is not None:
+        f = chain.failed
+        rest = {n - 1: f" (step {n} did not run)", n: ""}.get(
+            f["step"], f" (steps {f['step'] + 1}–{n} did not run)"
+        )
+        lines.append(f"**stopped at step {f['step']} ({f['kind']}): {f['reason']}**{rest}")
+    elif chain.done == n:
+        lines.append("**every step executed**")
+    elif blocker and not running:
+        lines.append(f"cannot run: {blocker.removeprefix('execute_chain: ')}")
+    return "\n\n".join(lines)
+
+
 # ---------------------------------------------------------------------------- the app
 class OperatorUI:
     """The operator page for ``engine`` on ``server``; see the module docstring."""
@@ -167,10 +224,15 @@ class OperatorUI:
         self._lock = threading.RLock()
         self._command = CommandLock()  # the one client that holds the operator controls
         self._limiter = UnlockLimiter(config.unlock)
-        # client id -> its Approve button and the plan hash that button approves
-        self._approve_buttons: dict[int, tuple[Any, str | None]] = {}
+        # client id -> its Approve button, the plan hash it approves, and what it names
+        self._approve_buttons: dict[int, tuple[Any, str | None, str]] = {}
+        # client id -> its Approve chain button, the (chain hash, next step) it approves, ...
+        self._chain_buttons: dict[int, tuple[Any, tuple[str, int] | None, str]] = {}
         self._approve_folders: dict[int, Any] = {}  # client id -> its own "Approve" folder
-        self._retired_approvals: dict[str, str] = {}  # removed button's uuid -> its plan hash
+        self._retired_approvals: dict[str, str] = {}  # removed button's uuid -> what it named
+        # The operator's queued chain steps (verb, kwargs, text), and the queue as planned
+        self._chain_queue: list[tuple[str, dict, str]] = []
+        self._planned_queue: list[tuple[str, dict, str]] | None = None
         self._splats = None
         self._splat_index: np.ndarray | None = None
         self._tracked_node = None
@@ -239,6 +301,21 @@ class OperatorUI:
             self.drawer_m = gui.add_slider("Drawer distance [m]", 0.02, 0.25, 0.01, 0.12)
             self.open_drawer_button = gui.add_button("Plan open drawer")
             self.close_drawer_button = gui.add_button("Plan close drawer")
+        self.chain_folder = gui.add_folder("Task chain")
+        with self.chain_folder:
+            names = list(CHAIN_STEPS)
+            self.chain_step = gui.add_dropdown(
+                "Chain step",
+                names,
+                initial_value=names[0],
+                hint="a pick takes the chosen grasp, a place the place point, a drawer the "
+                "drawer distance, as they are when the step is added",
+            )
+            self.chain_add_button = gui.add_button("Add step", icon=viser.Icon.PLUS)
+            self.chain_undo_button = gui.add_button("Remove last step", icon=viser.Icon.BACKSPACE)
+            self.chain_clear_button = gui.add_button("Clear chain", icon=viser.Icon.TRASH)
+            self.chain_plan_button = gui.add_button("Plan chain", icon=viser.Icon.LIST_CHECK)
+            self.chain_md = gui.add_markdown(_chain_text([], None, None, None, False))
         self.tracking_folder = gui.add_folder("Tracking")
         with self.tracking_folder:
             self.track_toggle = gui.add_checkbox("Track displacements", False)
@@ -315,6 +392,7 @@ class OperatorUI:
         if self.config.passcode is not None:
             self._add_unlock(client)
         self._refresh_approval(client, self.engine.prepared)
+        self._refresh_chain_button(client)
 
     def _add_unlock(self, client: viser.ClientHandle) -> None:
         with client.gui.add_folder("Operator", order=-1):
@@ -378,6 +456,7 @@ class OperatorUI:
             log.info("operator controls freed: client %s left", client.client_id)
         with self._lock:
             self._approve_buttons.pop(client.client_id, None)
+            self._chain_buttons.pop(client.client_id, None)
             self._approve_folders.pop(client.client_id, None)
 
     def _client(self, client_id: int) -> viser.ClientHandle | None:
@@ -401,14 +480,14 @@ class OperatorUI:
 
     def _on_unknown_input(self, client_id: int, uuid: str) -> None:
         with self._lock:
-            plan_hash = self._retired_approvals.get(uuid)
+            named = self._retired_approvals.get(uuid)
         client = self._client(client_id)
-        if plan_hash is not None and client is not None:
+        if named is not None and client is not None:
             self._notify(
                 client,
                 "Refused",
-                f"the plan changed since you looked: plan {plan_hash[:12]} is no longer the "
-                "plan; look at the plan on screen and approve again",
+                f"the plan changed since you looked: {named} is no longer the plan; look at "
+                "the plan on screen and approve again",
             )
 
     # ------------------------------------------------------------------ approval
@@ -420,24 +499,58 @@ class OperatorUI:
         carries that plan's hash, and the engine refuses it."""
         plan_hash = None if prepared is None else prepared.plan_hash
         label = "Approve & execute" + ("" if plan_hash is None else f" plan {plan_hash[:12]}")
+        named = "" if plan_hash is None else f"plan {plan_hash[:12]}"
+        self._swap_button(client, self._approve_buttons, plan_hash, label, named, self._on_approve)
+
+    def _refresh_chain_button(self, client: viser.ClientHandle) -> None:
+        """Give ``client`` an Approve chain button bound to the chain's hash and next step
+        (disabled while the chain cannot run), made anew for each, like Approve."""
+        eng, key = self.engine, None
+        chain = eng.chain
+        if chain is not None and eng.chain_refusal() is None and not self._chain_running():
+            key = (chain.chain_hash, chain.done)
+        named = ""
+        if key is not None:
+            named = f"chain {key[0][:12]}" + (f" from step {key[1] + 1}" if key[1] else "")
+        label = "Approve " + (named or "chain") + " & execute"
+        self._swap_button(
+            client, self._chain_buttons, key, label, named, self._on_approve_chain, order=1.0
+        )
+
+    def _swap_button(
+        self,
+        client: viser.ClientHandle,
+        buttons: dict,
+        key: Any,
+        label: str,
+        named: str,
+        on_press: Callable[[Any, int, Any], None],
+        order: float = 0.0,
+    ) -> None:
+        """``client``'s button in ``buttons`` bound to ``key`` (disabled for None), in its own
+        Approve folder; a button for another key is removed and remembered as retired."""
         with self._lock:
-            old, old_hash = self._approve_buttons.get(client.client_id, (None, None))
-            if old is not None and old_hash == plan_hash:
+            old, old_key, old_named = buttons.get(client.client_id, (None, None, ""))
+            if old is not None and old_key == key:
                 return
             folder = self._approve_folders.get(client.client_id)
             if folder is None:  # the client's own, so no other page ever holds its buttons
-                order = (self.grasps_folder.order + self.tracking_folder.order) / 2
-                folder = client.gui.add_folder("Approve", order=order)
+                order_f = (self.grasps_folder.order + self.tracking_folder.order) / 2
+                folder = client.gui.add_folder("Approve", order=order_f)
                 self._approve_folders[client.client_id] = folder
             with folder:
                 button = client.gui.add_button(
-                    label, icon=viser.Icon.PLAYER_PLAY, color="red", disabled=plan_hash is None
+                    label,
+                    icon=viser.Icon.PLAYER_PLAY,
+                    color="red",
+                    disabled=key is None,
+                    order=order,
                 )
-            button.on_click(lambda e, h=plan_hash, c=client.client_id: self._on_approve(e, c, h))
-            self._approve_buttons[client.client_id] = (button, plan_hash)
+            button.on_click(lambda e, k=key, c=client.client_id: on_press(e, c, k))
+            buttons[client.client_id] = (button, key, named)
             if old is not None:
-                if old_hash is not None:
-                    self._retired_approvals[old._impl.uuid] = old_hash
+                if old_key is not None:
+                    self._retired_approvals[old._impl.uuid] = old_named
                     while len(self._retired_approvals) > 256:
                         self._retired_approvals.pop(next(iter(self._retired_approvals)))
                 old.remove()
@@ -446,6 +559,22 @@ class OperatorUI:
         prepared = self.engine.prepared
         for client in list(self.server.get_clients().values()):
             self._refresh_approval(client, prepared)
+        self._refresh_chain()
+
+    def _refresh_chain(self) -> None:
+        """The chain panel and every client's Approve chain button, as the chain is now."""
+        eng = self.engine
+        with self._lock:  # one refresh at a time: the last one shows the chain as it is
+            queue, planned = list(self._chain_queue), self._planned_queue
+            running = self._chain_running()
+            blocker = eng.chain_refusal()
+            self.chain_md.content = _chain_text(queue, eng.chain, planned, blocker, running)
+            for client in list(self.server.get_clients().values()):
+                self._refresh_chain_button(client)
+
+    def _chain_running(self) -> bool:
+        st = self.engine.state()
+        return st.busy == "execute_chain" or "execute_chain" in st.queued
 
     def _on_approve(self, event: Any, owner_id: int, plan_hash: str | None) -> None:
         client = getattr(event, "client", None)
@@ -455,6 +584,86 @@ class OperatorUI:
             self._tell(client, "Refused", "no plan to approve: pick a grasp")
             return
         self._submit(event, "execute", plan_hash=plan_hash)
+
+    def _on_approve_chain(self, event: Any, owner_id: int, key: tuple[str, int] | None) -> None:
+        if event.client_id != owner_id:
+            return  # only the client whose page drew the button can press it
+        if key is None:
+            self._tell(
+                getattr(event, "client", None),
+                "Refused",
+                "no chain to approve: queue steps and plan the chain",
+            )
+            return
+        self._submit(event, "execute_chain", chain_hash=key[0], from_step=key[1])
+
+    # ------------------------------------------------------------------ the chain queue
+    def _chain_step_of(self, name: str) -> tuple[str, dict, str]:
+        """The queued step for choice ``name``, with the inputs as they are now; raises
+        ValueError with the reason when it cannot be queued."""
+        verb = CHAIN_STEPS.get(name)
+        if verb is None:
+            raise ValueError(f"chain step {name!r} is not one of {list(CHAIN_STEPS)}")
+        if verb == "plan_grasp":
+            choice = self.grasp_choice.value
+            if choice.startswith("#"):
+                k = int(choice[1:].split()[0])
+                return verb, {"index": k}, f"pick grasp #{k}"
+            g = self.engine.grasps
+            if g is None or not g.grasps:
+                raise ValueError("pick: no grasps proposed; query and propose grasps first")
+            return verb, {"index": 0}, "pick the top grasp #0"
+        if verb == "plan_place":
+            x, y = (float(v) for v in self.place_xy.value)
+            yaw = None if self.place_keep_yaw.value else float(self.place_yaw.value)
+            turn = "its yaw kept" if yaw is None else f"yaw {yaw:g}°"
+            return (
+                verb,
+                {"x_m": x, "y_m": y, "yaw_deg": yaw},
+                f"place at ({x:.3f}, {y:.3f}) m, {turn}",
+            )
+        if verb == "plan_open_drawer":
+            d = float(self.drawer_m.value)
+            return verb, {"distance_m": d}, f"open drawer {d:.2f} m"
+        return verb, {}, name.lower()
+
+    def _on_chain_add(self, event: Any) -> None:
+        if not self._operator_only(event, "add a chain step"):
+            return
+        try:
+            step = self._chain_step_of(self.chain_step.value)
+        except ValueError as e:
+            self._tell(event.client, "Refused", str(e))
+            return
+        with self._lock:
+            if len(self._chain_queue) >= MAX_CHAIN_STEPS:
+                self._tell(event.client, "Refused", f"a chain has {MAX_CHAIN_STEPS} steps at most")
+                return
+            self._chain_queue.append(step)
+        self._refresh_chain()
+
+    def _on_chain_edit(self, event: Any, what: str) -> None:
+        """Remove the last queued step ("undo") or all of them ("clear")."""
+        if not self._operator_only(event, f"{what} the chain"):
+            return
+        with self._lock:
+            if what == "clear":
+                self._chain_queue.clear()
+            elif self._chain_queue:
+                self._chain_queue.pop()
+        self._refresh_chain()
+
+    def _on_chain_plan(self, event: Any) -> None:
+        if not self._operator_only(event, "plan the chain"):
+            return
+        with self._lock:
+            queue = list(self._chain_queue)
+        if not queue:
+            self._tell(event.client, "Refused", "plan the chain: no steps queued; add steps first")
+            return
+        if self._submit(event, "plan_chain", steps=[(v, dict(k)) for v, k, _ in queue]):
+            with self._lock:
+                self._planned_queue = queue
 
     # ------------------------------------------------------------------ intents
     def _submit(self, event: Any, verb: str, **kwargs: Any) -> bool:
@@ -513,6 +722,10 @@ class OperatorUI:
             lambda e: self._submit(e, "plan_open_drawer", distance_m=float(self.drawer_m.value))
         )
         self.close_drawer_button.on_click(lambda e: self._submit(e, "plan_close_drawer"))
+        self.chain_add_button.on_click(self._on_chain_add)
+        self.chain_undo_button.on_click(lambda e: self._on_chain_edit(e, "undo"))
+        self.chain_clear_button.on_click(lambda e: self._on_chain_edit(e, "clear"))
+        self.chain_plan_button.on_click(self._on_chain_plan)
         self.server.scene.on_click(modifier="shift")(self._on_table_click)
 
     def _on_place(self, event: Any) -> None:
@@ -630,6 +843,8 @@ class OperatorUI:
                 self._refresh_scene_list()
             if kind != "started":
                 self._refresh_approvals()  # a plan the verb dropped has no button
+            elif ev.verb == "execute_chain":
+                self._refresh_chain()  # running: nothing to approve until it ends
         elif kind == "scene":
             if ev.verb == "scan":
                 self._draw_frusta()
@@ -646,11 +861,24 @@ class OperatorUI:
         elif kind == "plan":
             p = ev.data["prepared"]
             what = f"grasp #{p.grasp_index}" if p.grasp_index >= 0 else _plan_kind(p)
+            chain = self.engine.chain
+            if chain is not None and getattr(chain.next_step, "plan_hash", None) == p.plan_hash:
+                what = f"chain step {chain.done + 1}/{len(chain.steps)}: {what}"
             self.plan_md.content = (
                 f"plan `{p.plan_hash[:12]}` ({what}); approve to execute:\n\n```\n"
                 f"{p.description}\n```"
             )
             self._refresh_approvals()
+        elif kind == "chain":
+            self._refresh_chain()
+            chain = ev.data.get("chain")
+            if (
+                chain is not None
+                and chain.failed is not None
+                and ev.message.startswith("chain stopped")
+            ):
+                for c in self.server.get_clients().values():
+                    self._notify(c, "chain stopped", ev.message)
         elif kind == "executed":
             r = ev.data["result"]
             self.execution_md.content = (

@@ -14,6 +14,7 @@ caller can see the object (the simulator's ground truth), the object rose at lea
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -139,7 +140,8 @@ class Executor:
             if self._abort.is_set():
                 res.reason, res.error_kind, res.failed_step = "aborted", "stopped", step.label
                 break
-            self._progress("execute", i, n)
+            if self._report(i, n, res, step.label):
+                break
             try:
                 failure = self._step(step, res, z0)
             except MotionError as e:
@@ -157,9 +159,22 @@ class Executor:
             res.steps_done = i + 1
         else:
             res.ok = self._judge(plan, res, expected_width)
-        self._progress("execute", res.steps_done, n)
+        with contextlib.suppress(Exception):  # a cancel after the last step: nothing to stop
+            self._progress("execute", res.steps_done, n)
         res.seconds = time.perf_counter() - t0
         return res
+
+    def _report(self, done: int, n: int, res: ExecutionResult, label: str) -> bool:
+        """Progress to the caller before step ``label``; a callback that raises is the caller
+        cancelling: no step follows, and the result says how far the plan got (the engine
+        derives the hand's state from it)."""
+        try:
+            self._progress("execute", done, n)
+        except Exception as e:
+            res.reason, res.error_kind, res.failed_step = f"cancelled: {e}", "stopped", label
+            res.log.append(f"{label}: cancelled before it started")
+            return True
+        return False
 
     def _step(self, step, res: ExecutionResult, z0: float | None) -> tuple[str, str] | None:
         """Run one step; a ``(kind, reason)`` pair when it failed without an exception."""

@@ -22,6 +22,9 @@ class HostileClient:
             f"ws://127.0.0.1:{server.get_port()}",
             subprotocols=[f"viser-v{viser.__version__}"],
             max_size=None,
+            # It never reads: unbounded, what the server sends never backs up into a close
+            # that waits out its timeout (a busy page sends many updates).
+            max_queue=None,
         )
         self.send(
             {

@@ -7,6 +7,7 @@ asked to move); clients connect over the websocket and send viser's wire message
 
 from __future__ import annotations
 
+import contextlib
 import logging
 
 import pytest
@@ -25,10 +26,6 @@ def page(tmp_path):
     """(ui, engine, submitted): the page with a passcode; ``submitted`` records every verb
     the page queued (execute, save and load are recorded, not run), ``ui.notes`` every note
     the page sent one client (a refusal is one: tests wait for it, not for a time)."""
-    from app.ui import OperatorUI, UIConfig
-    from app.viewer import make_server
-
-    server = make_server("127.0.0.1", 0)
     eng = _engine(robot=_FakeRobot())
     submitted: list[tuple[str, dict]] = []
     real_submit = eng.submit
@@ -42,13 +39,26 @@ def page(tmp_path):
     eng.submit = submit
     stops: list[int] = []
     eng.stop_robot = lambda: stops.append(1)
+    with open_page(tmp_path, eng) as ui:
+        ui.stops = stops
+        yield ui, eng, submitted
+
+
+@contextlib.contextmanager
+def open_page(tmp_path, eng):
+    """The operator page with a passcode over ``eng`` on a real viser server (closed with
+    the engine after); ``ui.connect()`` opens a hostile client and ``ui.notes`` records
+    (client id, title, body) of each note the page sent one client."""
+    from app.ui import OperatorUI, UIConfig
+    from app.viewer import make_server
+
+    server = make_server("127.0.0.1", 0)
     config = UIConfig(
         passcode=PASSCODE,
         scenes_dir=tmp_path / "scenes",
         unlock=UnlockLimitConfig(free_attempts=2, first_wait_s=30.0),
     )
     ui = OperatorUI(server, eng, config)
-    ui.stops = stops
     notes: list[tuple[int, str, str]] = []  # (client id, title, body) of each note to a client
     notify = ui._notify
     ui._notify = lambda client, title, body, **kw: (
@@ -66,7 +76,7 @@ def page(tmp_path):
 
     ui.connect = connect
     try:
-        yield ui, eng, submitted
+        yield ui
     finally:
         for c in clients:
             c.close()

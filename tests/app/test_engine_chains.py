@@ -1,0 +1,171 @@
+"""Task chains on the engine, on the fake arm of test_engine_tasks: one approval of the
+chain's hash runs every step in order; a step that fails stops the chain, which says which
+and why, with the hand and the Gaussians as the steps that really ran left them; a chain
+approved step by step; a stale or another chain refused before anything moves; a cancel
+between a plan's steps leaves the hand as the steps that ran left it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from app.engine import AppConfig, Engine, QueryResult, VerbRefusedError, chain_hash
+from grasp import GraspResult
+from robot_io.franky_robot import MotionError, RobotConfig
+from robot_io.plans import PlanConfig
+from splat.query import Selection
+from tests.app.test_engine import FakeSource
+from tests.app.test_engine_tasks import TABLE, FakeArm, _scene, _top_down_grasp
+
+MUG_XY = (0.35, 0.15)
+PLACE_XY = (0.45, 0.2)
+STEPS = [("plan_grasp", {"index": 0}), ("plan_place", {"x_m": PLACE_XY[0], "y_m": PLACE_XY[1]})]
+STEPS += [("plan_home", {})]
+
+
+class FailingArm(FakeArm):
+    """The fake arm, whose next move can be made to stop in a reflex (as a collision would)."""
+
+    def __init__(self):
+        super().__init__()
+        self.fail_next_move = False
+
+    def move(self, T_base_ee, dynamics: float = 1.0) -> None:
+        if self.fail_next_move:
+            self.fail_next_move = False
+            raise MotionError("reflex: cartesian reflex (test)", "reflex", True)
+        super().move(T_base_ee, dynamics)
+
+
+def chain_engine() -> Engine:
+    """An engine on the failing fake arm over test_engine_tasks' tabletop, with the mug
+    selected (as a query would) and one top-down grasp on it proposed."""
+    src = FakeSource(robot=FailingArm())
+    src.table = TABLE
+    cfg = AppConfig(features="none", plan=replace(PlanConfig(), hold_s=0.0, settle_s=0.0))
+    eng = Engine(src, cfg)
+    eng.scene, eng.mug_idx = _scene()
+    sel = Selection(eng.mug_idx, torch.ones(len(eng.mug_idx)), text="mug")
+    eng.query_result = QueryResult("mug", "", sel, None, (), eng.scene_version)
+    eng.grasps = GraspResult([_top_down_grasp(MUG_XY)])
+    return eng
+
+
+@pytest.fixture
+def engine():
+    eng = chain_engine()
+    yield eng
+    eng.close()
+
+
+def _mug_xy(eng: Engine) -> np.ndarray:
+    return eng.scene.means[eng.mug_idx].mean(0).numpy()[:2]
+
+
+def test_one_approval_runs_the_chain_to_its_end(engine):
+    plans = engine.plan_chain(STEPS)
+    chain = engine.chain
+    assert chain.chain_hash == chain_hash([p.plan_hash for p in plans])
+    assert [p.plan_hash for p in chain.steps] == [p.plan_hash for p in plans]
+    assert engine.state().chain["done"] == 0 and engine.state().hand["holding"] is None
+    result = engine.execute_chain(chain.chain_hash)
+    assert result.ok, result.reason
+    assert [r.kind for r in result.results] == ["grasp", "place", "home"]
+    assert all(r.ok for r in result.results) and result.first_step == 1
+    assert engine.chain.done == 3 and engine.chain.failed is None
+    assert engine.state().hand["holding"] is None
+    np.testing.assert_allclose(_mug_xy(engine), PLACE_XY, atol=1e-4)
+    np.testing.assert_allclose(engine.source.robot.q, RobotConfig().home_q_rad)
+    assert engine.prepared is None  # nothing left to approve
+    with pytest.raises(VerbRefusedError, match="has run to its end; plan a new one"):
+        engine.execute_chain(chain.chain_hash)
+
+
+def test_a_failing_step_stops_the_chain_and_the_hand_keeps_what_it_holds(engine):
+    arm = engine.source.robot
+    engine.plan_chain(STEPS)
+    mug_before = engine.scene.means[engine.mug_idx].clone()
+
+    def reflex_after_the_grasp(ev):  # on the worker, between the chain's steps
+        if ev.kind == "executed" and ev.data["result"].kind == "grasp":
+            arm.fail_next_move = True
+
+    engine.add_listener(reflex_after_the_grasp)
+    result = engine.execute_chain(engine.chain.chain_hash)
+    assert not result.ok and result.failed_step == 2
+    assert result.reason.startswith("step 2 (place): reflex: cartesian reflex (test) at ")
+    assert [(r.kind, r.ok) for r in result.results] == [("grasp", True), ("place", False)]
+    assert engine.chain.failed["step"] == 2 and engine.chain.done == 1
+    assert "stopped at step 2 (place)" in engine.state().status
+    # The place stopped at its first move: the mug is still in the hand, its Gaussians
+    # where the grasp found them, and the home step never ran.
+    assert engine.state().hand["holding"] == "mug"
+    assert torch.equal(engine.scene.means[engine.mug_idx], mug_before)
+    assert arm.joint_moves == 0
+    with pytest.raises(VerbRefusedError, match="stopped at step 2; plan again"):
+        engine.submit("execute_chain", chain_hash=engine.chain.chain_hash)
+    # The engine goes on from what really happened: the held mug can be put down.
+    release = engine.plan_release()
+    assert engine.execute(release.plan_hash).ok
+    assert engine.state().hand["holding"] is None
+
+
+def test_each_step_approved_on_its_own_then_the_rest_at_once(engine):
+    plans = engine.plan_chain(STEPS)
+    h = engine.chain.chain_hash
+    assert engine.prepared.plan_hash == plans[0].plan_hash
+    assert engine.execute(plans[0].plan_hash).ok
+    # The chain moved on, and its next step is the plan to approve now.
+    assert engine.chain.done == 1 and engine.prepared.plan_hash == plans[1].plan_hash
+    with pytest.raises(VerbRefusedError, match="from step 1, its next step now is 2"):
+        engine.submit("execute_chain", chain_hash=h, from_step=0)
+    result = engine.execute_chain(h, from_step=1)
+    assert result.ok and result.first_step == 2
+    assert [r.kind for r in result.results] == ["place", "home"]
+    np.testing.assert_allclose(_mug_xy(engine), PLACE_XY, atol=1e-4)
+
+
+def test_a_stale_or_another_chain_is_refused_before_anything_moves(engine):
+    arm = engine.source.robot
+    engine.plan_chain(STEPS)
+    h = engine.chain.chain_hash
+    with pytest.raises(VerbRefusedError, match="the chain changed since you looked"):
+        engine.submit("execute_chain", chain_hash="0" * 64)
+    with pytest.raises(VerbRefusedError, match="the chain changed since you looked"):
+        engine.submit("execute_chain", chain_hash=None)
+    q = arm.q.copy()
+    engine._scene_changed("a tracked object moved (test)")
+    with pytest.raises(VerbRefusedError, match=r"the scene changed since chain .* was planned"):
+        engine.submit("execute_chain", chain_hash=h)
+    engine.plan_chain(STEPS)  # planned again: approvable again, under a hash of its own
+    with engine._lock:
+        engine.query_result = replace(engine.query_result, object_text="cup")
+    with pytest.raises(VerbRefusedError, match="the selection changed since chain"):
+        engine.submit("execute_chain", chain_hash=engine.chain.chain_hash)
+    np.testing.assert_array_equal(arm.q, q)
+    assert engine.last_execution is None
+    with pytest.raises(VerbRefusedError, match=r"step 2 \(plan_release\)"):
+        engine.plan_chain([("plan_home", {}), ("plan_release", {})])
+    assert engine.chain is None  # a chain that could not be planned leaves none to approve
+
+
+def test_a_cancel_between_steps_leaves_the_hand_as_the_steps_left_it(engine):
+    """The operator's Cancel during a grasp: no step follows, and the close that ran
+    before it is known to the engine (the hand holds the mug)."""
+    prepared = engine.plan_grasp(0)
+    labels = [s.label for s in prepared.plan.steps]
+    after_close = labels.index("close") + 1
+
+    def cancel_during_the_close(ev):  # heard as the close starts; the next report stops it
+        if ev.kind == "progress" and ev.verb == "execute" and ev.data["done"] == after_close - 1:
+            engine.cancel()
+
+    engine.add_listener(cancel_during_the_close)
+    result = engine.execute(prepared.plan_hash)
+    assert not result.ok and result.error_kind == "stopped"
+    assert result.reason.startswith("cancelled") and result.steps_done == after_close
+    assert result.failed_step == labels[after_close]
+    assert engine.state().hand["holding"] == "mug"
