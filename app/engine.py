@@ -7,7 +7,10 @@ Verbs: :meth:`Engine.scan`, :meth:`~Engine.build`, :meth:`~Engine.query`,
 task verbs :meth:`~Engine.plan_place`, :meth:`~Engine.plan_put_back`,
 :meth:`~Engine.plan_release`, :meth:`~Engine.plan_home`, :meth:`~Engine.plan_open_drawer` /
 :meth:`~Engine.plan_close_drawer`. Each ``plan_*`` verb only prepares a plan; it runs
-through :meth:`~Engine.execute` like a grasp.
+through :meth:`~Engine.execute` like a grasp. :meth:`~Engine.plan_chain` plans several, each
+from where the one before ends (a :class:`PreparedChain`); :meth:`~Engine.execute_chain`
+runs them on one approval of the chain's hash, stopping at the first that fails, or each is
+approved on its own.
 
 The hand: the engine knows what the hand holds (``EngineState.hand``), from what each
 executed plan did. A grasp (or a drawer) is refused while it holds something; a place,
@@ -989,6 +992,7 @@ class Engine:
         self._after_execution(prepared, result)
         # The world changed (an object was lifted, or the arm stopped somewhere).
         self._scene_changed(f"executed {prepared.plan.kind} plan")
+        following = self._chain_step_done(prepared, result)  # at the version this step left
         self._emit(
             "executed",
             "execute",
@@ -996,7 +1000,8 @@ class Engine:
             result=result,
             plan_hash=prepared.plan_hash,
         )
-        self._chain_step_done(prepared, result)
+        if following is not None:  # a step approved alone: the chain's next one is shown
+            self._prepare("plan_chain", following.plan)
         return result
 
     # ------------------------------------------------------------------ the hand and tasks
@@ -1428,6 +1433,7 @@ class Engine:
             if why is None and self._cancel.is_set():
                 why = "cancelled"
             if why is not None:  # the world changed under the chain, or the operator stopped
+                why = why.removeprefix("execute_chain: ")
                 self._chain_failed(k, chain.steps[k], f"refused before any motion: {why}")
                 break
             step = chain.steps[k]
@@ -1435,13 +1441,16 @@ class Engine:
                 self.prepared = replace(step, scene_version=self.scene_version)
             try:
                 result = self._do_execute(step.plan_hash)
-            except (VerbRefusedError, ApprovalError, PlanRefusedError) as e:
-                why = f"refused before any motion: {e}"
-                self._chain_failed(k, step, why)
-                break
             except Exception as e:
-                self._chain_failed(k, step, f"{type(e).__name__}: {e}")
-                raise
+                refused = isinstance(e, (VerbRefusedError, ApprovalError, PlanRefusedError))
+                why = f"refused before any motion: {e}" if refused else f"{type(e).__name__}: {e}"
+                with self._lock:  # the chain stopped here: its step is not offered alone
+                    if self.prepared is not None and self.prepared.plan_hash == step.plan_hash:
+                        self.prepared = None
+                self._chain_failed(k, step, why)
+                if not refused:
+                    raise
+                break
             results.append(result)
             if not result.ok:
                 break
@@ -1467,16 +1476,20 @@ class Engine:
             self.chain = ch
         self._emit("chain", self._busy, f"chain stopped at step {k + 1}: {reason}", chain=ch)
 
-    def _chain_step_done(self, prepared: PreparedPlan, result: ExecutionResult) -> None:
-        """After an execution: when it was the chain's next step (approved alone or with the
-        chain), the chain moves on, or stops at it; alone, the next step is prepared."""
+    def _chain_step_done(
+        self, prepared: PreparedPlan, result: ExecutionResult
+    ) -> PreparedPlan | None:
+        """Right after an execution changed the scene: when it was the chain's next step
+        (approved alone or with the chain), the chain moves on to the scene version it left,
+        or stops at it. Returns the chain's next step when the step was approved alone (to
+        be prepared), else None."""
         with self._lock:
             ch = self.chain
             nxt = None if ch is None else ch.next_step
             if nxt is None or nxt.plan_hash != prepared.plan_hash:
-                return
+                return None
             if ch.scene_version != prepared.scene_version:
-                return  # the chain was stale: this ran as a plan of its own
+                return None  # the chain was stale: this ran as a plan of its own
             if result.ok:
                 ch = replace(ch, done=ch.done + 1, scene_version=self.scene_version)
             else:
@@ -1490,8 +1503,7 @@ class Engine:
         else:
             msg = f"chain step {ch.done}/{len(ch.steps)} done"
         self._emit("chain", "execute", msg, chain=ch)
-        if ch.next_step is not None and self._busy != "execute_chain":
-            self._prepare("plan_chain", ch.next_step.plan)
+        return ch.next_step if self._busy != "execute_chain" else None
 
     def _do_propose_objects(self) -> list[Selection]:
         """Geometric object proposals (no language model needed): clusters on the table."""

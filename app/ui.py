@@ -5,8 +5,10 @@ Everything a browser shows lives in one scene tree (``/world/robot``, ``/world/c
 ``/world/grasps/<k>``) and one shared panel, so that every client sees the same state.
 Two pieces are each client's own: the operator unlock (the passcode field, checked here on
 the server, with a back-off after wrong ones; one client holds the controls at a time,
-:mod:`app.command_lock`) and the Approve button, made anew for every
-plan so that a press names the plan its page showed. A client that has not unlocked is a
+:mod:`app.command_lock`) and the Approve buttons, made anew for every plan (and for every
+chain and the step it would start from) so that a press names what its page showed. The
+task chain's queue is the operator's, kept here; planning and running it are the engine's
+verbs (``plan_chain``, ``execute_chain``). A client that has not unlocked is a
 viewer: every shared control but Stop robot refuses it, and :mod:`app.gui_guard` drops its
 changes to shared inputs (and any update that is not a fitting value) before viser applies
 them. Save and Load stay inside the scenes folder (:mod:`app.scene_store`).
@@ -181,8 +183,8 @@ def _chain_text(
         return "\n\n".join(lines)
     n = len(chain.steps)
     lines.append(
-        f"planned chain `{chain.chain_hash[:12]}` ({n} steps): approve it once, or each step "
-        "on its own (the plan above)"
+        f"planned chain `{chain.chain_hash[:12]}` ({n} steps): approve it once (Approve chain), "
+        "or each step on its own (Approve & execute, the plan under Grasps)"
     )
     if planned_queue is not None and planned_queue != queue:
         lines.append("the queue changed since this chain was planned: plan the chain again")
@@ -661,9 +663,11 @@ class OperatorUI:
         if not queue:
             self._tell(event.client, "Refused", "plan the chain: no steps queued; add steps first")
             return
-        if self._submit(event, "plan_chain", steps=[(v, dict(k)) for v, k, _ in queue]):
+        with self._lock:  # set first: the planned chain's event may come back at once
+            before, self._planned_queue = self._planned_queue, queue
+        if not self._submit(event, "plan_chain", steps=[(v, dict(k)) for v, k, _ in queue]):
             with self._lock:
-                self._planned_queue = queue
+                self._planned_queue = before
 
     # ------------------------------------------------------------------ intents
     def _submit(self, event: Any, verb: str, **kwargs: Any) -> bool:

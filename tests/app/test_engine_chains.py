@@ -169,3 +169,19 @@ def test_a_cancel_between_steps_leaves_the_hand_as_the_steps_left_it(engine):
     assert result.reason.startswith("cancelled") and result.steps_done == after_close
     assert result.failed_step == labels[after_close]
     assert engine.state().hand["holding"] == "mug"
+
+
+def test_a_scene_change_under_a_running_chain_stops_it_before_the_next_step(engine):
+    """Only the chain's own steps may change the scene while it runs: any other change (a
+    tracked move, say) leaves the rest of it planned on a scene that is gone."""
+    engine.plan_chain(STEPS)
+
+    def moved_after_the_grasp(ev):
+        if ev.kind == "executed" and ev.data["result"].kind == "grasp":
+            engine._scene_changed("the box was moved (test)")
+
+    engine.add_listener(moved_after_the_grasp)
+    result = engine.execute_chain(engine.chain.chain_hash)
+    assert not result.ok and result.failed_step == 2 and len(result.results) == 1
+    assert "step 2 (place): refused before any motion: the scene changed" in result.reason
+    assert engine.state().hand["holding"] == "mug" and engine.prepared is None
