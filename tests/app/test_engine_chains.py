@@ -1,8 +1,9 @@
-"""Task chains on the engine, on the fake arm of test_engine_tasks: one approval of the
-chain's hash runs every step in order; a step that fails stops the chain, which says which
-and why, with the hand and the Gaussians as the steps that really ran left them; a chain
-approved step by step; a stale or another chain refused before anything moves; a cancel
-between a plan's steps leaves the hand as the steps that ran left it."""
+"""Task chains on the engine, on the fake arm of test_engine_tasks (and once on franky-sim):
+one approval of the chain's hash runs every step in order; a step that fails stops the
+chain, which says which and why, with the hand and the Gaussians as the steps that really
+ran left them; a chain approved step by step; a stale or another chain refused before
+anything moves; a cancel between a plan's steps leaves the hand as the steps that ran left
+it."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import torch
 
 from app.engine import AppConfig, Engine, QueryResult, VerbRefusedError, chain_hash
 from grasp import GraspResult
+from robot_io.execute import ExecuteConfig
 from robot_io.franky_robot import MotionError, RobotConfig
 from robot_io.plans import PlanConfig
 from splat.query import Selection
@@ -185,3 +187,45 @@ def test_a_scene_change_under_a_running_chain_stops_it_before_the_next_step(engi
     assert not result.ok and result.failed_step == 2 and len(result.results) == 1
     assert "step 2 (place): refused before any motion: the scene changed" in result.reason
     assert engine.state().hand["holding"] == "mug" and engine.prepared is None
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_chain_runs_to_its_end_on_franky_sim(tmp_path):
+    """Pick the mug by its handle → put it back → home, one approval, on the simulated FR3;
+    the simulator's ground truth (judges only) says the mug stands where it stood, let go,
+    with the arm home. The grasps come from the ground-truth handle of a short wrist scan,
+    as in test_task_plans (no build: the chain is what is under test)."""
+    import json
+
+    from app.commands.execute import propose_sim_grasps
+    from app.sources import SimSource, SimSourceConfig
+    from splat.scene import GaussianScene
+
+    spec = {"name": "chain-test", "objects": [{"type": "mug", "name": "mug", "xy_m": [0.5, 0.12]}]}
+    spec["objects"][0]["yaw_deg"] = -90
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    src = SimSource(SimSourceConfig(spec=str(tmp_path / "spec.json")))
+    hold = replace(PlanConfig(), hold_s=0.5)  # a short hold, judged as one
+    cfg = AppConfig(features="none", plan=hold, execute=ExecuteConfig(min_hold_s=0.5))
+    with Engine(src, cfg) as eng:
+        world, start = src.world, src.world.object_pose("mug")
+        grasps = propose_sim_grasps(world, src.robot, "mug/handle", frames=3)
+        assert grasps.grasps, grasps.reason
+        # No Gaussians of the mug: a put-back carries it back by the grasp's own pose.
+        eng.scene = GaussianScene(torch.zeros((1, 3)))
+        none = Selection(torch.zeros(0, dtype=torch.long), torch.zeros(0), text="mug")
+        eng.query_result = QueryResult("mug", "handle", none, None, (), eng.scene_version)
+        eng.grasps = eng._reachable_first(grasps)  # as propose_grasps leaves them
+        eng.plan_chain([("plan_grasp", {"index": 0}), ("plan_put_back", {}), ("plan_home", {})])
+        result = eng.execute_chain(eng.chain.chain_hash)
+        assert result.ok, (result.reason, [r.log for r in result.results])
+        assert [r.kind for r in result.results] == ["grasp", "reset", "home"]
+        assert result.results[0].lift_m >= cfg.execute.min_lift_m  # judged on the sim's truth
+        assert eng.state().hand["holding"] is None
+        world.wait_sim(0.5)  # let the mug come to rest
+        end = world.object_pose("mug")
+        assert np.linalg.norm(end[:2, 3] - start[:2, 3]) < 0.02, (end[:3, 3], start[:3, 3])
+        assert end[2, 2] > 0.97 and not world.finger_contacts()
+        home = np.asarray(src.robot.config.home_q_rad)
+        assert np.max(np.abs(src.robot.state().q - home)) < 0.02
