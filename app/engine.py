@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.follow import FollowConfig
 from app.place import PlaceConfig
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
 from robot_io.camera import NoFrameError
@@ -100,6 +101,8 @@ class AppConfig:
     # handle's normal (pointing into the drawer) [deg]
     drawer_approach_deg: float = 30.0
     max_drawer_m: float = 0.30  # longest pull or push a drawer verb plans [m]
+    # Held Gaussians ride with the hand, a drawer's slide, a put-down object is looked at
+    follow: FollowConfig = field(default_factory=FollowConfig)
 
 
 def feature_config(config: AppConfig) -> Any:
@@ -225,6 +228,8 @@ class Held:
     # [4, 4] the motion that puts it back where it was before it was moved (a tracked
     # move before the grasp); identity: where it was grasped
     T_world_back: np.ndarray = field(default_factory=lambda: np.eye(4))
+    # [4, 4] the motion its Gaussians rode with the hand since the grasp (world -> world)
+    T_moved: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     def as_dict(self) -> dict:
         return {"holding": self.name, "since": self.since, "grasp_plan": self.grasp_plan}
@@ -313,6 +318,10 @@ class Engine:
         self.held: Held | None = None  # what the hand holds
         # The last drawer this engine opened: grasp, width, normal, opening (close pushes it)
         self._drawer: dict | None = None
+        # The Gaussians each planned pull slides (drawer front and handle), by plan hash
+        self._slide_masks: dict[str, Any] = {}
+        # (mask, motion, what) of the last object or drawer the robot moved, to re-optimise
+        self._moved_region: tuple[Any, np.ndarray, str] | None = None
         self._closed = False
 
     # ------------------------------------------------------------------ listeners
@@ -900,10 +909,16 @@ class Engine:
             if approval.token in self._used_tokens:
                 raise VerbRefusedError("execute: this plan was already executed; plan again")
             self._used_tokens.add(approval.token)
-        result = self._executor_for(robot).execute(prepared.plan, approval.token)
+        follow = self._follower(prepared.plan)
+        try:
+            result = self._executor_for(robot).execute(
+                prepared.plan, approval.token, on_step=follow.on_step
+            )
+        finally:
+            follow.stop()
         with self._lock:
             self.last_execution = result
-        self._after_execution(prepared, result)
+        self._after_execution(prepared, result, follow)
         # The world changed (an object was lifted, or the arm stopped somewhere).
         self._scene_changed(f"executed {prepared.plan.kind} plan")
         self._emit(
@@ -970,12 +985,60 @@ class Engine:
             return Held("the drawer handle", time.time(), plan.content_hash(), T_world_grasp)
         asked = (plan.meta.get("query") or {}).get("object")
         name = asked or plan.target or "the object"
-        mask, back = None, np.eye(4)
-        qr, scene = self.query_result, self.scene
-        if qr is not None and scene is not None and not qr.object.empty and asked == qr.object_text:
-            mask = qr.object.mask(len(scene))
-            back = self._tracked_back(mask)
+        mask = self._grasped_mask(plan)
+        back = np.eye(4) if mask is None else self._tracked_back(mask)
         return Held(name, time.time(), plan.content_hash(), T_world_grasp, mask, back)
+
+    def _grasped_mask(self, plan: Plan) -> Any:
+        """The Gaussians [N] bool a grasp plan closes on: the selection it was planned on,
+        while it is the engine's (None when not known, e.g. a plan from a file)."""
+        asked = (plan.meta.get("query") or {}).get("object")
+        qr, scene = self.query_result, self.scene
+        if qr is None or scene is None or qr.object.empty or asked != qr.object_text:
+            return None
+        return qr.object.mask(len(scene))
+
+    def _follower(self, plan: Plan) -> Any:
+        """What rides with the hand while ``plan`` runs (app.follow.PlanFollower)."""
+        from app.follow import PlanFollower
+
+        held = self.held
+        rider = None
+        if held is not None and held.mask is not None:
+            rider = self._rider(held.mask, held.name)
+
+        def at_close():
+            if plan.kind == "grasp":
+                return self._rider(self._grasped_mask(plan), plan.target or "the object")
+            if plan.kind == "drawer" and plan.meta.get("distance_m", 0) > 0:
+                n = np.asarray(plan.meta["n_world"], dtype=np.float64)
+                return self._rider(self._slide_masks.get(plan.content_hash()), "drawer", n)
+            return None
+
+        return PlanFollower(at_close, rider, None if held is None else held.T_moved)
+
+    def _rider(self, mask: Any, name: str, axis: np.ndarray | None = None) -> Any:
+        """A started app.follow.HandRider moving ``mask`` with the hand (None: nothing to move)."""
+        from app.follow import HandRider
+
+        robot, scene = self.source.robot, self.scene
+        if robot is None or mask is None or scene is None or len(scene) != len(mask):
+            return None
+        T_world_base = self.source.T_world_base
+        self._emit("ride", None, f"{name} rides with the hand", object=name, mask=mask, T=None)
+
+        def moved(T: np.ndarray) -> None:
+            self._emit("ride", None, "", object=name, T=T)
+
+        return HandRider(
+            scene,
+            mask,
+            lambda: T_world_base @ robot.state().T_base_ee,
+            axis=axis,
+            rate_hz=self.config.follow.ride_rate_hz,
+            lock=self.scene_lock,
+            on_move=moved,
+        ).start()
 
     def _tracked_back(self, mask: Any) -> np.ndarray:
         """The motion back to where a tracked, moved object stood before it was moved."""
@@ -988,43 +1051,130 @@ class Engine:
             return np.eye(4)
         return np.linalg.inv(np.asarray(session.info.T_total, dtype=np.float64))
 
-    def _after_execution(self, prepared: PreparedPlan, result: ExecutionResult) -> None:
-        """The hand, the drawer and the held object's Gaussians after ``prepared`` ran."""
-        from robot_io.plans import Open
-
+    def _after_execution(self, prepared: PreparedPlan, result: ExecutionResult, follow) -> None:
+        """The hand, the drawer and the Gaussians after ``prepared`` ran; ``follow`` (an
+        app.follow.PlanFollower) moved the Gaussians that rode with the hand."""
         plan = prepared.plan
-        before = self.held
         done = plan.steps[: result.steps_done]
-        held = self._held_after(plan, before, done)
+        held = self._held_after(plan, self.held, done)
         if result.error_kind == "drop":
             held = None
-        released = any(isinstance(s, Open) for s in done)
-        moved = False
-        motion = plan.meta.get("T_world_object_motion")
-        if (
-            plan.kind in ("place", "reset")
-            and released
-            and motion is not None
-            and before is not None
-            and before.mask is not None
-        ):
-            import torch
-
-            with self.scene_lock:
-                if self.scene is not None and len(self.scene) == len(before.mask):
-                    M = torch.as_tensor(np.asarray(motion), dtype=torch.float32)
-                    self.scene.apply_rigid(M, before.mask.to(self.scene.device))
-                    moved = True
+        if held is not None and follow.T_held is not None:
+            held = replace(held, T_moved=follow.T_held)
+        drawer = self._drawer
+        if result.ok:
+            drawer = _drawer_after(plan, drawer)
+            if drawer is not None and plan.meta.get("distance_m", 0) > 0:
+                drawer = {**drawer, "mask": self._slide_masks.pop(plan.content_hash(), None)}
+        if result.ok and plan.kind == "drawer" and plan.meta["distance_m"] < 0:
+            self._slide_shut(plan)
         with self._lock:
-            self.held = held
-            if result.ok:
-                self._drawer = _drawer_after(plan, self._drawer)
-            if moved:  # grasps on the object point at where it was
+            self.held, self._drawer = held, drawer
+            if follow.moved:  # grasps on the object point at where it was
                 self.grasps = None
-        if moved:
-            self._emit("scene", "execute", f"moved the Gaussians of {before.name} where it was put")
+        if follow.rode:  # the view merges the riding Gaussians back
+            self._emit("ride", None, "", object=None, T=None)
+        if follow.moved:
             self._emit("grasps", None, "cleared", result=None)
+        if follow.released is not None and plan.kind != "drawer":
+            self._put_down(plan, *follow.released, released=self.held is None)
+        elif follow.released is not None and self.config.follow.refine:
+            self._refine_moved(*follow.released, what="the drawer")
         self._emit("hand", "execute", _hand_text(held), hand=self.state().hand)
+
+    def _slide_shut(self, plan: Plan) -> None:
+        """A push closed the drawer (its handle ends at most ``push_stop_m`` out): its
+        Gaussians slide in by the rest of the opening."""
+        import torch
+
+        dr = self._drawer or {}
+        mask = dr.get("mask")
+        d = -float(plan.meta["distance_m"]) - self.config.plan.push_stop_m
+        with self.scene_lock:
+            if mask is None or self.scene is None or len(self.scene) != len(mask) or d <= 0:
+                return
+            M = np.eye(4)
+            M[:3, 3] = -np.asarray(plan.meta["n_world"], dtype=np.float64) * d
+            self.scene.apply_rigid(torch.as_tensor(M, dtype=torch.float32), mask)
+        self._emit("scene", "execute", f"slid the drawer's Gaussians in by {d * 100:.1f} cm")
+        if self.config.follow.refine:
+            self._refine_moved(mask, M, what="the drawer")
+
+    def _put_down(self, plan: Plan, mask: Any, T_moved: np.ndarray, *, released: bool) -> None:
+        """An object was let go where the hand put it (``T_moved`` since the grasp): it falls
+        to where ``plan`` meant it to rest (the place's clearance), a look at rest corrects
+        its pose, and the regions it left and came to are re-optimised."""
+        import torch
+
+        from app.follow import fall_to_rest, settle_at_rest
+
+        cfg = self.config.follow
+        with self.scene_lock:
+            if self.scene is None or len(self.scene) != len(mask):
+                return
+            m = mask.to(self.scene.device)
+            now = self.scene.means.detach()[m].double().mean(0).cpu().numpy()
+            planned = plan.meta.get("T_world_object_motion")
+            F = fall_to_rest(now, T_moved, None if planned is None else np.asarray(planned))
+            self.scene.apply_rigid(torch.as_tensor(F, dtype=torch.float32), m)
+        T_moved = F @ T_moved
+        settled = None
+        frames = self._frames_after("the look at rest") if released and cfg.settle else None
+        if frames:
+            settled = settle_at_rest(
+                self.scene, mask, frames, self.config.track, lock=self.scene_lock
+            )
+        if settled is not None:
+            T_moved = settled.T_correction @ T_moved
+            c = settled.centre_m
+            why = "" if not settled.reason else f" (pose as put down: {settled.reason})"
+            msg = f"put down at x {c[0]:.3f}, y {c[1]:.3f}, z {c[2]:.3f} m{why}"
+            self._emit("scene", "execute", msg, settled=settled.as_dict())
+        if cfg.refine:
+            self._refine_moved(mask, T_moved, what="the object")
+
+    def _frames_after(self, what: str) -> list[Frame]:
+        """Live frames for ``what`` follows a motion; none (and the operator told why) from a
+        source without live cameras or a camera that brought none: the motion is done."""
+        try:
+            return self.source.live_frames()
+        except (NoFrameError, RuntimeError) as e:
+            self._emit("scene", "execute", f"no {what}: {e}", skipped=what)
+            return []
+
+    def _refine_moved(self, mask: Any, T_moved: np.ndarray, what: str) -> None:
+        """The regions ``mask`` left and came to by the motion ``T_moved`` are to be
+        re-optimised: now (``follow.refine``), or by the next ``refine``."""
+        with self._lock:
+            self._moved_region = (mask, np.asarray(T_moved), what)
+        if self.config.follow.refine:
+            self._refine_region()
+
+    def _refine_region(self) -> dict | None:
+        """Re-optimise the region of the last robot move (``_refine_moved``); its report."""
+        from track.refine import refine_after_move
+
+        mask, T_moved, what = self._moved_region
+        frames = self._frames_after("re-optimisation")
+        with self.scene_lock:
+            if not frames or self.scene is None or len(self.scene) != len(mask):
+                return None
+            n = len(self.scene)
+            report = refine_after_move(
+                self.scene, mask, T_moved, frames, self.config.track, self.config.splat
+            )
+            added = len(self.scene) - n
+        with self._lock:
+            self._moved_region = None
+        if added:  # the new Gaussians are appended: masks of the old ones grow
+            self._reset_selection()
+            dr = self._drawer
+            if dr is not None and dr.get("mask") is not None:
+                dr["mask"] = _grown(dr["mask"], added)
+            self._slide_masks = {k: _grown(m, added) for k, m in self._slide_masks.items()}
+        msg = f"re-optimised the region {what} left and came to (+{report.added} Gaussians)"
+        self._emit("scene", "refine", msg, refine=report.seconds)
+        return {"added": report.added, "optimised": report.optimised, "seconds": report.seconds}
 
     def _held_points(self, verb: str, held: Held) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The held object's Gaussian centres [K, 3] and every other one's centres [M, 3]
@@ -1043,7 +1193,8 @@ class Engine:
             means = self.scene.means.detach().cpu().numpy().astype(np.float64)
             opacity = self.scene.opacities.detach().cpu().numpy()
         m = held.mask.cpu().numpy().astype(bool)
-        return means[m], means[~m], opacity[~m]
+        back = np.linalg.inv(held.T_moved)  # where they stood when the hand closed
+        return means[m] @ back[:3, :3].T + back[:3, 3], means[~m], opacity[~m]
 
     def _carry(
         self, verb: str, start: PlanStart, held: Held, M: np.ndarray, kind: str, meta: dict
@@ -1163,7 +1314,20 @@ class Engine:
                 f"{self.config.drawer_approach_deg:g}° of {np.round(-n, 2).tolist()}) of "
                 f"{len(grasps.grasps)} proposed{': ' + grasps.reason if grasps.reason else ''}"
             )
-        return self._drawer_grasp(verb, start, front, n, d)
+        plan = self._drawer_grasp(verb, start, front, n, d)
+        self._slide_masks[plan.content_hash()] = self._sliding(qr)
+        return plan
+
+    def _sliding(self, qr: QueryResult) -> Any:
+        """The drawer's Gaussians [N] bool that slide with its handle: the handle and the
+        drawer's front (``follow.front_part``, by the part query)."""
+        with self.scene_lock:
+            q = self._query_obj()
+            front = q.part(self.config.follow.front_part, qr.object)
+            mask = qr.part.mask(len(self.scene))
+            if not front.empty:
+                mask = mask | front.mask(len(self.scene))
+        return mask
 
     def _drawer_grasp(self, verb, start, grasps, n, d) -> Plan:
         """The first of ``grasps`` (or its twin) whose pull of ``d`` along ``n`` the arm can
@@ -1342,6 +1506,7 @@ class Engine:
                 f"{list(points)} (is it visible?)"
             )
         self._track = session
+        self._moved_region = None  # the tracked move is the one to re-optimise
         self._track_stop.clear()
         # Views split the object off at its pose now, before the first step moves it.
         self._emit(
@@ -1395,9 +1560,17 @@ class Engine:
         self._emit("track", None, "tracking stopped", info=info.as_dict())
 
     def _do_refine(self) -> dict:
+        if self._moved_region is not None:  # the robot moved something last
+            out = self._refine_region()
+            if out is None:
+                raise VerbRefusedError("refine: no live frames, or the scene changed since")
+            self._scene_changed("refined the region the robot changed")
+            return out
         session = self._track
         if session is None:
-            raise VerbRefusedError("refine: nothing was tracked; track a moved object first")
+            raise VerbRefusedError(
+                "refine: nothing was moved; track a moved object, or place one, first"
+            )
         frames = self.source.live_frames()
         with self.scene_lock:
             if len(session.mask) != len(self.scene):
@@ -1480,6 +1653,13 @@ def _drawer_after(plan: Plan, drawer: dict | None) -> dict | None:
         "n_world": np.asarray(plan.meta["n_world"]),
         "opening_m": d,
     }
+
+
+def _grown(mask: Any, added: int) -> Any:
+    """``mask`` [N] bool for a scene that grew by ``added`` Gaussians at its end."""
+    import torch
+
+    return torch.cat([mask, torch.zeros(added, dtype=torch.bool, device=mask.device)])
 
 
 def _without_time(summary: dict) -> dict:

@@ -664,6 +664,8 @@ class OperatorUI:
             self.hand_md.content = _hand_text(ev.data.get("hand"))
         elif kind == "track":
             self._on_track(ev)
+        elif kind == "ride":
+            self._on_ride(ev)
         elif kind == "log" and "scene version" in ev.message:
             self._refresh_approvals()
 
@@ -839,24 +841,44 @@ class OperatorUI:
             now - self._last_track_draw >= 1.0 / self.config.track_draw_hz
         ):
             self._last_track_draw = now
-            T = np.asarray(info.get("T_total", np.eye(4)))
-            import viser.transforms as vtf
+            self._move_tracked_node(np.asarray(info.get("T_total", np.eye(4))))
 
+    def _on_ride(self, ev: Event) -> None:
+        """Gaussians riding with the hand: split off at the start (the event carries their
+        mask), moved by the hand's motion since, merged back when the plan ends."""
+        d = ev.data
+        if d.get("mask") is not None:
+            self._end_tracked_node()
+            self._start_tracked_node(d["mask"], d.get("object") or "held")
+        elif d.get("T") is not None:
+            self._move_tracked_node(np.asarray(d["T"]))
+        elif d.get("object") is None:
+            self._end_tracked_node()
+
+    def _move_tracked_node(self, T: np.ndarray) -> None:  # [4, 4] motion since the split
+        import viser.transforms as vtf
+
+        if self._tracked_node is not None:
             self._tracked_node.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
             self._tracked_node.position = T[:3, 3]
 
-    def _start_tracked_node(self) -> None:
-        """Split the tracked object off into its own node; tracking then only moves it."""
+    def _start_tracked_node(self, mask: Any = None, name: str | None = None) -> None:
+        """Split a moving object off into its own node (the tracked one, or ``mask`` [N]
+        bool); tracking or the hand then only moves the node."""
         eng = self.engine
         qr = eng.query_result
-        if qr is None or eng.scene is None:
+        if eng.scene is None or (mask is None and qr is None):
             return
         with eng.scene_lock:
-            mask = qr.object.mask(len(eng.scene)).cpu().numpy()
+            if mask is None:
+                mask, name = qr.object.mask(len(eng.scene)), qr.object_text
+            mask = np.asarray(mask.cpu() if hasattr(mask, "cpu") else mask, dtype=bool)
+            if len(mask) != len(eng.scene):
+                return
             self._draw_splats(eng.scene, mask=~mask)
             a = splat_arrays(eng.scene, mask=mask, colors=self._colors(eng.scene))
         self._tracked_node = self.server.scene.add_gaussian_splats(
-            f"/world/objects/{_node_name(qr.object_text)}/splats",
+            f"/world/objects/{_node_name(name)}/splats",
             centers=a["centers"],
             covariances=a["covariances"],
             rgbs=a["rgbs"],

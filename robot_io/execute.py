@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -121,8 +122,14 @@ class Executor:
             return None
         return float(self._object_pose(name)[2, 3])
 
-    def execute(self, plan: Plan, token: str | None) -> ExecutionResult:
-        """Run ``plan`` if ``token`` approves it and every move is reachable.
+    def execute(
+        self,
+        plan: Plan,
+        token: str | None,
+        on_step: Callable[[int, Any], None] | None = None,
+    ) -> ExecutionResult:
+        """Run ``plan`` if ``token`` approves it and every move is reachable;
+        ``on_step(i, step)`` is told each step that finished (the scene follows the hand).
 
         Refusals (no or stale approval, out of the workspace, unreachable) raise before any
         motion. Failures during the run (reflex, connection loss, stop, empty grasp) come
@@ -155,6 +162,8 @@ class Executor:
                 res.log.append(f"{step.label}: {res.reason}")
                 break
             res.steps_done = i + 1
+            if on_step is not None:
+                on_step(i, step)
         else:
             res.ok = self._judge(plan, res, expected_width)
         self._progress("execute", res.steps_done, n)

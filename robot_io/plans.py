@@ -40,6 +40,9 @@ class PlanConfig:
     # near the object so the fingers do not knock it before they close.
     approach_dynamics: float = 0.5  # approach, lift, place and pull moves (0, 1]
     transit_dynamics: float = 1.0  # free-space moves (0, 1]
+    # Carrying an object to where it is put down: a handle held in a pinch is a pivot, and
+    # the mug swings about it when the hand accelerates hard (0, 1]
+    carry_dynamics: float = 0.3
     place_clearance_m: float = 0.01  # release this far above the place pose [m]
     retreat_m: float = 0.10  # after releasing, back off this far along -approach [m]
     # Before the joint-space move home, rise straight up to at least this height in the base
@@ -53,7 +56,7 @@ class PlanConfig:
     push_stop_m: float = 0.015
 
     def __post_init__(self) -> None:
-        for name in ("approach_dynamics", "transit_dynamics"):
+        for name in ("approach_dynamics", "transit_dynamics", "carry_dynamics"):
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"PlanConfig.{name} must be in (0, 1], got {v}")
@@ -299,7 +302,7 @@ def _release_steps(T_world_place: np.ndarray, T_base_world: np.ndarray, cfg: Pla
     above = _offset(T_world_place, up * max(cfg.lift_m, cfg.place_clearance_m))
     release = _offset(T_world_place, up * cfg.place_clearance_m)
     return [
-        Move("above-place", T_base_world @ above, cfg.transit_dynamics),
+        Move("above-place", T_base_world @ above, cfg.carry_dynamics),
         Move("place", T_base_world @ release, cfg.approach_dynamics),
         Wait("settle", cfg.settle_s),
         *_let_go_steps(release, T_base_world, cfg),

@@ -129,7 +129,12 @@ def test_an_empty_hand_refuses_place_put_back_and_release(engine):
 
 
 def test_pick_then_the_spot_check_then_place_moves_the_gaussians_then_home(engine):
+    c0 = _mug_centre(engine)
     _select_and_grasp(engine, MUG_XY)
+    # The lifted mug's Gaussians rode up with the hand (the fake arm reaches its IK within
+    # 0.2 mm of each pose).
+    lift_m = engine.config.plan.lift_m
+    np.testing.assert_allclose(_mug_centre(engine), c0 + np.array([0, 0, lift_m]), atol=1e-3)
     hand = engine.state().hand
     assert hand["holding"] == "mug" and hand["since"] is not None and hand["grasp_plan"]
     # While holding, a grasp (of this or anything else) and a drawer are refused.
@@ -155,7 +160,7 @@ def test_pick_then_the_spot_check_then_place_moves_the_gaussians_then_home(engin
     result = engine.execute(prepared.plan_hash)
     assert result.ok, result.reason
     assert engine.state().hand["holding"] is None
-    np.testing.assert_allclose(_mug_centre(engine)[:2], (0.35, 0.15), atol=1e-4)
+    np.testing.assert_allclose(_mug_centre(engine), (0.35, 0.15, c0[2]), atol=1e-3)
     others = torch.ones(len(before), dtype=torch.bool)
     others[engine.mug_idx] = False
     assert torch.equal(engine.scene.means[others], before[others])
@@ -168,14 +173,20 @@ def test_pick_then_the_spot_check_then_place_moves_the_gaussians_then_home(engin
     np.testing.assert_allclose(engine.source.robot.q, RobotConfig().home_q_rad)
 
 
-def test_release_empties_the_hand_and_leaves_the_gaussians(engine):
+def test_release_empties_the_hand_and_the_object_falls_where_it_was_let_go(engine):
+    c0 = _mug_centre(engine)
     _select_and_grasp(engine, (0.35, 0.15))
-    before = engine.scene.means.clone()
+    lifted = engine.scene.means.clone()
+    assert _mug_centre(engine)[2] > c0[2] + 0.05  # rode up with the lift
     prepared = engine.plan_release()
     assert prepared.plan.kind == "release"
     assert engine.execute(prepared.plan_hash).ok
     assert engine.state().hand["holding"] is None
-    assert torch.equal(engine.scene.means, before)
+    # Let go in the air, it falls straight down to the table it was picked from.
+    np.testing.assert_allclose(_mug_centre(engine), c0, atol=1e-3)
+    others = torch.ones(len(lifted), dtype=torch.bool)
+    others[engine.mug_idx] = False
+    assert torch.equal(engine.scene.means[others], lifted[others])
 
 
 def test_a_chain_is_planned_from_where_each_step_ends(engine):
