@@ -79,7 +79,9 @@ def test_one_approval_runs_the_chain_to_its_end(engine):
     assert all(r.ok for r in result.results) and result.first_step == 1
     assert engine.chain.done == 3 and engine.chain.failed is None
     assert engine.state().hand["holding"] is None
-    np.testing.assert_allclose(_mug_xy(engine), PLACE_XY, atol=1e-4)
+    np.testing.assert_allclose(
+        _mug_xy(engine), PLACE_XY, atol=1e-3
+    )  # rode with the fake arm (IK within 0.2 mm)
     np.testing.assert_allclose(engine.source.robot.q, RobotConfig().home_q_rad)
     assert engine.prepared is None  # nothing left to approve
     with pytest.raises(VerbRefusedError, match="has run to its end; plan a new one"):
@@ -89,11 +91,12 @@ def test_one_approval_runs_the_chain_to_its_end(engine):
 def test_a_failing_step_stops_the_chain_and_the_hand_keeps_what_it_holds(engine):
     arm = engine.source.robot
     engine.plan_chain(STEPS)
-    mug_before = engine.scene.means[engine.mug_idx].clone()
+    lifted = {}
 
     def reflex_after_the_grasp(ev):  # on the worker, between the chain's steps
         if ev.kind == "executed" and ev.data["result"].kind == "grasp":
             arm.fail_next_move = True
+            lifted["means"] = engine.scene.means[engine.mug_idx].clone()  # rode up with it
 
     engine.add_listener(reflex_after_the_grasp)
     result = engine.execute_chain(engine.chain.chain_hash)
@@ -103,9 +106,9 @@ def test_a_failing_step_stops_the_chain_and_the_hand_keeps_what_it_holds(engine)
     assert engine.chain.failed["step"] == 2 and engine.chain.done == 1
     assert "stopped at step 2 (place)" in engine.state().status
     # The place stopped at its first move: the mug is still in the hand, its Gaussians
-    # where the grasp found them, and the home step never ran.
+    # where the grasp's lift left them, and the home step never ran.
     assert engine.state().hand["holding"] == "mug"
-    assert torch.equal(engine.scene.means[engine.mug_idx], mug_before)
+    assert torch.equal(engine.scene.means[engine.mug_idx], lifted["means"])
     assert arm.joint_moves == 0
     with pytest.raises(VerbRefusedError, match="stopped at step 2; plan again"):
         engine.submit("execute_chain", chain_hash=engine.chain.chain_hash)
@@ -127,7 +130,9 @@ def test_each_step_approved_on_its_own_then_the_rest_at_once(engine):
     result = engine.execute_chain(h, from_step=1)
     assert result.ok and result.first_step == 2
     assert [r.kind for r in result.results] == ["place", "home"]
-    np.testing.assert_allclose(_mug_xy(engine), PLACE_XY, atol=1e-4)
+    np.testing.assert_allclose(
+        _mug_xy(engine), PLACE_XY, atol=1e-3
+    )  # rode with the fake arm (IK within 0.2 mm)
 
 
 def test_a_stale_or_another_chain_is_refused_before_anything_moves(engine):

@@ -92,7 +92,9 @@ def test_the_operator_approves_a_chain_once_and_a_viewer_is_refused_at_each_step
     settle(lambda: "every step executed" in ui.chain_md.content, what="the page's chain")
     assert ui.hand_md.content == "hand: empty"
     np.testing.assert_allclose(
-        eng.scene.means[eng.mug_idx].mean(0).numpy()[:2], PLACE_XY, atol=1e-4
+        eng.scene.means[eng.mug_idx].mean(0).numpy()[:2],
+        PLACE_XY,
+        atol=1e-3,  # rode with the fake arm (IK within 0.2 mm)
     )
     settle(lambda: _chain_button(ui, op).disabled, what="nothing to approve")
     assert len(_notes(ui, op, "Refused")) == 3  # the bad place points only

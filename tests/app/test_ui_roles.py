@@ -390,7 +390,7 @@ def test_a_page_that_leaves_mid_motion_lets_it_finish_and_the_next_page_sees_it(
     moving, finish = threading.Event(), threading.Event()
 
     class SlowExecutor:
-        def execute(self, plan, token):
+        def execute(self, plan, token, on_step=None):
             moving.set()
             assert finish.wait(30), "the test never let the motion finish"
             return ExecutionResult(
