@@ -11,11 +11,6 @@ import pytest
 
 @pytest.mark.sim
 @pytest.mark.slow
-@pytest.mark.skip(
-    reason="fails at random (issue 23): in 7 runs here it failed 3 times, once on the landing "
-    "(22 mm off under a CPU hog), once on a place whose retreat the arm cannot reach for the "
-    "session's build, once not yet read; skipped until the cause is found, not loosened"
-)
 def test_pick_place_home_is_planned_approved_once_and_lands_on_target(
     built_tabletop, tmp_path, capsys
 ):
@@ -42,10 +37,10 @@ def test_pick_place_home_is_planned_approved_once_and_lands_on_target(
     assert result["hand"]["holding"] is None
     truth = result["truth"]
     assert truth["object"] == "mug"
-    # Idle, the mug lands within 1 mm of the target. Under a one-core CPU hog it landed 0.9,
-    # 19.5 and 22.3 mm off, each time pushed along +x, with the same yaw: the cause is not
-    # found yet (issue 23). 3 cm still fails a wrong target; the 2 cm success criterion is
-    # the task bench's, as a rate.
-    assert truth["xy_error_m"] <= 0.03, truth
+    # Carried at dynamics 1.0, the mug swung about its handle in the pinch (22 mm in the
+    # hand, sampled in franky-sim) and landed 19-22 mm off under a CPU hog; carried at
+    # PlanConfig.carry_dynamics it landed 4.4-4.6 mm off in 3 of 3 runs under a load of 9 on
+    # 2 cores (within 1 mm idle). 2 cm is the task bench's success criterion.
+    assert truth["xy_error_m"] <= 0.02, truth
     assert truth["tilt_deg"] <= 10.0, truth
     assert truth["gripper_empty"] and truth["arm_home"], truth
