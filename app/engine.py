@@ -4,10 +4,10 @@ Verbs: :meth:`Engine.scan`, :meth:`~Engine.build`, :meth:`~Engine.query`,
 :meth:`~Engine.propose_grasps`, :meth:`~Engine.plan_grasp`, :meth:`~Engine.execute`
 (approved plans only), :meth:`~Engine.track_start` / :meth:`~Engine.track_stop`,
 :meth:`~Engine.refine`, :meth:`~Engine.save` / :meth:`~Engine.load`; after a grasp, the
-task verbs :meth:`~Engine.plan_place`, :meth:`~Engine.plan_put_back`,
-:meth:`~Engine.plan_release`, :meth:`~Engine.plan_home`, :meth:`~Engine.plan_open_drawer` /
-:meth:`~Engine.plan_close_drawer`. Each ``plan_*`` verb only prepares a plan; it runs
-through :meth:`~Engine.execute` like a grasp.
+task verbs :meth:`~Engine.plan_place`, :meth:`~Engine.plan_place_on`,
+:meth:`~Engine.plan_put_back`, :meth:`~Engine.plan_release`, :meth:`~Engine.plan_home`,
+:meth:`~Engine.plan_open_drawer` / :meth:`~Engine.plan_close_drawer`. Each ``plan_*``
+verb only prepares a plan; it runs through :meth:`~Engine.execute` like a grasp.
 
 The hand: the engine knows what the hand holds (``EngineState.hand``), from what each
 executed plan did. A grasp (or a drawer) is refused while it holds something; a place,
@@ -241,7 +241,7 @@ class PlanStart:
 
 
 _GRASPING = {"plan_grasp", "plan_open_drawer", "plan_close_drawer"}
-_NEEDS_HELD = {"plan_place", "plan_put_back", "plan_release"}
+_NEEDS_HELD = {"plan_place", "plan_place_on", "plan_put_back", "plan_release"}
 _NEEDS_ROBOT = {
     "plan_put_back",
     "plan_release",
@@ -263,6 +263,7 @@ _NEEDS_SCENE = {
     "propose_objects",
     "select_proposal",
     "plan_place",
+    "plan_place_on",
     "plan_open_drawer",
     "plan_chain",
 }
@@ -511,6 +512,12 @@ class Engine:
         """Put the held object down with its centre at table point ``(x_m, y_m)`` (world),
         turned ``yaw_deg`` about the vertical (None: as it is held)."""
         return self._call("plan_place", x_m=x_m, y_m=y_m, yaw_deg=yaw_deg)
+
+    def plan_place_on(self, text: str, yaw_deg: float | None = None) -> PreparedPlan:
+        """Put the held object on (or in) what ``text`` selects ("pan", "drawer"): a free,
+        flat spot within its footprint, at the height of its top (``app.place.spot_on``).
+        The query leaves the operator's selection as it is."""
+        return self._call("plan_place_on", text=text, yaw_deg=yaw_deg)
 
     def plan_put_back(self) -> PreparedPlan:
         """Put the held object back where it was before it was moved and grasped."""
@@ -1046,14 +1053,26 @@ class Engine:
         return means[m], means[~m], opacity[~m]
 
     def _carry(
-        self, verb: str, start: PlanStart, held: Held, M: np.ndarray, kind: str, meta: dict
+        self,
+        verb: str,
+        start: PlanStart,
+        held: Held,
+        M: np.ndarray,
+        kind: str,
+        meta: dict,
+        support: tuple[str, float, np.ndarray] | None = None,
     ) -> Plan:
-        """Spot check and plan: carry ``held`` so that the object moves by ``M`` [4, 4]."""
+        """Spot check and plan: carry ``held`` so that the object moves by ``M`` [4, 4];
+        ``support``: (name, surface height [m], its Gaussians [N] bool) when it is put on
+        something other than the table."""
         from app.place import check_spot
         from robot_io.plans import carry_plan
 
         if held.mask is not None or kind == "place":
             pts, others, opacity = self._held_points(verb, held)
+            if support is not None:  # the receptacle's own Gaussians do not occupy its top
+                keep = ~support[2][~held.mask.cpu().numpy().astype(bool)]
+                others, opacity = others[keep], opacity[keep]
             moved = pts @ M[:3, :3].T + M[:3, 3]
             why = check_spot(
                 moved,
@@ -1063,6 +1082,8 @@ class Engine:
                 self.config.place,
                 name=held.name,
                 grasped_points=pts,
+                support_z_m=None if support is None else support[1],
+                support="" if support is None else support[0],
             )
             if why:
                 raise VerbRefusedError(f"{verb}: {why}")
@@ -1089,6 +1110,38 @@ class Engine:
         pts, _, _ = self._held_points(verb, held)
         M = place_motion(pts, x, y, yaw)
         return self._carry(verb, start, held, M, "place", {"place_at": [x, y, yaw]})
+
+    def _plan_place_on_at(self, start: PlanStart, text: str, yaw_deg: float | None = None) -> Plan:
+        from app.place import place_motion, spot_on
+
+        verb = "plan_place_on"
+        held = _refuse_for_hand(verb, start.held)
+        text = (text or "").strip() if isinstance(text, str) else ""
+        if not text:
+            raise ValueError(f"{verb}: the receptacle text is empty; type what to put it on (pan)")
+        yaw = None if yaw_deg is None else _finite(verb, "yaw_deg", yaw_deg)
+        pts, _, _ = self._held_points(verb, held)
+        with self.scene_lock:  # the operator's selection (query_result) stays as it is
+            sel = self._query_obj().object(text)
+            if sel.empty:
+                raise VerbRefusedError(f"{verb}: nothing selected for {text!r}: {sel.reason}")
+            on = sel.mask(len(self.scene)).cpu().numpy().astype(bool)
+            means = self.scene.means.detach().cpu().numpy().astype(np.float64)
+            opacity = self.scene.opacities.detach().cpu().numpy()
+        mine = held.mask.cpu().numpy().astype(bool)
+        on &= ~mine
+        rest = ~on & ~mine
+        spot = spot_on(
+            means[on], pts, means[rest], opacity[rest], yaw, self.config.place,
+            name=held.name, receptacle=text,
+        )  # fmt: skip
+        if isinstance(spot, str):
+            raise VerbRefusedError(f"{verb}: {spot}")
+        x, y, z = spot
+        M = place_motion(pts, x, y, yaw, z_m=z)
+        meta = {"place_on": text, "receptacle": self._object_name(text, on) or text}
+        meta["place_at"] = [round(x, 6), round(y, 6), yaw, round(z, 6)]
+        return self._carry(verb, start, held, M, "place", meta, support=(text, z, on))
 
     def _plan_put_back_at(self, start: PlanStart) -> Plan:
         held = _refuse_for_hand("plan_put_back", start.held)
@@ -1221,6 +1274,10 @@ class Engine:
         return self._prepare(
             "plan_place", self._plan_place_at(self._start_now(), x_m, y_m, yaw_deg)
         )
+
+    def _do_plan_place_on(self, text: str, yaw_deg: float | None = None) -> PreparedPlan:
+        plan = self._plan_place_on_at(self._start_now(), text, yaw_deg)
+        return self._prepare("plan_place_on", plan)
 
     def _do_plan_put_back(self) -> PreparedPlan:
         return self._prepare("plan_put_back", self._plan_put_back_at(self._start_now()))
@@ -1414,6 +1471,7 @@ class Engine:
 _PLANNERS = {
     "plan_grasp": "_plan_grasp_at",
     "plan_place": "_plan_place_at",
+    "plan_place_on": "_plan_place_on_at",
     "plan_put_back": "_plan_put_back_at",
     "plan_release": "_plan_release_at",
     "plan_home": "_plan_home_at",

@@ -180,10 +180,13 @@ class Plan:
         # The operator's words when they differ from the object's name (the query's text).
         query = self.meta.get("query") if isinstance(self.meta, dict) else None
         asked = query.get("object") if isinstance(query, dict) else None
-        name = self.target or asked or "?"
+        name = self.target or asked or self.meta.get("holding") or "?"
         if asked and self.target and asked != self.target:
             name = f"{asked} ({self.target})"
         what = "" if self.kind == "home" else f" for {name}"
+        on = self.meta.get("place_on") if isinstance(self.meta, dict) else None
+        if isinstance(on, str) and on:  # a place on another object: "mug on pan"
+            what += f" on {on}"
         lines = [f"{self.kind} plan{what} ({len(self.steps)} steps)"]
         for i, s in enumerate(self.steps):
             if isinstance(s, Move):

@@ -14,7 +14,8 @@ scene, or ``--seed``/``--spec``); ``--robot IP`` drives a real FR3, with the wor
 transform from ``--calibration``.
 
 Tasks: after the grasp, ``--place-at X,Y[,YAW]`` puts the object down with its centre at
-table point (X, Y) [m, world] turned YAW [deg], ``--put-back`` puts it back where it was,
+table point (X, Y) [m, world] turned YAW [deg], ``--place-on TEXT`` on a free, flat spot of
+what TEXT selects (``Engine.plan_place_on``), ``--put-back`` puts it back where it was,
 ``--release`` opens the hand where it is; ``--home`` ends with a joint-space move home.
 ``--open-m D`` (with ``--object drawer --part handle``) pulls the drawer's handle D m, and
 ``--close`` pushes it back. The dry run plans the whole chain, each plan from where the one
@@ -87,6 +88,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "world], turned YAW [deg] (default 0)",
     )
     after.add_argument(
+        "--place-on",
+        metavar="TEXT",
+        help="after the grasp, put the object on (or in) what TEXT selects (pan, block): a "
+        "free, flat spot on it, at the height of its top",
+    )
+    after.add_argument(
         "--put-back", action="store_true", help="after the grasp, put it back where it was"
     )
     after.add_argument(
@@ -131,8 +138,10 @@ def task_steps(args: argparse.Namespace) -> list[tuple[str, dict]]:
     if args.close and args.open_m is None:
         raise ValueError("--close pushes back the drawer this run opens: pass --open-m D too")
     if args.open_m is not None:
-        if args.place_at or args.put_back or args.release:
-            raise ValueError("--open-m opens a drawer: it takes no --place-at/--put-back/--release")
+        if args.place_at or args.place_on or args.put_back or args.release:
+            raise ValueError(
+                "--open-m opens a drawer: it takes no --place-at/--place-on/--put-back/--release"
+            )
         texts = {"object": args.object, "part": args.part or "handle"}
         steps = [("plan_open_drawer", {"distance_m": args.open_m, **texts})]
         steps += [("plan_close_drawer", {})] if args.close else []
@@ -141,6 +150,10 @@ def task_steps(args: argparse.Namespace) -> list[tuple[str, dict]]:
         if args.place_at:
             x, y, yaw = args.place_at
             steps.append(("plan_place", {"x_m": x, "y_m": y, "yaw_deg": yaw}))
+        elif args.place_on is not None:
+            if not args.place_on.strip():
+                raise ValueError("--place-on: the text is empty; name what to put it on (pan)")
+            steps.append(("plan_place_on", {"text": args.place_on}))
         elif args.put_back:
             steps.append(("plan_put_back", {}))
         elif args.release:
@@ -443,6 +456,13 @@ class _Truth:
                 target = (np.asarray(motion) @ self.start[name])[:2, 3]
                 out["target_xy_m"] = np.round(target, 4).tolist()
                 out["xy_error_m"] = round(float(np.linalg.norm(T[:2, 3] - target)), 4)
+            on = next((p.meta["receptacle"] for p in plans if "receptacle" in p.meta), None)
+            if on in self.start:  # a place on another object: does it rest on it?
+                rest = world.rests_on(name, on)
+                out["receptacle"] = on
+                out["on"] = rest.pop("on")
+                out["xy_to_receptacle_m"] = rest.pop("xy_to_receptacle_m")
+                out["resting"] = rest  # what is under it, the gap, its bottom
         drawers = [o.name for o in self.source.spec.objects if o.type == "cabinet"]
         if drawers:
             out["drawer_opening_m"] = {n: round(world.drawer_opening(n), 4) for n in drawers}

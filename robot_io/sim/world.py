@@ -648,6 +648,58 @@ class SimWorld:
         with self._lock:
             return float(self._sim.data.qpos[self.model.jnt_qposadr[jid]])
 
+    def object_boxes(self, name: str) -> np.ndarray:
+        """World-axis bounding boxes of object ``name``'s geoms, ``[G, 2, 3]`` (low, high
+        corner) [m], ground truth."""
+        self._require_started()
+        t = self._tables
+        if name not in t.object_names[3:]:
+            raise KeyError(f"no object named {name!r}; objects: {list(t.object_names[3:])}")
+        geoms = np.flatnonzero(t.geom_object == t.object_names.index(name))
+        corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+        out = []
+        with self._lock:
+            d = self._sim.data
+            for g in geoms:
+                c, h = self.model.geom_aabb[g, :3], self.model.geom_aabb[g, 3:]
+                R = d.geom_xmat[g].reshape(3, 3)
+                p = (c + corners * h) @ R.T + d.geom_xpos[g]  # [8, 3]
+                out.append((p.min(axis=0), p.max(axis=0)))
+        return np.array(out)
+
+    def rests_on(self, name: str, receptacle: str, tolerance_m: float = 0.015) -> dict:
+        """Whether object ``name`` rests on (or in) ``receptacle``, from the geometry: a ray
+        cast down from its centre (its origin in x/y), past its own geoms, first meets a
+        geom of the receptacle (a pan's floor inside the rim, a block's top) within
+        ``tolerance_m`` of the object's bottom; and the x/y distance of the two origins [m]."""
+        import mujoco
+
+        boxes = self.object_boxes(name)
+        T = self.object_pose(name)
+        bottom = float(boxes[:, 0, 2].min())
+        t = self._tables
+        start = np.array([T[0, 3], T[1, 3], bottom + 0.005])
+        hit = np.array([-1], dtype=np.int32)
+        with self._lock:
+            dist = mujoco.mj_ray(
+                self.model, self._sim.data, start, np.array([0.0, 0.0, -1.0]), None, 1,
+                t.body_of[name], hit,
+            )  # fmt: skip
+        g = int(hit[0])
+        below = t.object_names[t.geom_object[g]] if dist >= 0 and g >= 0 else None
+        part = t.part_names[t.geom_part[g]] if below is not None else None
+        gap = None if below is None else float(dist) - 0.005
+        return {
+            "on": below == receptacle and gap is not None and gap <= tolerance_m,
+            "below": below,  # what the ray met first ("table", "pan", ...)
+            "below_part": part,  # and its part ("pan/head", "drawer/drawer", ...)
+            "gap_m": None if gap is None else round(gap, 4),
+            "bottom_m": round(bottom, 4),
+            "xy_to_receptacle_m": round(
+                float(np.linalg.norm(T[:2, 3] - self.object_pose(receptacle)[:2, 3])), 4
+            ),
+        }
+
     def finger_contacts(self) -> set[str]:
         """Part names (``"mug/handle"``) that touch either finger of the hand right now."""
         import mujoco
