@@ -1209,10 +1209,21 @@ class Engine:
         config = replace(self.config.grasp, max_approach_angle_deg=None)
         grasps = self._grasps_on(qr.part, qr.object, config)
         cos_max = np.cos(np.deg2rad(self.config.drawer_approach_deg))
-        front = [g for g in grasps.grasps if g.T_world_grasp[:3, 2] @ -n >= cos_max]
+        # The fingers close across the bar, not along it: the closing axis (grasp y) within
+        # the same angle of square to the handle's long axis (its Gaussians' main direction).
+        bar = means[qr.part.indices.cpu().numpy()]
+        axis = np.linalg.svd(bar - bar.mean(axis=0), full_matrices=False)[2][0]
+        sin_max = np.sin(np.deg2rad(self.config.drawer_approach_deg))
+        front = [
+            g
+            for g in grasps.grasps
+            if g.T_world_grasp[:3, 2] @ -n >= cos_max
+            and abs(g.T_world_grasp[:3, 1] @ axis) <= sin_max
+        ]
         if not front:
             raise VerbRefusedError(
-                f"{verb}: no grasp on the handle approaches it from in front (within "
+                f"{verb}: no grasp on the handle approaches it from in front, closing across "
+                f"its bar (within "
                 f"{self.config.drawer_approach_deg:g}° of {np.round(-n, 2).tolist()}) of "
                 f"{len(grasps.grasps)} proposed{': ' + grasps.reason if grasps.reason else ''}"
             )

@@ -45,13 +45,23 @@ class PlaceConfig:
     # spot_on: the receptacle's height map has cells this wide [m] ...
     cell_m: float = 0.01
     # ... and a cell needs this many of the receptacle's Gaussians to count as its surface
-    min_cell_points: int = 2
+    # (a built pan has ~1.5 Gaussians per 1 cm cell of its floor: 2 left only its rim)
+    min_cell_points: int = 1
     # The cells under the held object's footprint may differ this much in height and still
     # count as flat (the object would rest tilted on a larger step) [m]
     flat_tolerance_m: float = 0.01
+    # Holes up to about twice this wide in the receptacle's height map (cells the scan left
+    # without Gaussians) are closed: surface of unknown height between surface cells [m]
+    fill_holes_m: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("margin_m", "above_table_m", "max_standing_gap_m", "flat_tolerance_m"):
+        for name in (
+            "margin_m",
+            "above_table_m",
+            "max_standing_gap_m",
+            "flat_tolerance_m",
+            "fill_holes_m",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"PlaceConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.min_occupying < 1:
@@ -196,27 +206,33 @@ def spot_on(
     cell = config.cell_m
     if len(rec) < config.min_cell_points:
         return f"the {receptacle} has no Gaussians to put the {name} on ({len(rec)} found)"
-    # The receptacle's height map on an integer grid.
-    origin = rec[:, :2].min(axis=0) - 2 * cell
+    # The receptacle's height map on an integer grid, its holes (cells the scan left without
+    # Gaussians, surrounded by surface) closed: they count as surface of unknown height.
+    fill = int(np.ceil(config.fill_holes_m / cell))
+    pad = fill + 2
+    origin = rec[:, :2].min(axis=0) - pad * cell
     ij = np.floor((rec[:, :2] - origin) / cell).astype(np.int64)
-    shape = tuple(ij.max(axis=0) + 3)
+    shape = tuple(ij.max(axis=0) + pad + 1)
     count = np.zeros(shape, np.int64)
     np.add.at(count, (ij[:, 0], ij[:, 1]), 1)
     top = np.full(shape, -np.inf)
     np.maximum.at(top, (ij[:, 0], ij[:, 1]), rec[:, 2])
-    surface = count >= config.min_cell_points
-    if not surface.any():
+    known = count >= config.min_cell_points
+    if not known.any():
         return f"the {receptacle}'s Gaussians are too sparse to find its surface"
+    surface = known
+    if fill > 0:
+        from scipy.ndimage import binary_closing
+
+        surface = known | binary_closing(known, structure=_disk(fill))
+    top[~known] = np.nan
     # The held object's footprint, as cell offsets from the cell of its centre.
     a = np.deg2rad(0.0 if yaw_deg is None else float(yaw_deg))
     R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     rel = (held[:, :2] - held[:, :2].mean(axis=0)) @ R.T  # [K, 2]
     foot = np.unique(np.round(rel / cell).astype(np.int64), axis=0)  # [F, 2]
     reach = int(np.ceil(config.margin_m / cell))
-    ring = np.array(
-        [(i, j) for i in range(-reach, reach + 1) for j in range(-reach, reach + 1)
-         if (i * i + j * j) * cell * cell <= config.margin_m**2 + 1e-12]
-    ).reshape(-1, 2)  # fmt: skip
+    ring = np.argwhere(_disk(reach, config.margin_m / cell)) - reach  # [P, 2] cell offsets
     padded = np.unique((foot[:, None, :] + ring[None, :, :]).reshape(-1, 2), axis=0)
     cells = np.argwhere(surface)  # [C, 2] candidate centre cells
     middle = cells.mean(axis=0)
@@ -247,7 +263,8 @@ def spot_on(
     for c in cells[inside]:
         under = c[None, :] + foot
         z = top[under[:, 0], under[:, 1]]
-        if z.max() - z.min() > config.flat_tolerance_m:
+        z = z[np.isfinite(z)]  # closed holes have no height of their own
+        if not len(z) or z.max() - z.min() > config.flat_tolerance_m:
             continue
         flat_found += 1
         z_top = float(z.max())
@@ -270,3 +287,10 @@ def spot_on(
         f"every flat spot on the {receptacle} is occupied (the middle one at "
         f"({xy[0]:+.3f}, {xy[1]:+.3f}) m by {n} Gaussians of something else)"
     )
+
+
+def _disk(reach: int, radius: float | None = None) -> np.ndarray:
+    """[2r+1, 2r+1] bool: the cells within ``radius`` (cells; default ``reach``) of the middle."""
+    r = reach if radius is None else radius
+    i, j = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    return i * i + j * j <= r * r + 1e-9
