@@ -162,6 +162,7 @@ CHAIN_STEPS = {
     "Open drawer": "plan_open_drawer",
     "Pick (the chosen grasp)": "plan_grasp",
     "Place at x, y": "plan_place",
+    "Place on (the text)": "plan_place_on",
     "Put back": "plan_put_back",
     "Release": "plan_release",
     "Close drawer": "plan_close_drawer",
@@ -297,6 +298,10 @@ class OperatorUI:
             self.place_keep_yaw = gui.add_checkbox("Keep the object's yaw", True)
             self.place_yaw = gui.add_slider("Yaw [deg]", -180.0, 180.0, 5.0, 0.0)
             self.place_button = gui.add_button("Plan place", icon=viser.Icon.ARROW_DOWN)
+            self.place_on_text = gui.add_text(
+                "Place on", "", hint="what to put it on or in, e.g. pan, plate, drawer"
+            )
+            self.place_on_button = gui.add_button("Plan place on", icon=viser.Icon.ARROW_DOWN)
             self.put_back_button = gui.add_button("Plan put back", icon=viser.Icon.ARROW_BACK_UP)
             self.release_button = gui.add_button("Plan release", icon=viser.Icon.HAND_FINGER)
             self.home_button = gui.add_button("Plan home", icon=viser.Icon.HOME)
@@ -624,6 +629,12 @@ class OperatorUI:
                 {"x_m": x, "y_m": y, "yaw_deg": yaw},
                 f"place at ({x:.3f}, {y:.3f}) m, {turn}",
             )
+        if verb == "plan_place_on":
+            text = self.place_on_text.value.strip()
+            if not text:
+                raise ValueError("place on: type what to put it on (e.g. pan) in Place on")
+            yaw = None if self.place_keep_yaw.value else float(self.place_yaw.value)
+            return verb, {"text": text, "yaw_deg": yaw}, f"place on {text}"
         if verb == "plan_open_drawer":
             d = float(self.drawer_m.value)
             return verb, {"distance_m": d}, f"open drawer {d:.2f} m"
@@ -719,6 +730,7 @@ class OperatorUI:
         self.pca_view.on_update(lambda e: self._redraw_splats())
         self.show_splats.on_update(self._on_show_splats)
         self.place_button.on_click(self._on_place)
+        self.place_on_button.on_click(self._on_place_on)
         self.put_back_button.on_click(lambda e: self._submit(e, "plan_put_back"))
         self.release_button.on_click(lambda e: self._submit(e, "plan_release"))
         self.home_button.on_click(lambda e: self._submit(e, "plan_home"))
@@ -736,6 +748,16 @@ class OperatorUI:
         x_m, y_m = (float(v) for v in self.place_xy.value)
         yaw = None if self.place_keep_yaw.value else float(self.place_yaw.value)
         self._submit(event, "plan_place", x_m=x_m, y_m=y_m, yaw_deg=yaw)
+
+    def _on_place_on(self, event: Any) -> None:
+        if not self._operator_only(event, "place on"):
+            return
+        try:
+            verb, kwargs, _ = self._chain_step_of("Place on (the text)")
+        except ValueError as e:
+            self._tell(event.client, "Refused", str(e))
+            return
+        self._submit(event, verb, **kwargs)
 
     def _on_table_click(self, event: Any) -> None:
         """Shift+click on the table: the operator's place point (a viewer is told no)."""

@@ -339,12 +339,12 @@ def test_the_next_steps_are_the_operators_and_name_what_was_asked(page) -> None:
     ui, _, submitted = page
     viewer, op = ui.connect(), ui.connect()
     buttons = (ui.place_button, ui.put_back_button, ui.release_button, ui.home_button)
-    for b in (*buttons, ui.open_drawer_button, ui.close_drawer_button):
+    for b in (*buttons, ui.open_drawer_button, ui.close_drawer_button, ui.place_on_button):
         viewer.press(b)
-    refusals = _wait_notes(ui, viewer, 6, "Not allowed")
+    refusals = _wait_notes(ui, viewer, 7, "Not allowed")
     assert all("only the operator may" in r for r in refusals), refusals
     shift_click(viewer, (0.4, 0.1, 1.0), (0.0, 0.0, -1.0))  # a viewer's place point: refused
-    assert "only the operator may" in _wait_notes(ui, viewer, 7, "Not allowed")[-1]
+    assert "only the operator may" in _wait_notes(ui, viewer, 8, "Not allowed")[-1]
     assert tuple(ui.place_xy.value) == (0.5, 0.0) and submitted == []
 
     assert _unlock(ui, op) == "operator controls unlocked"
@@ -367,6 +367,16 @@ def test_the_next_steps_are_the_operators_and_name_what_was_asked(page) -> None:
         ("plan_open_drawer", {"distance_m": 0.1}),
         ("plan_home", {}),
     ]
+    op.press(ui.place_on_button)  # nothing typed: refused on the page, nothing submitted
+    settle(
+        lambda: any("type what to put it on" in n for n in _notes(ui, op, "Refused")),
+        what="the refusal of an empty place-on text",
+    )
+    op.update(ui.place_on_text, {"value": " pan "})
+    drain(ui.server, op)
+    op.press(ui.place_on_button)
+    settle(lambda: len(submitted) >= 5, what="the place-on verb")
+    assert submitted[4] == ("plan_place_on", {"text": "pan", "yaw_deg": 45.0})
     # The ray meets the table top in front of the camera only.
     assert table_point((0, 0, 1), (0, 0, 1), 0.0) is None
     assert table_point((0, 0, 1), (1, 0, 0), 0.0) is None
