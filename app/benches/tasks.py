@@ -41,8 +41,10 @@ first seed is 10.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -82,6 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--targets", type=int, default=8, help="clicked points tried per trial (8)")
     p.add_argument("--report", type=Path, default=Path("bench-results"), help="report folder")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument("--jobs", type=int, default=1, help="arrangements run at once (1)")
 
 
 @dataclass
@@ -504,24 +507,34 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds = tuple(range(args.first_seed, args.first_seed + n))
     config = _config(args)
     load0 = rep.loadavg()
-    trials: list[Trial] = []
-    builds: list[dict] = []
     log = rep.start_jsonl(args.report / "tasks-trials.jsonl")
-    for seed in seeds:
+    lock = threading.Lock()  # the log and the terminal, shared by the seeds' threads
+
+    def one_seed(seed: int) -> tuple[list[Trial], dict]:
+        """Every row on arrangement ``seed``, in its own simulated world."""
         cfg = SimSourceConfig(seed=seed, scan_frames=args.scan_frames, front_views=args.front_views)
         src = SimSource(cfg)
+        out: list[Trial] = []
         try:
             scene_dir, frames, info = _prepare(seed, args, config, src)
-            builds.append({"seed": seed, **info})
-            _print(f"seed {seed}: {info.get('gaussians')} Gaussians")
             kept = _KeptSource(src, frames)
             for row in rows:
                 t = run_row(row, seed, kept, scene_dir, config, args)
-                trials.append(t)
-                rep.append_jsonl(log, t.to_dict())
-                _print(f"  {row}: {'OK' if t.success else 'fail'} [{t.stage}] {t.reason or ''}")
+                out.append(t)
+                with lock:
+                    rep.append_jsonl(log, t.to_dict())
+                    ok = "OK" if t.success else "fail"
+                    _print(f"  seed {seed} {row}: {ok} [{t.stage}] {t.reason or ''}")
         finally:
             src.close()
+        return out, {"seed": seed, **info}
+
+    # --jobs worlds at once: each has its own franky-sim server; a busy CPU bends its
+    # real-time loop, so the load average is recorded with the figures.
+    with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        done = list(pool.map(one_seed, seeds))
+    trials = [t for ts, _ in done for t in ts]
+    builds = [b for _, b in done]
     sm = summary(trials, rows)
     load1 = rep.loadavg()
     head = ["row", "success (Wilson 95 %)", "n", "target", "met"]
@@ -546,6 +559,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "iterations": args.iterations,
             "open_m": args.open_m,
             "quick": bool(args.quick),
+            "jobs": args.jobs,
         },
         "load_start": load0,
         "load_end": load1,
