@@ -433,6 +433,8 @@ def run_row(row: str, seed: int, src, scene_dir: Path, config, args) -> Trial:
 
 
 def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
+    from app.benches.static import is_infrastructure
+
     out: dict[str, Any] = {}
     for row in rows:
         ts = [t for t in trials if t.row == row]
@@ -442,6 +444,11 @@ def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
             if not t.success:
                 fails[t.stage] = fails.get(t.stage, 0) + 1
         out[row]["failed_at"] = fails
+        # franky-sim's UDP link timing out under a busy CPU is the harness, not the method:
+        # counted in the rate, and also left out in a second one so a reader can discount it.
+        clean = [t for t in ts if t.success or not is_infrastructure(t.reason)]
+        out[row]["infrastructure_failures"] = len(ts) - len(clean)
+        out[row]["without_infrastructure"] = rep.rate(sum(t.success for t in clean), len(clean))
     follows = [f for t in trials for f in t.follow]
     cents = [f["centroid_error_m"] for f in follows]
     ious = [f["iou"] for f in follows if f["iou"] is not None]
@@ -472,6 +479,12 @@ def table_rows(sm: dict, rows: tuple[str, ...]) -> list[list[str]]:
         r = sm[row]
         met = "–" if r["rate"] is None else ("yes" if r["rate"] >= r["target"] else "no")
         out.append([names[row], rep.fmt_rate(r), r["trials"], f">= {100 * r['target']:.0f} %", met])
+        if r["infrastructure_failures"]:
+            w = r["without_infrastructure"]
+            out.append(
+                [f"  … without {r['infrastructure_failures']} lost-connection failure(s)",
+                 rep.fmt_rate(w), w["trials"], "", ""]
+            )  # fmt: skip
     fc, fi, ps = sm["follow_centroid"], sm["follow_iou"], sm["plan_place_s"]
     e = fc["error_m"]
     med = "–" if not e["n"] else f"median {e['median'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm"
