@@ -41,8 +41,10 @@ first seed is 10.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -82,6 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--targets", type=int, default=8, help="clicked points tried per trial (8)")
     p.add_argument("--report", type=Path, default=Path("bench-results"), help="report folder")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument("--jobs", type=int, default=1, help="arrangements run at once (1)")
 
 
 @dataclass
@@ -430,6 +433,8 @@ def run_row(row: str, seed: int, src, scene_dir: Path, config, args) -> Trial:
 
 
 def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
+    from app.benches.static import is_infrastructure
+
     out: dict[str, Any] = {}
     for row in rows:
         ts = [t for t in trials if t.row == row]
@@ -439,6 +444,11 @@ def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
             if not t.success:
                 fails[t.stage] = fails.get(t.stage, 0) + 1
         out[row]["failed_at"] = fails
+        # franky-sim's UDP link timing out under a busy CPU is the harness, not the method:
+        # counted in the rate, and also left out in a second one so a reader can discount it.
+        clean = [t for t in ts if t.success or not is_infrastructure(t.reason)]
+        out[row]["infrastructure_failures"] = len(ts) - len(clean)
+        out[row]["without_infrastructure"] = rep.rate(sum(t.success for t in clean), len(clean))
     follows = [f for t in trials for f in t.follow]
     cents = [f["centroid_error_m"] for f in follows]
     ious = [f["iou"] for f in follows if f["iou"] is not None]
@@ -469,6 +479,12 @@ def table_rows(sm: dict, rows: tuple[str, ...]) -> list[list[str]]:
         r = sm[row]
         met = "–" if r["rate"] is None else ("yes" if r["rate"] >= r["target"] else "no")
         out.append([names[row], rep.fmt_rate(r), r["trials"], f">= {100 * r['target']:.0f} %", met])
+        if r["infrastructure_failures"]:
+            w = r["without_infrastructure"]
+            out.append(
+                [f"  … without {r['infrastructure_failures']} lost-connection failure(s)",
+                 rep.fmt_rate(w), w["trials"], "", ""]
+            )  # fmt: skip
     fc, fi, ps = sm["follow_centroid"], sm["follow_iou"], sm["plan_place_s"]
     e = fc["error_m"]
     med = "–" if not e["n"] else f"median {e['median'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm"
@@ -504,24 +520,34 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds = tuple(range(args.first_seed, args.first_seed + n))
     config = _config(args)
     load0 = rep.loadavg()
-    trials: list[Trial] = []
-    builds: list[dict] = []
     log = rep.start_jsonl(args.report / "tasks-trials.jsonl")
-    for seed in seeds:
+    lock = threading.Lock()  # the log and the terminal, shared by the seeds' threads
+
+    def one_seed(seed: int) -> tuple[list[Trial], dict]:
+        """Every row on arrangement ``seed``, in its own simulated world."""
         cfg = SimSourceConfig(seed=seed, scan_frames=args.scan_frames, front_views=args.front_views)
         src = SimSource(cfg)
+        out: list[Trial] = []
         try:
             scene_dir, frames, info = _prepare(seed, args, config, src)
-            builds.append({"seed": seed, **info})
-            _print(f"seed {seed}: {info.get('gaussians')} Gaussians")
             kept = _KeptSource(src, frames)
             for row in rows:
                 t = run_row(row, seed, kept, scene_dir, config, args)
-                trials.append(t)
-                rep.append_jsonl(log, t.to_dict())
-                _print(f"  {row}: {'OK' if t.success else 'fail'} [{t.stage}] {t.reason or ''}")
+                out.append(t)
+                with lock:
+                    rep.append_jsonl(log, t.to_dict())
+                    ok = "OK" if t.success else "fail"
+                    _print(f"  seed {seed} {row}: {ok} [{t.stage}] {t.reason or ''}")
         finally:
             src.close()
+        return out, {"seed": seed, **info}
+
+    # --jobs worlds at once: each has its own franky-sim server; a busy CPU bends its
+    # real-time loop, so the load average is recorded with the figures.
+    with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        done = list(pool.map(one_seed, seeds))
+    trials = [t for ts, _ in done for t in ts]
+    builds = [b for _, b in done]
     sm = summary(trials, rows)
     load1 = rep.loadavg()
     head = ["row", "success (Wilson 95 %)", "n", "target", "met"]
@@ -546,6 +572,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "iterations": args.iterations,
             "open_m": args.open_m,
             "quick": bool(args.quick),
+            "jobs": args.jobs,
         },
         "load_start": load0,
         "load_end": load1,
