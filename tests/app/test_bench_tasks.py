@@ -1,37 +1,52 @@
-"""``graspsplats bench tasks --quick --seeds 1``: the task bench runs end to end on franky-sim
-(a small scan and build) and its JSON carries every row with its n, rate and Wilson interval,
-the scene-follows figures and the place planning times, and names its feature source."""
+"""``graspsplats bench tasks``' figures from its trials: every row's rate with its n and
+Wilson interval, failures by stage, lost connections counted in the rate and shown apart,
+the scene-follows rates and the planning times. (The bench itself scans, builds and runs
+the operator's tasks on franky-sim: minutes per arrangement on 2 cores, so it is run as a
+benchmark, not in the suite.)"""
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
+from app.benches.tasks import ROWS, Trial, summary, table_rows
 
-@pytest.mark.sim
-@pytest.mark.slow
-def test_quick_task_bench_writes_every_row_with_n_rate_and_interval(tmp_path):
-    from app.cli import main
 
-    out = tmp_path / "tasks.json"
-    args = ["bench", "tasks", "--quick", "--seeds", "1", "--scan-frames", "4"]
-    args += ["--iterations", "40", "--json", str(out), "--report", str(tmp_path)]
-    assert main([*args, "--scenes", str(tmp_path / "scenes")]) == 0
-    data = json.loads(out.read_text())
-    assert data["feature_source"].startswith("sim-labels (simulator ground truth")
-    assert data["seeds"] == [10] and 10 not in data["tuned_on"]
-    assert set(data["rows"]) == {"place_at", "drawer"}
-    for name, row in data["rows"].items():
-        assert row["trials"] == 1, (name, row)
-        assert row["rate"] in (0.0, 1.0) and row["successes"] == row["rate"]
-        lo, hi = row["ci95"]
-        assert 0.0 <= lo <= row["rate"] <= hi <= 1.0
-    trials = {t["row"]: t for t in data["trials"]}
-    for t in trials.values():  # a failed trial says where and why
-        assert t["success"] or (t["stage"] and t["reason"]), t
-    for key in ("follow_centroid", "follow_iou"):
-        assert {"trials", "rate", "ci95"} <= set(data[key])
-    if trials["place_at"]["stage"] not in ("query", "grasp", "plan"):  # a place was planned
-        assert data["plan_place_s"]["n"] == 1 and data["plan_place_s"]["median"] > 0
-    assert "| pick-and-place to a clicked point" in (tmp_path / "tasks.md").read_text()
+def _trials() -> list[Trial]:
+    lost = "lost the connection to the FR3 at 127.0.0.2 (libfranka: UDP receive: Timeout)"
+    return [
+        Trial(10, "place_at", True, "done", follow=[{"centroid_error_m": 0.004, "iou": 0.97}]),
+        Trial(11, "place_at", False, "place", "the mug landed 3.1 cm off"),
+        Trial(12, "place_at", False, "grasp", lost),
+        Trial(10, "place_on", True, "done", follow=[{"centroid_error_m": 0.02, "iou": 0.8}]),
+        Trial(10, "drawer", True, "done"),
+        Trial(11, "drawer", False, "plan", "no handle grasp closes across the bar"),
+        Trial(10, "chain", False, "place", "the mug rests on drawer/frame"),
+        Trial(11, "place_at", True, "done", plan_place_s=[0.12, 0.2]),
+    ]
+
+
+def test_rates_intervals_and_failures_per_row():
+    sm = summary(_trials(), ROWS)
+    pa = sm["place_at"]
+    assert (pa["trials"], pa["successes"]) == (4, 2) and pa["rate"] == pytest.approx(0.5)
+    lo, hi = pa["ci95"]
+    assert 0.0 < lo < 0.5 < hi < 1.0
+    assert pa["failed_at"] == {"place": 1, "grasp": 1}
+    # The lost connection counts against the rate; the rate without it is shown beside.
+    assert pa["infrastructure_failures"] == 1
+    assert pa["without_infrastructure"]["trials"] == 3
+    assert sm["drawer"]["rate"] == pytest.approx(0.5) and sm["chain"]["rate"] == 0.0
+    fc, fi = sm["follow_centroid"], sm["follow_iou"]
+    assert (fc["trials"], fc["successes"]) == (2, 1)  # 4 mm within 1 cm, 2 cm not
+    assert (fi["trials"], fi["successes"]) == (2, 1)
+    assert sm["plan_place_s"]["n"] == 2
+
+
+def test_the_table_names_each_row_and_what_it_missed():
+    rows = table_rows(summary(_trials(), ROWS), ROWS)
+    text = "\n".join(" | ".join(str(c) for c in r) for r in rows)
+    assert "pick-and-place to a clicked point (mug by handle) | 50.0 % (2/4" in text
+    assert "… without 1 lost-connection failure(s)" in text
+    assert "scene follows: centroid <= 1 cm (median 1.20 cm, max 2.00 cm)" in text
+    assert "planning a place (query + spot + reach + plan) | median 0.160 s" in text
+    assert text.count("| no") >= 3  # place_at, drawer, chain miss their targets
