@@ -1176,7 +1176,39 @@ class Engine:
             self._put_down(plan, *follow.released, released=self.held is None)
         elif follow.released is not None and self.config.follow.refine:
             self._refine_moved(*follow.released, what="the drawer")
+        elif plan.kind == "grasp" and result.ok and held is not None and held.mask is not None:
+            self._look_in_hand(held)
         self._emit("hand", "execute", _hand_text(held), hand=self.state().hand)
+
+    def _look_in_hand(self, held: Held) -> None:
+        """The lifted object, held still, looked at in the live cameras: closing the fingers
+        can push it in the hand, which the hand's pose does not show. Its Gaussians move to
+        where it is seen; ``T_moved`` stays the hand's motion, so that a place computed
+        from them puts the object, as it sits in the hand now, where it was asked."""
+        from app.follow import settle_at_rest
+
+        if not self.config.follow.settle or held.mask is None:
+            return
+        frames = self._frames_after("look in the hand")
+        with self.scene_lock:
+            if not frames or self.scene is None or len(self.scene) != len(held.mask):
+                return
+        found = settle_at_rest(
+            self.scene,
+            held.mask,
+            frames,
+            self.config.track,
+            self.config.follow,
+            lock=self.scene_lock,
+        )
+        if not found.reason:
+            self._emit(
+                "scene",
+                "execute",
+                f"{held.name} seen in the hand {found.correction_m * 100:.1f} cm from where the "
+                "grasp left it",
+                settled=found.as_dict(),
+            )
 
     def _slide_shut(self, plan: Plan) -> None:
         """A push closed the drawer (its handle ends at most ``push_stop_m`` out): its
@@ -1218,7 +1250,7 @@ class Engine:
         frames = self._frames_after("the look at rest") if released and cfg.settle else None
         if frames:
             settled = settle_at_rest(
-                self.scene, mask, frames, self.config.track, lock=self.scene_lock
+                self.scene, mask, frames, self.config.track, cfg, lock=self.scene_lock
             )
         if settled is not None:
             T_moved = settled.T_correction @ T_moved

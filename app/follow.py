@@ -37,10 +37,18 @@ class FollowConfig:
     """Right after an object was put down or a drawer moved, re-optimise the region it left
     and the one it came to (:func:`track.refine.refine_after_move`). Off: the next
     ``refine`` (the app's Re-optimise) does it; it takes ~20-50 s on a 2-core CPU."""
+    # A look (after the grasp's lift, after a release) corrects the pose by at most this
+    # much per pass: a grasp's fingers pushed a mug 15 mm in the hand, past the tracker's
+    # per-step limit (TrackConfig.icp.max_correction_m) [m, deg]
+    look_max_correction_m: float = 0.05
+    look_max_correction_deg: float = 15.0
+    look_passes: int = 3  # ICP passes of a look, until one corrects less than 2 mm
     front_part: str = "front"
     """The part of a drawer that slides with its handle, found by the part query."""
 
     def __post_init__(self) -> None:
+        if self.look_passes < 1:
+            raise ValueError(f"FollowConfig.look_passes must be >= 1, got {self.look_passes}")
         if not (np.isfinite(self.ride_rate_hz) and self.ride_rate_hz > 0):
             raise ValueError(f"FollowConfig.ride_rate_hz must be > 0, got {self.ride_rate_hz}")
 
@@ -174,30 +182,48 @@ class Settled:
 def settle_at_rest(
     scene: Any,  # splat.scene.GaussianScene
     mask: torch.Tensor,  # [N] bool: the object's Gaussians, where the hand put them
-    frames: Sequence[Frame],  # live frames of the cameras, the object at rest
+    frames: Sequence[Frame],  # live frames of the cameras, the object still
     track_config: Any,  # track.config.TrackConfig
+    config: FollowConfig = FollowConfig(),
     *,
     lock: contextlib.AbstractContextManager | None = None,
 ) -> Settled:
-    """Re-localise an object at rest: its rendered surface (:func:`track.model.model_surface`)
-    aligned to the live depth by the tracker's ICP (:func:`track.icp.refine_pose`), the
-    correction applied to its Gaussians when the ICP accepts it."""
+    """Re-localise a still object: its rendered surface (:func:`track.model.model_surface`)
+    aligned to the live depth by the tracker's ICP (:func:`track.icp.refine_pose`), in up to
+    ``look_passes`` passes, each applied to its Gaussians when the ICP accepts it."""
+    from dataclasses import replace
+
     from track.icp import refine_pose
     from track.model import model_surface
 
     lock = lock if lock is not None else contextlib.nullcontext()
+    icp = replace(
+        track_config.icp,
+        max_correction_m=config.look_max_correction_m,
+        max_correction_deg=config.look_max_correction_deg,
+    )
+    track_config = replace(track_config, icp=icp)
+    m = mask.to(scene.device)
+    T, fitness, reason = np.eye(4), 0.0, ""
+    for k in range(max(1, config.look_passes)):
+        with lock:
+            p = model_surface(scene, m, track_config)
+        fit = refine_pose(p, np.eye(4), frames, track_config)
+        fitness = fit.fitness
+        if not fit.accepted:
+            reason = "" if k else fit.reason  # a later pass refusing keeps the earlier ones
+            break
+        T_c = np.asarray(fit.T_correction, dtype=np.float64)
+        with lock:
+            scene.apply_rigid(torch.as_tensor(T_c, dtype=torch.float32), m)
+        T = T_c @ T
+        if fit.correction_m < 0.002:
+            break
     with lock:
-        m = mask.to(scene.device)
-        p = model_surface(scene, m, track_config)
-    fit = refine_pose(p, np.eye(4), frames, track_config)
-    T = np.eye(4)
-    if fit.accepted:
-        T = np.asarray(fit.T_correction, dtype=np.float64)
-    with lock:
-        if fit.accepted:
-            scene.apply_rigid(torch.as_tensor(T, dtype=torch.float32), m)
         centre = scene.means.detach()[m].double().mean(0).cpu().numpy()
-    return Settled(centre, T, fit.correction_m if fit.accepted else 0.0, fit.fitness, fit.reason)
+    back = np.linalg.inv(T)
+    moved = 0.0 if reason else float(np.linalg.norm(centre - (back[:3, :3] @ centre + back[:3, 3])))
+    return Settled(centre, T, moved, fitness, reason)
 
 
 class PlanFollower:

@@ -12,7 +12,8 @@ propose_grasps, plan_*, execute with the plan's hash), as ``graspsplats execute`
 - ``place_at``: the mug by its handle to a clicked table point, then home. The point is drawn
   at random (seeded) in the workspace until the engine plans grasp -> place -> home without
   refusing (a refused spot is refused before anything moves, as for an operator). Success:
-  the mug within 2 cm of the point in x/y, tilted <= 10°, the gripper empty, the arm home.
+  the mug within 2 cm of the point in x/y (its centre as the scan saw it, moved as the
+  simulator moved the mug), tilted <= 10°, the gripper empty, the arm home.
 - ``place_on``: the block on the pan (``plan_place_on("pan")``), then home. Success: the
   block rests on the pan (``SimWorld.rests_on``: a ray down from its centre meets the pan
   within 1.5 cm of its bottom), tilted <= 10°, the gripper empty, the arm home.
@@ -304,6 +305,10 @@ def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dic
     t.follow.append(_follow(eng, name, c0, T0, T1, mask))
     _execute(eng, t, eng.plan_home(), "home")
     t.truth = truth.report([chain[0].plan, prepared.plan], eng.config.execute)
+    if verb == "plan_place":  # the scan's centre of the object, moved as the object truly was
+        c1 = (T1 @ np.linalg.inv(T0) @ np.append(c0, 1.0))[:3]
+        asked = np.array([kwargs["x_m"], kwargs["y_m"]])
+        t.truth["point_error_m"] = round(float(np.linalg.norm(c1[:2] - asked)), 4)
     t.stage = "done"
     why = judge(t.truth)
     if why:
@@ -338,7 +343,7 @@ def _row_place_at(eng, src, t: Trial, args) -> None:
     t.seconds["targets_refused"] = len(refused)
 
     def judge(tr: dict) -> str | None:
-        err = tr.get("xy_error_m")
+        err = tr.get("point_error_m")
         if err is None or err > XY_TOLERANCE_M:
             return f"landed {err} m from the point"
         return _upright_released_home(tr)
