@@ -95,7 +95,13 @@ _CLICK_OPTION = """(prefix) => {
 # Software WebGL redraws the scene every animation frame, and Chromium's GPU process drew
 # the two pages of the ~18k-Gaussian tabletop at 4 frames per second with ~120 % CPU of the
 # 2 cores: the browser test took 362 s. At 1 frame per second it took 170 s (both figures
-# with the tabletop's build); the page still draws everything (see the screenshots).
+# with the tabletop's build). Each frame of that tabletop costs the GPU process 1.1-1.5 CPU
+# seconds (SwiftShader; 1.1 s at 240x280 px, 1.5 s at 800x640: mostly not the pixels), and a
+# page that draws none costs ~0: at 1 frame/s two pages want more than the 2 cores, and a
+# page script (one page, 480x560, a busy machine) waited a median 3.5 s for the page's main
+# thread; at a frame every 4 s, 4 ms. viser applies a batch of GUI-only messages at once
+# when nothing is queued before it, and the others with the next frame, so this delays a
+# scene update by at most 4 s; the page still draws everything (see the screenshots).
 _SLOW_FRAMES = """(() => {
   const fps = FPS;
   window.requestAnimationFrame = cb => setTimeout(() => cb(performance.now()), 1000 / fps);
@@ -108,7 +114,7 @@ def open_page(
     *,
     width: int = 900,
     height: int = 800,
-    fps: float = 1.0,
+    fps: float = 0.25,
     timeout_s: float = 60,
 ):
     """A new page on ``url`` with animation frames throttled to ``fps``; ``page.errors``

@@ -109,12 +109,13 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
         ]
     )
     try:
-        url = server.wait_line("serving ", 120).split()[-1]
-        assert url == f"http://127.0.0.1:{port}"
-        server.wait_line("ready: ", 600)
         with sync_api.sync_playwright() as pw:
+            # Chromium starts while the server imports and loads the scene.
             browser = pw.chromium.launch(executable_path=chromium_path(), args=list(CHROMIUM_ARGS))
             try:
+                url = server.wait_line("serving ", 120).split()[-1]
+                assert url == f"http://127.0.0.1:{port}"
+                server.wait_line("ready: ", 600)
                 op = open_page(browser, url, width=800, height=640)
                 viewer = open_page(browser, url, width=480, height=560)  # a second client
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
@@ -174,6 +175,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 click(op, approve)
                 click(op, approve)  # a double press runs one motion
                 done = server.wait_line("executed ", 180)
+                t_done = time.monotonic()
                 try:
                     text = wait_text(
                         op,
@@ -187,7 +189,9 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 screenshot(op, ARTIFACTS / "operator_executed.png")
             finally:
                 browser.close()
-        time.sleep(2.0)  # a second motion, had one been queued, would have reported by now
+        # A second motion, had one been queued, would have reported by 2 s after the first (the
+        # page's answer and the screenshot took part of those 2 s already).
+        time.sleep(max(0.0, t_done + 2.0 - time.monotonic()))
         executed = [ln for ln in server.lines if ln.startswith("executed ")]
         assert len(executed) == 1, executed
         result = json.loads(done[len("executed ") :])
