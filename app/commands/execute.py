@@ -178,16 +178,21 @@ def gt_part_cloud(frames, part: str, stride: int = 2):
     return points, mask, np.stack(cams)
 
 
-def propose_sim_grasps(world, robot, part: str, frames: int = 6, front_views: int = 0, config=None):
+def propose_sim_grasps(
+    world, robot, part: str, frames: int = 6, front_views: int = 0, config=None, scan=None
+):
     """Scan ``world`` through ``robot`` and propose grasps on the ground-truth ``part``
     (``front_views``: extra views of cabinet fronts, which the scan arc does not see;
-    ``config``: a ``GraspConfig``, default ``GraspConfig()``)."""
+    ``config``: a ``GraspConfig``, default ``GraspConfig()``; ``scan``: the labelled frames
+    of an earlier scan of ``world`` to propose on instead, taken with the objects where they
+    are now)."""
     from grasp import GraspConfig, propose_grasps
     from robot_io.scan import ScanConfig
     from robot_io.sim.capture import capture_scan
 
-    scan_config = replace(ScanConfig(), frames=frames, front_views=front_views)
-    scan = capture_scan(world, scan_config, robot=robot)
+    if scan is None:
+        scan_config = replace(ScanConfig(), frames=frames, front_views=front_views)
+        scan = capture_scan(world, scan_config, robot=robot)
     points, mask, cams = gt_part_cloud(scan, part)
     z = world.spec.table.height_m
     return propose_grasps(

@@ -10,6 +10,8 @@ import pytest
 
 from app.commands.execute import propose_sim_grasps
 from robot_io.plans import grasp_plan
+from robot_io.scan import ScanConfig
+from robot_io.sim.capture import capture_scan
 from tests.robot_io.sim_helpers import executor_on, go_home
 from tests.robot_io.test_execute import SPEC
 
@@ -23,9 +25,11 @@ def sim():
 @pytest.mark.sim
 def test_top_grasps_on_handles_lift_and_hold(sim):
     world, robot, gate, ex, q_home = sim
+    start = {n: world.object_pose(n) for n in world.object_names}
+    # One scan serves both handles: go_home puts every object back where it was scanned.
+    scan = capture_scan(world, ScanConfig(frames=5), robot=robot)
     for obj, part in (("mug", "mug/handle"), ("screwdriver", "screwdriver/handle")):
-        start = {n: world.object_pose(n) for n in world.object_names}
-        result = propose_sim_grasps(world, robot, part, frames=5)
+        result = propose_sim_grasps(world, robot, part, scan=scan)
         assert result.grasps, result.reason
         g = result.grasps[0]
         plan = grasp_plan(g.T_world_grasp, g.width_m, world.T_world_base, target=obj)
