@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -49,12 +50,22 @@ def test_a_dry_run_on_a_fresh_scan_keeps_its_scene_for_the_approval(
     """``execute SPEC.json`` scans and builds in the run: the dry run keeps that scene beside
     the plan file, so the approving run executes on the scene the plan was made on (before,
     it scanned and built again, got a new scene and refused every token as stale)."""
+    from app import engine
     from app.cli import main
     from app.commands.execute import cli_token, kept_scene_dir
     from app.engine import Engine
     from robot_io.execute import ExecutionResult
     from splat.ply import is_saved_scene
 
+    # What is kept and approved needs only a mug query that plans: with 50 latent-fit and 50
+    # decoder steps (of 200 and 300) it selected 428 Gaussians of the mug (441 with all, none
+    # with no fit), and the dry run took 58 s instead of 87-111 s on a busy machine.
+    full = engine.feature_config
+    monkeypatch.setattr(
+        engine,
+        "feature_config",
+        lambda config: replace(full(config), lift_steps=50, lift_decoder_steps=50),
+    )
     plan_file = tmp_path / "plan.json"
     args = ["execute", str(built_tabletop.spec), "--object", "mug", "--robot", "sim"]
     args += ["--frames", "4", "--iterations", "40", "--plan-file", str(plan_file)]
