@@ -1187,7 +1187,7 @@ class Engine:
         from them puts the object, as it sits in the hand now, where it was asked."""
         from app.follow import settle_at_rest
 
-        if not self.config.follow.settle or held.mask is None:
+        if not self.config.follow.look_in_hand or held.mask is None:
             return
         frames = self._frames_after("look in the hand")
         with self.scene_lock:

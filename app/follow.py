@@ -37,10 +37,15 @@ class FollowConfig:
     """Right after an object was put down or a drawer moved, re-optimise the region it left
     and the one it came to (:func:`track.refine.refine_after_move`). Off: the next
     ``refine`` (the app's Re-optimise) does it; it takes ~20-50 s on a 2-core CPU."""
-    # A look (after the grasp's lift, after a release) corrects the pose by at most this
-    # much per pass: a grasp's fingers pushed a mug 15 mm in the hand, past the tracker's
-    # per-step limit (TrackConfig.icp.max_correction_m) [m, deg]
-    look_max_correction_m: float = 0.05
+    look_in_hand: bool = False
+    """After a grasp's lift, look at the held object in the live cameras and move its
+    Gaussians to where it sits in the hand. Off: on seed 10 it brought a mug pushed 15 mm
+    by the fingers to 7.7 mm of the truth, but with it the CLI's pick-place test landed
+    7.5 cm off once (the fingers around the handle are in the depth it aligns to)."""
+    # A look corrects the pose by at most this much in all, in passes of at most the angle:
+    # a grasp's fingers pushed a mug 15 mm in the hand, past the tracker's per-step limit
+    # (TrackConfig.icp.max_correction_m) [m, deg]
+    look_max_correction_m: float = 0.03
     look_max_correction_deg: float = 15.0
     look_passes: int = 3  # ICP passes of a look, until one corrects less than 2 mm
     front_part: str = "front"
@@ -205,15 +210,21 @@ def settle_at_rest(
     track_config = replace(track_config, icp=icp)
     m = mask.to(scene.device)
     T, fitness, reason = np.eye(4), 0.0, ""
+    c = None  # the object's centre before the look
     for k in range(max(1, config.look_passes)):
         with lock:
             p = model_surface(scene, m, track_config)
+        c = p.mean(0) if c is None else c
         fit = refine_pose(p, np.eye(4), frames, track_config)
         fitness = fit.fitness
         if not fit.accepted:
             reason = "" if k else fit.reason  # a later pass refusing keeps the earlier ones
             break
         T_c = np.asarray(fit.T_correction, dtype=np.float64)
+        T_all = T_c @ T
+        if np.linalg.norm(T_all[:3, :3] @ c + T_all[:3, 3] - c) > config.look_max_correction_m:
+            reason = "" if k else f"correction over {config.look_max_correction_m * 100:g} cm"
+            break
         with lock:
             scene.apply_rigid(torch.as_tensor(T_c, dtype=torch.float32), m)
         T = T_c @ T
