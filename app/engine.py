@@ -1187,7 +1187,7 @@ class Engine:
         from them puts the object, as it sits in the hand now, where it was asked."""
         from app.follow import settle_at_rest
 
-        if not self.config.follow.look_in_hand or held.mask is None:
+        if not self.config.follow.look_in_hand:
             return
         frames = self._frames_after("look in the hand")
         with self.scene_lock:
@@ -1267,7 +1267,8 @@ class Engine:
         try:
             return self.source.live_frames()
         except (NoFrameError, RuntimeError) as e:
-            self._emit("scene", "execute", f"no {what}: {e}", skipped=what)
+            # Nothing moved: a log line, not a scene event (that redraws every page).
+            self._emit("log", "execute", f"no {what}: {e}", skipped=what)
             return []
 
     def _refine_moved(self, mask: Any, T_moved: np.ndarray, what: str) -> None:

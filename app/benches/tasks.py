@@ -225,16 +225,23 @@ def _follow(eng, name: str, c0: np.ndarray, T0: np.ndarray, T1: np.ndarray, mask
     """After a place: the Gaussian centroid of what was held vs the truth, and its query."""
     from splat.ground_truth import scene_ground_truth, selection_iou
 
-    with eng.scene_lock:
-        c1 = eng.scene.means[mask.to(eng.scene.device)].detach().cpu().numpy().mean(axis=0)
-    M = T1 @ np.linalg.inv(T0)
-    truth = M[:3, :3] @ c0 + M[:3, 3]
-    out = {"object": name, "centroid_error_m": round(float(np.linalg.norm(c1 - truth)), 4)}
+    truth = _truly_moved(c0, T0, T1)
+    err = float(np.linalg.norm(_centroid(eng, mask) - truth))
+    out = {"object": name, "centroid_error_m": round(err, 4)}
     gt = scene_ground_truth(eng.scene)
     qr = eng.query(name)
     om = None if gt is None else gt.object_mask(name)
     out["iou"] = None if om is None else selection_iou(qr.object, om, gt.known)
     return out
+
+
+def _truly_moved(
+    c0: np.ndarray,  # [3] a point on the object (world) when it stood at T0
+    T0: np.ndarray,  # [4, 4] the object's true pose then
+    T1: np.ndarray,  # [4, 4] ... and now
+) -> np.ndarray:  # [3] where the object's true motion took that point
+    M = T1 @ np.linalg.inv(T0)
+    return M[:3, :3] @ c0 + M[:3, 3]
 
 
 def _centroid(eng, mask) -> np.ndarray:
@@ -306,7 +313,7 @@ def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dic
     _execute(eng, t, eng.plan_home(), "home")
     t.truth = truth.report([chain[0].plan, prepared.plan], eng.config.execute)
     if verb == "plan_place":  # the scan's centre of the object, moved as the object truly was
-        c1 = (T1 @ np.linalg.inv(T0) @ np.append(c0, 1.0))[:3]
+        c1 = _truly_moved(c0, T0, T1)
         asked = np.array([kwargs["x_m"], kwargs["y_m"]])
         t.truth["point_error_m"] = round(float(np.linalg.norm(c1[:2] - asked)), 4)
     t.stage = "done"

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -26,6 +24,7 @@ def test_a_silent_server_mid_motion_fails_the_plan_and_the_next_verb_moves_again
     from app.sources import SimSource, SimSourceConfig
     from robot_io.plans import PlanConfig, grasp_plan
     from splat.scene import GaussianScene
+    from tests.robot_io.sim_helpers import cable_pulled_while_descending
 
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps(SPEC))
@@ -38,23 +37,8 @@ def test_a_silent_server_mid_motion_fails_the_plan_and_the_next_verb_moves_again
         T[:3, 3] = (0.45, -0.1, 0.12)
         plan = grasp_plan(T, 0.03, world.T_world_base, PlanConfig(hold_s=0.2), target="mug")
         prepared = engine.submit("adopt_plan", plan=plan).result()
-        z_start = world.ee_pose()[2, 3]
-
-        def pull_the_cable():  # once the arm is on its way down, the server goes silent
-            deadline = time.monotonic() + 60
-            while world.ee_pose()[2, 3] > z_start - 0.02 and time.monotonic() < deadline:
-                time.sleep(0.005)
-            world.pause_server()
-            time.sleep(1.5)
-            world.resume_server()
-
-        cable = threading.Thread(target=pull_the_cable, daemon=True)
-        cable.start()
-        try:
+        with cable_pulled_while_descending(world):  # silent for 1.5 s on the way down
             result = engine.execute(prepared.plan_hash)
-        finally:
-            cable.join(timeout=70)
-            world.resume_server()
         assert not result.ok and result.error_kind == "connection", result
         assert "lost the connection" in result.reason and result.recovered
         # The plan stopped at the move that lost the link: no later step was sent.

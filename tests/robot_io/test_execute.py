@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from robot_io.approval import ApprovalError
 from robot_io.plans import PlanConfig, grasp_plan
 from robot_io.reach import PlanRefusedError
 from robot_io.sim.spec import ObjectSpec, SceneSpec
-from tests.robot_io.sim_helpers import executor_on
+from tests.robot_io.sim_helpers import cable_pulled_while_descending, executor_on
 
 SPEC = SceneSpec(
     name="execute-test",
@@ -68,22 +67,8 @@ def test_refusals_come_before_any_motion(sim):
 def test_connection_loss_mid_motion_is_reported_and_recovered(sim):
     world, robot, gate, ex, q_home = sim
     plan = _plan_above(world, z=0.12)
-    z_start = world.ee_pose()[2, 3]
-
-    def pull_the_cable():  # once the arm is on its way down, go silent for 1.5 s
-        while world.ee_pose()[2, 3] > z_start - 0.02:
-            time.sleep(0.005)
-        world.pause_server()
-        time.sleep(1.5)
-        world.resume_server()
-
-    cable = threading.Thread(target=pull_the_cable, daemon=True)
-    cable.start()
-    try:
+    with cable_pulled_while_descending(world):  # silent for 1.5 s on the way down
         res = ex.execute(plan, gate.issue(plan).token)
-    finally:
-        cable.join(timeout=10)
-        world.resume_server()
     assert not res.ok and res.error_kind == "connection" and res.recovered, res
     assert "lost the connection" in res.reason
     # Same program, same objects: the arm takes commands again.
