@@ -27,6 +27,7 @@ in order, each through the engine's gate, stopping at the first that fails. With
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import hmac
 import json
@@ -269,6 +270,12 @@ def _write_atomic(path: Path, text: str) -> None:
 
 # ---------------------------------------------------------------------------- command
 def run(args: argparse.Namespace) -> int:
+    # The simulated world's spec lives in a folder of its own for the run, removed after it.
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from app.engine import AppConfig, Engine, VerbRefusedError
     from app.sources import RobotOnlySource, SimSource, SimSourceConfig
     from robot_io.plans import PlanConfig
@@ -282,7 +289,7 @@ def run(args: argparse.Namespace) -> int:
         meta = read_scene_json(scene_path / JSON_NAME).get("metadata")
     if args.robot == "sim":
         spec = _sim_spec(args, meta)
-        tmp = Path(tempfile.mkdtemp(prefix="graspsplats-spec-"))
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="graspsplats-spec-")))
         (tmp / "spec.json").write_text(json.dumps(spec.to_json()))
         source = SimSource(SimSourceConfig(spec=str(tmp / "spec.json"), scan_frames=args.frames))
     else:

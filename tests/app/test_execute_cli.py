@@ -10,9 +10,15 @@ import pytest
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys):
+def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys, monkeypatch):
+    import tempfile
+
     from app.cli import main
     from app.commands.execute import cli_token
+
+    spool = tmp_path / "spool"  # where the runs' temporary folders go, to see them removed
+    spool.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spool))
 
     plan_file = tmp_path / "plan.json"
     args = ["execute", str(built_tabletop.scene), "--object", "mug", "--part", "handle"]
@@ -40,6 +46,7 @@ def test_dry_run_then_only_the_shown_plan_runs(built_tabletop, tmp_path, capsys)
     assert result["execution"]["approval"] and result["execution"]["steps_done"] > 0
     assert result["ok"], result
     assert result["execution"]["lift_m"] >= 0.05 and rc == 0
+    assert not list(spool.glob("graspsplats-spec-*")), "a run left its spec folder behind"
 
 
 @pytest.mark.sim
