@@ -70,7 +70,9 @@ class SimConfig:
         FixedCameraSpec("left", (1.05, 0.55, 0.55), (0.5, 0.0, 0.02)),
         FixedCameraSpec("right", (1.05, -0.55, 0.55), (0.5, 0.0, 0.02)),
     )
-    realtime: float = 1.0  # speed of the control loop vs wall clock (1 = real time, 0 = flat out)
+    # franky-sim's factor: wall-clock ms per 1 ms simulated step (1 = real time, 2 = half
+    # speed, 0 = as fast as the CPU steps): a slowdown, not a speed-up
+    realtime: float = 1.0
     settle_s: float = 0.4  # simulated seconds to let objects come to rest after start [s]
     hostname: str = "127.0.0.1"  # loopback address the simulated FR3 serves on (next free if busy)
     shadows: bool = False  # shadows cost most of a CPU render
