@@ -12,11 +12,14 @@ LOCK   := scripts/constraints.txt
 PIP    := pip==26.3.1
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.graspsplats-installed
+# numba's kernels compiled into its cache (__pycache__ beside them): redone when one changes.
+KERNELS := splat/raster/numba_backend.py grasp/kernels.py
+WARM   := $(VENV)/.graspsplats-numba-warm
 export MUJOCO_GL ?= egl
 
 .PHONY: demo test lint format bench setup lock system-deps system-deps-browser clean
 
-demo: $(STAMP) system-deps
+demo: $(WARM) system-deps
 	$(BIN)/graspsplats demo
 
 test: $(STAMP) system-deps-browser
@@ -28,7 +31,7 @@ test: $(STAMP) system-deps-browser
 test-e2e: $(STAMP) system-deps-browser
 	$(BIN)/pytest -m e2e
 
-setup: $(STAMP)
+setup: $(WARM)
 
 $(STAMP): pyproject.toml Makefile $(LOCK)
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "GraspSplats needs Python >= 3.10"'
@@ -37,6 +40,12 @@ $(STAMP): pyproject.toml Makefile $(LOCK)
 	$(BIN)/python -m pip install -q $(TORCH)
 	$(BIN)/python -m pip install -q -c $(LOCK) -e ".[$(EXTRAS)]"
 	touch $(STAMP)
+
+# A fresh clone compiles the kernels here (~50 s of CPU), with a line per stage, not
+# silently inside the first demo's build.
+$(WARM): $(STAMP) $(KERNELS)
+	$(BIN)/python -m app.warmup
+	touch $(WARM)
 
 # Re-pin on purpose: the newest versions pyproject.toml allows, resolved in a fresh
 # environment, become constraints.txt; commit it only after make test passes with it.
@@ -65,7 +74,7 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
-bench: $(STAMP) system-deps
+bench: $(WARM) system-deps
 	$(BIN)/graspsplats bench capture
 	$(BIN)/graspsplats bench raster
 	$(BIN)/graspsplats bench build

@@ -12,6 +12,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from splat.scene_folder import JSON_NAME
+
 DEFAULT_ROOT = Path("graspsplats-scenes")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
@@ -28,8 +30,6 @@ class SceneStore:
 
     def names(self) -> list[str]:
         """The saved scenes, sorted: folders (not links) that hold a ``scene.json``."""
-        from splat.ply import JSON_NAME
-
         if not self.root.is_dir():
             return []
         return sorted(

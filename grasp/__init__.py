@@ -3,25 +3,27 @@
 Grasp frame convention (see ``grasp.gripper``): z = approach (palm -> fingertips), y = closing
 axis, origin = TCP between the pads; for the Franka Hand ``T_flange_grasp`` is
 ``Trans(0, 0, 0.1034) · Rz(-π/4)`` and ``T_grasp_ee = I`` for franky's TCP.
+
+The public names are imported on first use: ``from grasp import GraspConfig`` (a command's
+parser) must not import the sampler's numba kernels and scipy.
 """
 
-from grasp.config import SCENE_GRASP_CONFIG, GraspConfig, SurfaceConfig
-from grasp.gripper import FRANKA_HAND, UMI_GRIPPER, GripperConfig, T_flange_grasp, gripper_boxes
-from grasp.sampler import propose_grasps
-from grasp.scene_grasps import propose_on_scene
-from grasp.types import Grasp, GraspResult
+from robot_io.exports import lazy_exports
 
-__all__ = [
-    "FRANKA_HAND",
-    "SCENE_GRASP_CONFIG",
-    "UMI_GRIPPER",
-    "Grasp",
-    "GraspConfig",
-    "GraspResult",
-    "GripperConfig",
-    "SurfaceConfig",
-    "T_flange_grasp",
-    "gripper_boxes",
-    "propose_grasps",
-    "propose_on_scene",
-]
+_EXPORTS = {
+    "SCENE_GRASP_CONFIG": "grasp.config",
+    "GraspConfig": "grasp.config",
+    "SurfaceConfig": "grasp.config",
+    "FRANKA_HAND": "grasp.gripper",
+    "UMI_GRIPPER": "grasp.gripper",
+    "GripperConfig": "grasp.gripper",
+    "T_flange_grasp": "grasp.gripper",
+    "gripper_boxes": "grasp.gripper",
+    "propose_grasps": "grasp.sampler",
+    "propose_on_scene": "grasp.scene_grasps",
+    "Grasp": "grasp.types",
+    "GraspResult": "grasp.types",
+}
+
+__all__ = sorted(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from robot_io.exports import lazy_exports
 
 # Public names -> defining module, imported on first use so that `import splat` stays light
 # (no open3d, gsplat or rasteriser import until something needs them).
@@ -21,9 +20,4 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'splat' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)

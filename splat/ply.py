@@ -50,10 +50,11 @@ from splat.decoders import (
     check_decoder_config,
 )
 from splat.scene import GaussianScene
+from splat.scene_folder import JSON_NAME, PLY_NAME
+from splat.scene_folder import is_saved_scene as is_saved_scene  # its home: no torch there
 
 FORMAT = "graspsplats-scene"
 VERSION = 1
-PLY_NAME, JSON_NAME = "scene.ply", "scene.json"
 SCENE_FILES = frozenset({PLY_NAME, JSON_NAME, DECODER_NAME})
 
 # Files larger than these are refused before they are read. A .ply of 30 M Gaussians with 16
@@ -282,16 +283,6 @@ def _is_unmarked_scene(folder: Path, names: list[str]) -> bool:
 
 
 # --- loading ------------------------------------------------------------------------------
-
-
-def is_saved_scene(path: str | os.PathLike[str], *, or_file_in_one: bool = False) -> bool:
-    """True when ``path`` is a scene folder (it holds ``scene.json``); with
-    ``or_file_in_one``, also when it is a file beside a ``scene.json`` (its ``scene.ply``),
-    which :func:`load_scene` reads the same way."""
-    path = Path(path)
-    if path.is_dir():
-        return (path / JSON_NAME).is_file()
-    return or_file_in_one and path.with_name(JSON_NAME).is_file()
 
 
 def load_scene(path: str | os.PathLike[str]) -> GaussianScene:

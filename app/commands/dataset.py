@@ -5,11 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from app.dataset_args import add_dataset_selection, load_dataset_args
 from app.terminal import progress_bar
-from robot_io.dataset import check_destination, save_dataset
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -42,6 +39,8 @@ def _load(args: argparse.Namespace, path: Path):
 
 
 def _import(args: argparse.Namespace) -> int:
+    from robot_io.dataset import check_destination, save_dataset  # cv2: not at parser build
+
     check_destination(args.dest, args.overwrite)  # fail before a long import, not after
     d = _load(args, args.src)
     meta = dict(d.meta)
@@ -60,6 +59,8 @@ def _import(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    import numpy as np
+
     d = _load(args, args.path)
     print(f"{d.path}: {len(d)} frames, depth_scale {d.depth_scale:g} m/unit")
     for cam in d.cameras:

@@ -23,10 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+# Light modules only (numpy): the sampler (numba, scipy) is imported by run(), so that
+# `graspsplats --help` does not pay for it.
 from app.dataset_args import finite_float, nonnegative_int, positive_int
-from grasp import GraspConfig, propose_grasps
 from grasp.cloud import crop_mask, read_cloud, segment_plane
+from grasp.config import GraspConfig
 from grasp.gripper import PRESETS
+from splat.scene_folder import is_saved_scene
 
 
 def _floats(n: int):
@@ -155,8 +158,6 @@ def load_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict]
     (``--object/--part`` on a splat .ply) plugs in here and returns the scene's means, the
     Selection as a mask, and quats/log_scales/camera positions.
     """
-    from splat.ply import is_saved_scene
-
     if is_saved_scene(args.cloud, or_file_in_one=True):
         return _scene_target(args)
     if args.object or args.part:
@@ -257,6 +258,8 @@ def _scene_cameras(scene_dir: Path) -> np.ndarray | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from grasp.sampler import propose_grasps
+
     pts, part, extra = load_target(args)
     query = extra.pop("query", None)
     up = extra.pop("up", (0.0, 0.0, 1.0))

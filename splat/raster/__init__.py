@@ -171,27 +171,33 @@ def rasterize(
     )
 
 
-def warm_up(*, features: int = 2) -> RenderOutput:
+def warm_up(*, features: int = 2, backward: bool = False) -> RenderOutput:
     """Render one 8×8 view of a few Gaussians on the CPU, so that the compiled kernels
     (numba's, loaded from its cache on first use) are ready before a timed or interactive
-    call; ``features`` channels, as the caller will render them (the grasp sampler: 2)."""
+    call; ``features`` channels, as the caller will render them (the grasp sampler: 2).
+    ``backward``: also back-propagate through it, for the optimiser's kernels."""
     k = 4
     means = torch.zeros(k, 3)
     means[:, 0] = torch.linspace(-0.05, 0.05, k)  # in front of the camera, 1 m away
     means[:, 2] = 1.0
     K = torch.tensor([[8.0, 0.0, 4.0], [0.0, 8.0, 4.0], [0.0, 0.0, 1.0]])
-    return rasterize(
+    inputs = [
         means,
         torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(k, 1),
         torch.full((k, 3), -3.0),
         torch.full((k,), 0.5),
         torch.zeros(k, 3),
-        K,
-        torch.eye(4),
-        8,
-        8,
-        features=torch.zeros(k, features) if features else None,
-    )
+        torch.zeros(k, features) if features else None,
+    ]
+    for t in inputs:
+        if t is not None:
+            t.requires_grad_(backward)
+    *gaussians, feats = inputs
+    out = rasterize(*gaussians, K, torch.eye(4), 8, 8, features=feats)
+    if backward:
+        loss = out.rgb.sum() + out.depth.sum() + out.alpha.sum()
+        (loss + (out.features.sum() if out.features is not None else 0)).backward()
+    return out
 
 
 def _composite_torch(
