@@ -19,15 +19,16 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+# Light modules only (numpy): scipy and the sampler (numba) are imported where they run, so
+# that `graspsplats bench grasp --help` does not pay for them.
 from app.benches.build import shared_data_root
-from grasp import GraspConfig, GraspResult, propose_grasps
 from grasp.cloud import read_cloud, segment_plane
+from grasp.config import GraspConfig
 from grasp.draw import render_grasps
 from grasp.normals import normals_from_centres
-from grasp.sampler import table_distances
 from grasp.synthetic import HANDLE, synthetic_mug
+from grasp.types import GraspResult
 
 # Measured: GPD 2.0 (the detector in the released code of Ji et al., CoRL 2024) on the mug
 # crop, this kind of machine.
@@ -94,6 +95,8 @@ def _timed(fn, repeats: int):
 def _independent_antipodal(grasps, pts: np.ndarray, friction_deg: float = 20.0) -> float:
     """Fraction of grasps whose contacts are antipodal by normals estimated afresh from the
     raw cloud (not the sampler's voxelised normals)."""
+    from scipy.spatial import cKDTree
+
     if not grasps:
         return float("nan")
     tree = cKDTree(pts)
@@ -120,6 +123,8 @@ def _independent_antipodal(grasps, pts: np.ndarray, friction_deg: float = 20.0) 
 
 
 def _row(name, result, timing, pts, part, table, cfg, png: Path | None, up):
+    from grasp.sampler import table_distances
+
     seconds, cpu_s = timing
     top = result.grasps[:10]
     row = {
@@ -153,6 +158,10 @@ def _row(name, result, timing, pts, part, table, cfg, png: Path | None, up):
 
 
 def _synthetic_rows(sizes, repeats):
+    from scipy.spatial import cKDTree
+
+    from grasp.sampler import propose_grasps
+
     rows = []
     for n in sizes:
         sc = synthetic_mug(n, seed=0, noise_m=0.0005)
@@ -207,6 +216,8 @@ class RealCloudRun:
 def gpd_mug_run(repeats: int, images: Path) -> RealCloudRun | None:
     """Grasps on the mug crop of the real GPD cloud (picture ``grasp_gpd_mug.png`` in
     ``images``), timed against GPD's own figures; None when the data is absent."""
+    from grasp.sampler import propose_grasps
+
     path = shared_data_root() / "gpd_table_mug" / "table_mug.pcd"
     if not path.is_file():
         return None
@@ -244,6 +255,8 @@ def gpd_mug_run(repeats: int, images: Path) -> RealCloudRun | None:
 def graspnet_run(repeats: int, images: Path) -> RealCloudRun | None:
     """Grasps on every object of the GraspNet frame, back-projected (picture
     ``grasp_graspnet.png`` in ``images``); None when the data is absent."""
+    from grasp.sampler import propose_grasps
+
     root = shared_data_root() / "graspnet_example"
     if not (root / "depth.png").is_file():
         return None

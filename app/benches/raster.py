@@ -11,14 +11,15 @@ import argparse
 import math
 import statistics
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from scipy.spatial import cKDTree
 
-from splat.raster import rasterize
-from splat.raster.gsplat_backend import gsplat_unavailable_reason
-from splat.raster.numba_backend import numba_unavailable_reason
+if TYPE_CHECKING:
+    import torch
+
+# torch, scipy and the rasteriser are imported where they run, so that
+# `graspsplats bench raster --help` does not pay for them (~3 s of CPU).
 
 DEFAULT_SIZES = "160x120,320x240,640x480"
 DEFAULT_GAUSSIANS = "20000,100000"
@@ -46,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def make_scene(n: int, width: int, height: int, seed: int = 0) -> dict[str, torch.Tensor]:
     """Gaussians on a wall (z = 2 m), a table top and three spheres, in the camera frame."""
+    import torch
+    from scipy.spatial import cKDTree
+
     rng = np.random.default_rng(seed)
     fx = 0.96 * width  # a RealSense D435 colour camera's field of view
     half_w = 0.5 * width / fx
@@ -98,6 +102,10 @@ def make_scene(n: int, width: int, height: int, seed: int = 0) -> dict[str, torc
 
 
 def _time_backend(scene, width, height, backend, features, repeats, device):
+    import torch
+
+    from splat.raster import rasterize
+
     params = {
         k: v.to(device).requires_grad_(k not in ("K", "T_cam_world")) for k, v in scene.items()
     }
@@ -159,6 +167,11 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
 
 
 def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    from splat.raster.gsplat_backend import gsplat_unavailable_reason
+    from splat.raster.numba_backend import numba_unavailable_reason
+
     torch.set_num_threads(args.threads)
     sizes, ns, repeats = args.sizes, args.gaussians, args.repeats
     if args.quick:
