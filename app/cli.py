@@ -3,6 +3,11 @@
 Each sub-command lives in its own module under ``app/commands`` and exposes
 ``add_parser(subparsers) -> argparse.ArgumentParser`` whose parser sets ``func(args) -> int``.
 Benchmarks are sub-commands of ``graspsplats bench`` and live under ``app/benches``.
+
+Building the parser imports every command module, so their top-level imports are light
+ones only (no torch, numba, scipy, open3d, cv2, mujoco: those are imported by the code that
+runs); a bench module is imported only when its target is chosen. ``--help`` costs ~0.35 s
+of CPU; ``tests/app/test_startup.py`` checks what building the parser imports.
 """
 
 from __future__ import annotations

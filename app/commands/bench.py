@@ -47,14 +47,20 @@ class _Targets(argparse._SubParsersAction):
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run a benchmark (prints a table, writes JSON)")
     targets = p.add_subparsers(dest="target", metavar="TARGET", required=True, action=_Targets)
-    for info in sorted(pkgutil.iter_modules(benches.__path__), key=lambda m: m.name):
-        if info.ispkg:  # app.benches.eval: the benchmarks' evaluation helpers, not a target
-            continue
-        path = Path(info.module_finder.path) / f"{info.name}.py"
-        tp = targets.add_parser(info.name, help=(_docstring(path) or "").strip().splitlines()[0])
-        tp.set_defaults(func=_runner(info.name))
-        targets.unfilled[info.name] = tp
+    for name, path in benches_targets().items():
+        tp = targets.add_parser(name, help=(_docstring(path) or "").strip().splitlines()[0])
+        tp.set_defaults(func=_runner(name))
+        targets.unfilled[name] = tp
     return p
+
+
+def benches_targets() -> dict[str, Path]:
+    """The targets (the modules of ``app.benches``) by name, sorted, and their source files."""
+    found = {}
+    for info in sorted(pkgutil.iter_modules(benches.__path__), key=lambda m: m.name):
+        if not info.ispkg:  # app.benches.eval: the benchmarks' evaluation helpers, no target
+            found[info.name] = Path(info.module_finder.path) / f"{info.name}.py"
+    return found
 
 
 def _module(name: str):

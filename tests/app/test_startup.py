@@ -52,6 +52,18 @@ def test_a_chosen_bench_target_gets_its_arguments_and_no_other_is_imported() -> 
     assert sorted(m for m in mods if m.startswith("app.benches.")) == ["app.benches.capture"]
 
 
+def test_no_bench_target_imports_a_heavy_module_for_its_arguments() -> None:
+    """`graspsplats bench TARGET --help` imports TARGET's module: its top stays light."""
+    mods = _modules_after(
+        "import app.cli\n"
+        "from app.commands import bench\n"
+        "for name in sorted(bench.benches_targets()):\n"
+        "    bench._module(name).add_arguments(__import__('argparse').ArgumentParser())"
+    )
+    assert _heavy(mods) == []
+    assert len([m for m in mods if m.startswith("app.benches.")]) >= 5
+
+
 def _targets() -> bench_cmd._Targets:
     bench = next(
         a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
