@@ -2,9 +2,10 @@
 
 numba's cache (``cache=True``) is written beside the sources, in ``__pycache__``: a fresh
 clone has none, so the rasteriser's kernels (forward and backward) and the grasp sampler's
-compile on first use, inside the first build of ``make demo`` (about 40 s on two cores),
-with nothing on screen to say why. ``make setup`` runs this once per change of a kernel's
-source, one line per stage; with a warm cache it only loads them (about a second).
+compile on first use, inside the first build of ``make demo`` (measured here: 48 s of CPU,
+2.8 min of wall on two loaded cores), with nothing on screen to say why. ``make setup``
+runs this once per change of a kernel's source, one line per stage; with a warm cache it
+only loads them (4.5 s of CPU, most of it importing torch).
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ def _grasp() -> None:
     warm_up()
 
 
-# (what, how): every module with numba kernels has its stage here (tests/app/test_warmup.py
-# checks that after these no kernel is left uncompiled).
+# (what, how): every module with numba kernels has its stage here (tests/app/test_startup.py
+# checks that a build's and a grasp's work needs no kernel these did not prepare).
 STAGES: tuple[tuple[str, Callable[[], None]], ...] = (
     ("rasteriser (splat.raster.numba_backend)", _raster),
     ("grasp sampler (grasp.kernels)", _grasp),
