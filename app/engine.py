@@ -1157,6 +1157,10 @@ class Engine:
             held = None
         if held is not None and follow.T_held is not None:
             held = replace(held, T_moved=follow.T_held)
+        if held is not None and plan.kind == "grasp" and follow.T_closed is not None:
+            # The hand as measured when it closed, not as planned: a place carries the
+            # object from where the hand really holds it.
+            held = replace(held, T_world_grasp=follow.T_closed)
         drawer = self._drawer
         if result.ok:
             drawer = _drawer_after(plan, drawer)

@@ -99,6 +99,7 @@ class HandRider:
         self._lock = lock if lock is not None else contextlib.nullcontext()
         self._on_move = on_move
         self._T0 = np.asarray(hand_pose(), dtype=np.float64)
+        self.T_start = self._T0  # [4, 4] the hand's measured pose when the ride started
         self.T_total = np.eye(4)  # the motion applied so far (world -> world)
         self.error: str | None = None  # why the reader stopped early
         self._stop = threading.Event()
@@ -255,6 +256,9 @@ class PlanFollower:
         # (mask [N] bool, motion since the hand closed [4, 4]) of what the hand let go
         self.released: tuple[torch.Tensor, np.ndarray] | None = None
         self.T_held: np.ndarray | None = None  # the still-held object's motion since its grasp
+        # [4, 4] the hand's measured pose when it closed (None: no ride started at a close):
+        # where the hand really holds the object, which a place must carry from
+        self.T_closed: np.ndarray | None = None
         self.moved = False  # some Gaussians rode
         self.rode = rider is not None  # a rider ran (the view split them off)
 
@@ -265,6 +269,7 @@ class PlanFollower:
         if isinstance(step, Close) and self.rider is None:
             self.rider, self._T_before = self._start_rider(), np.eye(4)
             self.rode |= self.rider is not None
+            self.T_closed = None if self.rider is None else self.rider.T_start
         elif isinstance(step, Open) and self.rider is not None:
             T = self.rider.stop() @ self._T_before
             self.moved |= not np.allclose(T, np.eye(4), atol=1e-6)

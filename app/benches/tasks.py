@@ -9,7 +9,11 @@ reset between rows (objects back where they stood, drawer shut, arm home: the ha
 operator), in a fresh engine that loads the built scene, through the operator's verbs (query,
 propose_grasps, plan_*, execute with the plan's hash), as ``graspsplats execute`` runs them:
 
-- ``place_at``: the mug by its handle to a clicked table point, then home. The point is drawn
+- ``place_at``: the mug, grasped whole (query "mug", no part: the issue's row asks for the
+  object at the point, not for a part), to a clicked table point, then home. Held by its
+  handle (``--place-part handle``) the pinch is a pivot that the mug's weight turns: of 4
+  handle carries in an earlier run on seeds 10-15, 3 landed 3.2-12 cm off (one turned 90°
+  in the pinch). The point is drawn
   at random (seeded) in the workspace until the engine plans grasp -> place -> home without
   refusing (a refused spot is refused before anything moves, as for an operator). Success:
   the mug within 2 cm of the point in x/y (its centre as the scan saw it, moved as the
@@ -83,6 +87,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=int, default=200, help="optimisation iterations (200)")
     p.add_argument("--open-m", type=float, default=0.12, help="drawer pull [m] (0.12)")
     p.add_argument("--targets", type=int, default=8, help="clicked points tried per trial (8)")
+    p.add_argument(
+        "--place-part", default="", help="the mug's part place_at grasps ('' = whole; handle)"
+    )
     p.add_argument("--report", type=Path, default=Path("bench-results"), help="report folder")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--jobs", type=int, default=1, help="arrangements run at once (1)")
@@ -339,7 +346,7 @@ def _row_place_at(eng, src, t: Trial, args) -> None:
         x, y = (float(rng.uniform(*r)) for r in _WORKSPACE)
         place = ("plan_place", {"x_m": x, "y_m": y})
         try:  # the operator clicks a point; the engine refuses a bad one before any motion
-            picked = _pick(eng, t, "mug", "handle", [place, ("plan_home", {})])
+            picked = _pick(eng, t, "mug", args.place_part, [place, ("plan_home", {})])
             break
         except _TrialFailedError as e:
             if t.stage != "plan":  # the query or the grasps failed: no point helps
@@ -479,9 +486,10 @@ def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
-def table_rows(sm: dict, rows: tuple[str, ...]) -> list[list[str]]:
+def table_rows(sm: dict, rows: tuple[str, ...], place_part: str = "") -> list[list[str]]:
+    held = f"by its {place_part}" if place_part else "grasped whole"
     names = {
-        "place_at": "pick-and-place to a clicked point (mug by handle)",
+        "place_at": f"pick-and-place to a clicked point (mug {held})",
         "place_on": "place on another object (block on the pan)",
         "drawer": "drawer: open >= 80 % of asked, then close",
         "chain": "chain: open -> pick mug -> place in drawer -> close",
@@ -568,7 +576,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         f"seeds {list(seeds)} (settings tried on {list(TUNED_ON)}), {args.scan_frames} wrist "
         f"frames + {args.front_views} front views, {args.iterations} iterations; load "
         f"{' '.join(load0)} -> {' '.join(load1)}\n\n"
-        + rep.markdown_table(head, table_rows(sm, rows))
+        + rep.markdown_table(head, table_rows(sm, rows, args.place_part))
     )
     args.report.mkdir(parents=True, exist_ok=True)
     rep.write_markdown(args.report / "tasks.md", md)
@@ -583,6 +591,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "front_views": args.front_views,
             "iterations": args.iterations,
             "open_m": args.open_m,
+            "place_part": args.place_part,
             "quick": bool(args.quick),
             "jobs": args.jobs,
         },

@@ -45,8 +45,10 @@ def test_rates_intervals_and_failures_per_row():
 def test_the_table_names_each_row_and_what_it_missed():
     rows = table_rows(summary(_trials(), ROWS), ROWS)
     text = "\n".join(" | ".join(str(c) for c in r) for r in rows)
-    assert "pick-and-place to a clicked point (mug by handle) | 50.0 % (2/4" in text
+    assert "pick-and-place to a clicked point (mug grasped whole) | 50.0 % (2/4" in text
     assert "… without 1 lost-connection failure(s)" in text
     assert "scene follows: centroid <= 1 cm (median 1.20 cm, max 2.00 cm)" in text
     assert "planning a place (query + spot + reach + plan) | median 0.160 s" in text
     assert text.count("| no") >= 3  # place_at, drawer, chain miss their targets
+    by_handle = table_rows(summary(_trials(), ROWS), ROWS, "handle")
+    assert by_handle[0][0] == "pick-and-place to a clicked point (mug by its handle)"

@@ -110,8 +110,11 @@ def test_plan_follower_rides_from_close_to_open():
 
     f = PlanFollower(at_close)
     f.on_step(0, Move("approach", np.eye(4)))
+    assert f.T_closed is None
     f.on_step(1, Close("close", 0.0, 70.0, 0.05))
     hand.set(_pose((0.4, 0.1, 0.15)))
+    # the hand's measured pose when it closed, not where it went on: a place carries from it
+    np.testing.assert_allclose(f.T_closed, _pose((0.5, 0.1, 0.05)), atol=1e-12)
     f.on_step(2, Open("release", 0.08))
     f.stop()
     assert started == [True] and f.rode and f.moved and f.T_held is None
