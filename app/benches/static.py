@@ -507,7 +507,15 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
 # ---------------------------------------------------------------------------- summaries
 # Failures of the simulated robot's plumbing rather than of the method (seen under heavy CPU
 # load): counted in the rates, and also listed so a reader can discount them.
-INFRASTRUCTURE = ("lost the connection", "CommandException", "Command failed", "UDP receive")
+# The simulator's plumbing under a busy CPU, not the method: the UDP link to franky-sim timing
+# out, or its real-time loop falling below a tenth of real time (SimWorld.wait_sim).
+INFRASTRUCTURE = (
+    "lost the connection",
+    "CommandException",
+    "Command failed",
+    "UDP receive",
+    "the simulation loop is not advancing",
+)
 
 
 def is_infrastructure(reason: str | None) -> bool:
