@@ -109,6 +109,8 @@ class SimSourceConfig:
     # Fixed cameras the tracker may read; it keeps the one that sees the object best
     # (TrackConfig.max_cameras).
     track_cameras: tuple[str, ...] = ("left", "right")
+    # The arm's contact reflex [N] (SimConfig.reflex_force_n); None: none, as in franky-sim.
+    reflex_force_n: float | None = None
 
 
 class SimSource(Source):
@@ -119,11 +121,11 @@ class SimSource(Source):
     def __init__(self, config: SimSourceConfig = SimSourceConfig()):
         from robot_io.franky_robot import FrankyRobot, RobotConfig
         from robot_io.sim.spec import load_spec, random_spec
-        from robot_io.sim.world import SimWorld
+        from robot_io.sim.world import SimConfig, SimWorld
 
         self.config = config
         self.spec = load_spec(config.spec) if config.spec else random_spec(config.seed)
-        self.world = SimWorld(self.spec).start()
+        self.world = SimWorld(self.spec, SimConfig(reflex_force_n=config.reflex_force_n)).start()
         try:
             self.robot = FrankyRobot(RobotConfig(hostname=self.world.hostname))
             names = set(self.world.camera_names)

@@ -132,13 +132,17 @@ class FrankyRobot:
         franky, config = self._franky, self.config
         realtime = _realtime_config(config)
         self._enforce_rt = realtime == franky.RealtimeConfig.Enforce
+        robot = None
         try:
             with _scheduling_kept(self._enforce_rt):
-                self._robot = franky.Robot(config.hostname, realtime_config=realtime)
-            self._gripper = franky.Gripper(config.hostname)
+                robot = franky.Robot(config.hostname, realtime_config=realtime)
+            gripper = franky.Gripper(config.hostname)
         except Exception as e:  # franky raises its own types; say where we tried to connect
+            del robot  # a half-made link (arm without hand) must not block the next try
             raise RuntimeError(f"cannot connect to an FR3 at {config.hostname}: {e}") from e
-        self._robot.relative_dynamics_factor = config.relative_dynamics_factor
+        robot.relative_dynamics_factor = config.relative_dynamics_factor
+        # Both or neither: _linked() reconnects while either is missing.
+        self._robot, self._gripper = robot, gripper
 
     def reconnect(self, timeout_s: float | None = None) -> None:
         """Open a fresh connection to the arm and gripper, retrying for ``timeout_s`` [s].
@@ -161,7 +165,15 @@ class FrankyRobot:
                     raise
                 time.sleep(0.2)
 
+    def _linked(self) -> None:
+        """Reconnect first when the link was lost and reconnecting then failed (the arm or
+        franky-sim's server was down): the next command, not a restart, brings it back.
+        Raises ``RuntimeError`` naming the address when the arm is still unreachable."""
+        if self._robot is None or self._gripper is None:
+            self.reconnect()
+
     def state(self) -> RobotState:
+        self._linked()
         cs = self._robot.current_cartesian_state
         return RobotState(
             q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
@@ -207,6 +219,7 @@ class FrankyRobot:
         """Run ``make_motion()``; after a planner failure, a fresh one (franky runs a motion
         only once), up to ``config.planner_retries`` times (none when asynchronous)."""
         retries = 0 if asynchronous else self.config.planner_retries
+        self._linked()
         # Cleared once per call, not per try: a stop() between tries must end the motion.
         self._stop_requested.clear()
         for attempt in range(retries + 1):
@@ -265,6 +278,7 @@ class FrankyRobot:
 
     def grasp(self, width_m: float, force_n: float | None = None) -> bool:
         cfg = self.config
+        self._linked()
         try:
             return bool(
                 self._gripper.grasp(
@@ -284,6 +298,7 @@ class FrankyRobot:
         return MotionError(f"gripper {what} failed on {self.config.hostname}: {e}", "gripper", True)
 
     def open(self, width_m: float = 0.08) -> None:
+        self._linked()
         try:
             self._gripper.move(width_m, self.config.gripper_speed_mps)
         except self._franky.NetworkException as e:
@@ -294,6 +309,9 @@ class FrankyRobot:
     def stop(self) -> None:
         """Stop the running motion (safe from another thread); the arm holds where it is."""
         self._stop_requested.set()
+        robot = self._robot
+        if robot is None:  # the link is down: nothing moves, and nothing to stop
+            return
         # Nothing is moving over a dead link; the motion's own error reports the loss.
         with contextlib.suppress(self._franky.NetworkException):
-            self._robot.stop()
+            robot.stop()

@@ -93,6 +93,11 @@ class SimConfig:
     # with the fingers' 0.195 kg armature it stays stable at the 1 ms step. None keeps
     # franky-sim's own.
     finger_kp_n_per_m: float | None = 10000.0  # [N/m]
+    # The FR3's contact reflex, which franky-sim lacks (robot_io.sim.reflex): a motion is
+    # aborted as the arm's reflex aborts it when the net contact force on the arm passes
+    # this [N] (franky's default collision threshold is 30 N). None: no reflex, as in
+    # franky-sim; off by default, as the simulated tasks were tuned without it.
+    reflex_force_n: float | None = None
 
     def __post_init__(self) -> None:
         if self.depth_pass not in ("shared", "separate"):
@@ -216,6 +221,7 @@ class SimWorld:
         self._tables: _Tables | None = None
         self._render_data = None
         self._render_worker: _RenderWorker | None = None
+        self._reflex = None  # robot_io.sim.reflex.ContactReflex when config.reflex_force_n
         self._started = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -227,12 +233,14 @@ class SimWorld:
         import mujoco
         from franky_sim.mujoco_simulator import MujocoSimulator
 
-        lock = self._lock
+        lock, world = self._lock, self
 
         class _LockedSimulator(MujocoSimulator):
             def _step(self) -> None:
                 with lock:
                     mujoco.mj_step(self._mj_model, self._mj_data)
+                    if world._reflex is not None:
+                        world._reflex.check(self._mj_data, world._server.robot_servers[0])
 
         sim = _LockedSimulator()
         sim.init()
@@ -254,6 +262,13 @@ class SimWorld:
         server.init()
         self._sim, self._server = sim, server
         model = sim.model
+        if self.config.reflex_force_n is not None:
+            from robot_io.sim.reflex import ContactReflex
+
+            reflex = ContactReflex(model, self.config.reflex_force_n, ROBOT_PREFIX)
+            rs = server.robot_servers[0]
+            rs._get_state_bytes = lambda: reflex.state_bytes(rs)  # names the reflex
+            self._reflex = reflex
         model.vis.quality.offsamples = self.config.offsamples
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.config.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.config.height)
@@ -720,6 +735,11 @@ class SimWorld:
                     if m.geom_bodyid[a] in fingers and t.geom_part[b] > 0:
                         out.add(t.part_names[t.geom_part[b]])
         return out
+
+    @property
+    def reflexes(self) -> list[tuple[float, float]]:
+        """Every contact reflex so far: (simulated time [s], force [N]); ground truth."""
+        return [] if self._reflex is None else list(self._reflex.events)
 
     def pause_server(self) -> None:
         """Stop franky-sim's control loop (the arm goes silent, as if its cable were pulled)."""

@@ -60,3 +60,72 @@ def cable_pulled_while_descending(world, *, drop_m: float = 0.02, silent_s: floa
         done.set()
         cable.join(timeout=silent_s + 10)
         world.resume_server()
+
+
+class FrankySimProcess:
+    """franky-sim's own server (its ``franky-sim`` command: a bare FR3 with a hand, no table)
+    run as a process of its own on loopback address ``hostname``, so a test can kill it."""
+
+    def __init__(self, hostname: str, *, start_timeout_s: float = 60.0):
+        self.hostname = hostname
+        self.start_timeout_s = start_timeout_s
+        self.proc = None
+
+    def start(self) -> FrankySimProcess:
+        import os
+        import subprocess
+        import sys
+
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": "egl"}
+        cmd = [sys.executable, "-m", "franky_sim.run_server", "-s", "mujoco"]
+        self.proc = subprocess.Popen(
+            [*cmd, "--hostname", self.hostname],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        lines: list[str] = []
+        deadline = time.monotonic() + self.start_timeout_s
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line and self.proc.poll() is not None:
+                break
+            lines.append(line)
+            if "Connect to the server using" in line:
+                # Drain the rest so the server never blocks on a full pipe.
+                threading.Thread(target=self.proc.stdout.read, daemon=True).start()
+                return self
+        self.kill()
+        raise RuntimeError(
+            f"franky-sim's server on {self.hostname} did not start:\n{''.join(lines)}"
+        )
+
+    def kill(self) -> None:
+        """SIGKILL: the process dies at once, mid-tick, its sockets closed by the kernel."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+    def __enter__(self) -> FrankySimProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.kill()
+
+
+def free_loopback_address() -> str:
+    """A 127.x.y.z address where nothing listens on franky's command port (1337)."""
+    import random
+    import socket
+
+    rng = random.Random()
+    for _ in range(50):
+        host = f"127.{rng.randint(100, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        with socket.socket() as s:
+            try:
+                s.bind((host, 1337))
+            except OSError:
+                continue
+        return host
+    raise RuntimeError("no free loopback address for a franky-sim server")
