@@ -44,6 +44,20 @@ def rate(successes: int, trials: int) -> dict[str, Any]:
     }
 
 
+def percentile(values: Sequence[float], fraction: float) -> float:
+    """The ``fraction`` (0-1) quantile of ``values``, interpolated linearly between order
+    statistics (numpy's default); NaN for no values (NaNs are dropped first)."""
+    if not 0 <= fraction <= 1:
+        raise ValueError(f"percentile: fraction must lie in [0, 1], got {fraction}")
+    v = sorted(float(x) for x in values if x is not None and not math.isnan(float(x)))
+    if not v:
+        return math.nan
+    pos = fraction * (len(v) - 1)
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(v) - 1)
+    return v[lo] + (v[hi] - v[lo]) * (pos - lo)
+
+
 def spread(values: Sequence[float]) -> dict[str, Any]:
     """Median and spread of ``values`` (seconds, ...): n, median, p10, p90, min, max, mean
     and standard deviation; None entries for no values (NaNs are dropped first)."""
@@ -52,17 +66,11 @@ def spread(values: Sequence[float]) -> dict[str, Any]:
         keys = ("median", "p10", "p90", "min", "max", "mean", "std")
         return {"n": 0, **dict.fromkeys(keys)}
 
-    def q(f: float) -> float:  # linear interpolation between order statistics
-        pos = f * (len(v) - 1)
-        lo = math.floor(pos)
-        hi = min(lo + 1, len(v) - 1)
-        return v[lo] + (v[hi] - v[lo]) * (pos - lo)
-
     return {
         "n": len(v),
         "median": statistics.median(v),
-        "p10": q(0.1),
-        "p90": q(0.9),
+        "p10": percentile(v, 0.1),
+        "p90": percentile(v, 0.9),
         "min": v[0],
         "max": v[-1],
         "mean": statistics.fmean(v),

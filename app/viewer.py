@@ -57,6 +57,26 @@ def make_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
     return server
 
 
+def camera_message(
+    position: Sequence[float] = DEFAULT_CAMERA_POSITION,
+    look_at: Sequence[float] = DEFAULT_CAMERA_LOOK_AT,
+) -> dict:
+    """viser's wire message a page sends first (its camera), as a client that is no browser
+    (a soak's viewer, a test's) joins with it; z up, 640 x 480."""
+    return {
+        "type": "ViewerCameraMessage",
+        "wxyz": [1.0, 0.0, 0.0, 0.0],
+        "position": [float(v) for v in position],
+        "fov": 1.0,
+        "near": 0.01,
+        "far": 100.0,
+        "image_height": 480,
+        "image_width": 640,
+        "look_at": [float(v) for v in look_at],
+        "up_direction": [0.0, 0.0, 1.0],
+    }
+
+
 def server_url(server: viser.ViserServer) -> str:
     host = server.get_host()
     host = "127.0.0.1" if host in ("0.0.0.0", "") else host

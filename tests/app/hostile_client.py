@@ -14,6 +14,8 @@ import msgspec
 import viser
 from websockets.sync.client import connect
 
+from app.viewer import camera_message
+
 
 class HostileClient:
     def __init__(self, server: viser.ViserServer, timeout_s: float = 10.0):
@@ -26,20 +28,7 @@ class HostileClient:
             # that waits out its timeout (a busy page sends many updates).
             max_queue=None,
         )
-        self.send(
-            {
-                "type": "ViewerCameraMessage",
-                "wxyz": [1.0, 0.0, 0.0, 0.0],
-                "position": [1.0, 1.0, 1.0],
-                "fov": 1.0,
-                "near": 0.01,
-                "far": 100.0,
-                "image_height": 480,
-                "image_width": 640,
-                "look_at": [0.0, 0.0, 0.0],
-                "up_direction": [0.0, 0.0, 1.0],
-            }
-        )
+        self.send(camera_message((1.0, 1.0, 1.0), (0.0, 0.0, 0.0)))
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
             new = set(server.get_clients()) - before
