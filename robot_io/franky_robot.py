@@ -111,6 +111,7 @@ class FrankyRobot:
     """An FR3 with a Franka Hand, driven through franky."""
 
     _enforce_rt = False  # set on connecting: real-time scheduling was asked for (enforce)
+    _link_lost = False  # a reconnect failed: the link is down until _linked() mends it
 
     def __init__(self, config: RobotConfig = RobotConfig()):
         import franky
@@ -126,6 +127,7 @@ class FrankyRobot:
         self.config = config
         self._franky = franky
         self._stop_requested = threading.Event()
+        self._link_lock = threading.Lock()
         self._connect()
 
     def _connect(self) -> None:
@@ -156,9 +158,11 @@ class FrankyRobot:
         # Close the dead session first: the arm (and franky-sim) serves one client at a time,
         # and would leave the new connection waiting behind the old one.
         self._robot = self._gripper = None
+        self._link_lost = True  # until a connection is made: the next command tries again
         while True:
             try:
                 self._connect()
+                self._link_lost = False
                 return
             except RuntimeError:
                 if time.monotonic() > deadline:
@@ -169,8 +173,10 @@ class FrankyRobot:
         """Reconnect first when the link was lost and reconnecting then failed (the arm or
         franky-sim's server was down): the next command, not a restart, brings it back.
         Raises ``RuntimeError`` naming the address when the arm is still unreachable."""
-        if self._robot is None or self._gripper is None:
-            self.reconnect()
+        if self._link_lost:
+            with self._link_lock:  # one reconnect at a time (a view may read the state too)
+                if self._link_lost:
+                    self.reconnect()
 
     def state(self) -> RobotState:
         self._linked()

@@ -140,6 +140,7 @@ def test_a_killed_server_mid_motion_fails_the_plan_and_the_next_verb_reconnects(
             # No command went out after the one the link died under.
             assert len(spy.sent) == sent_at_kill[0], spy.sent
             st = engine.state()
+            print(f"engine after the kill: {st.status}")  # the note's message (pytest -s)
             assert engine.prepared is None and st.hand["holding"] is None
             assert st.status.startswith("execution failed: lost the connection"), st.status
             # The approval is spent: the same plan is not run again.
@@ -149,6 +150,7 @@ def test_a_killed_server_mid_motion_fails_the_plan_and_the_next_verb_reconnects(
             with pytest.raises(RuntimeError, match=f"cannot connect to an FR3 at {host}"):
                 engine.plan_home()
             assert "plan_home failed" in engine.state().status
+            print(f"engine while the server is down: {engine.state().status}")
             # The server comes back (a fresh process, its arm at home); the same engine
             # reconnects on its next verb and moves, to the pre-grasp pose.
             server.start()
@@ -205,6 +207,7 @@ def test_an_obstacle_in_the_path_trips_the_reflex_the_arm_recovers_and_the_plan_
         (_t_s, force_n), *more = world.reflexes
         assert not more and force_n > 30.0, world.reflexes
         assert engine.state().status == f"execution failed: {result.reason}"
+        print(f"engine after the reflex: {engine.state().status}")  # the note's message
         # The arm stopped on the block, above the grasp, and holds there.
         z = world.ee_pose()[2, 3]
         assert z > plan.steps[2].T_base_ee[2, 3] + 0.02, z
