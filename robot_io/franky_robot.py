@@ -179,13 +179,30 @@ class FrankyRobot:
                     self.reconnect()
 
     def state(self) -> RobotState:
+        """The arm's joints, pose and finger width now; a broken link raises
+        :class:`MotionError` (kind ``"connection"``) after one reconnect, like a motion."""
         self._linked()
-        cs = self._robot.current_cartesian_state
-        return RobotState(
-            q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
-            T_base_ee=np.asarray(cs.pose.end_effector_pose.matrix, dtype=np.float64),
-            gripper_width_m=float(self._gripper.width),
-        )
+        try:
+            cs = self._robot.current_cartesian_state
+            return RobotState(
+                q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
+                T_base_ee=np.asarray(cs.pose.end_effector_pose.matrix, dtype=np.float64),
+                gripper_width_m=float(self._gripper.width),
+            )
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            with self._link_lock:
+                raise self._motion_error(e) from e
+
+    def _link_broken(self, e: Exception) -> bool:
+        """A network failure: franky's NetworkException, or one of libfranka's socket layer
+        (Poco's "Net Exception"), which reaches Python as a bare RuntimeError. A soak met
+        it in a state read after a stalled control loop; every later read failed the same
+        way until the link was made anew."""
+        if isinstance(e, self._franky.NetworkException):
+            return True
+        return isinstance(e, RuntimeError) and str(e).startswith("Net Exception")
 
     def _affine(self, T_base_ee: np.ndarray):
         T = np.asarray(T_base_ee, dtype=np.float64)
@@ -248,7 +265,7 @@ class FrankyRobot:
     def _motion_error(self, e: Exception, *, tries: int = 1) -> MotionError:
         """Classify a failed motion and bring the arm back to a usable state."""
         host = self.config.hostname
-        if isinstance(e, self._franky.NetworkException):
+        if self._link_broken(e):
             try:
                 self.reconnect()
             except RuntimeError as again:
@@ -295,10 +312,12 @@ class FrankyRobot:
                     epsilon_inner=cfg.grasp_epsilon_inner_m,
                 )
             )
-        except self._franky.NetworkException as e:
-            raise self._motion_error(e) from e
         except self._franky.CommandException as e:
             raise self._gripper_error("grasp", e) from e
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            raise self._motion_error(e) from e
 
     def _gripper_error(self, what: str, e: Exception) -> MotionError:
         return MotionError(f"gripper {what} failed on {self.config.hostname}: {e}", "gripper", True)
@@ -307,10 +326,12 @@ class FrankyRobot:
         self._linked()
         try:
             self._gripper.move(width_m, self.config.gripper_speed_mps)
-        except self._franky.NetworkException as e:
-            raise self._motion_error(e) from e
         except self._franky.CommandException as e:
             raise self._gripper_error("move", e) from e
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            raise self._motion_error(e) from e
 
     def stop(self) -> None:
         """Stop the running motion (safe from another thread); the arm holds where it is."""

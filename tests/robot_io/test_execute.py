@@ -259,3 +259,44 @@ def test_a_failed_gripper_command_is_a_reported_step_failure():
         with pytest.raises(MotionError, match=r"gripper .* failed") as e:
             call()
         assert e.value.kind == "gripper" and e.value.recovered
+
+
+def test_a_net_exception_of_libfrankas_sockets_is_a_lost_link_that_a_reconnect_mends():
+    """Poco's "Net Exception" reaches Python as a bare RuntimeError (a soak met it in a state
+    read, and every read after it failed the same way): it is a connection loss."""
+    from types import SimpleNamespace
+
+    import franky
+
+    from robot_io.franky_robot import FrankyRobot, MotionError, RobotConfig
+
+    class Dead:
+        @property
+        def current_cartesian_state(self):
+            raise RuntimeError("Net Exception")
+
+    pose = SimpleNamespace(end_effector_pose=SimpleNamespace(matrix=np.eye(4)))
+    live = SimpleNamespace(
+        current_cartesian_state=SimpleNamespace(pose=pose),
+        current_joint_state=SimpleNamespace(position=np.zeros(7)),
+    )
+    robot = FrankyRobot.__new__(FrankyRobot)
+    robot.config, robot._franky = RobotConfig(reconnect_timeout_s=0.0), franky
+    robot._robot, robot._gripper = Dead(), SimpleNamespace(width=0.05)
+    robot._link_lock, robot._stop_requested = threading.Lock(), threading.Event()
+    links: list[int] = []
+
+    def connect() -> None:
+        links.append(1)
+        robot._robot, robot._gripper = live, SimpleNamespace(width=0.04)
+
+    robot._connect = connect
+    with pytest.raises(MotionError, match=r"lost the connection .*Net Exception.*reconnected") as e:
+        robot.state()
+    assert e.value.kind == "connection" and e.value.recovered and links == [1]
+    assert robot.state().gripper_width_m == 0.04  # the new link reads
+    # Any other error is no lost link: it is raised as it is, nothing reconnects.
+    robot._gripper = SimpleNamespace()
+    with pytest.raises(AttributeError):
+        robot.state()
+    assert links == [1]
