@@ -216,6 +216,7 @@ class Viewer:
         self.windows = 0  # websocket messages (each a window of viser messages)
         self.bytes = 0
         self.types: dict[str, int] = {}
+        self._lock = threading.Lock()
         self.error: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name="soak-viewer", daemon=True)
@@ -242,18 +243,21 @@ class Viewer:
             # viser's wire format: sizes of the msgpack (plain, zstd), then the payload.
             plain, packed = (int.from_bytes(raw[k : k + 8], "little") for k in (0, 8))
             body = msgspec.msgpack.decode(unzip.decompress(raw[16 : 16 + packed], plain))
-            for m in body.get("messages", ()):
-                kind = m.get("type", "?") if isinstance(m, dict) else "?"
-                self.types[kind] = self.types.get(kind, 0) + 1
+            with self._lock:  # counts() reads them from another thread
+                for m in body.get("messages", ()):
+                    kind = m.get("type", "?") if isinstance(m, dict) else "?"
+                    self.types[kind] = self.types.get(kind, 0) + 1
 
     def counts(self) -> dict[str, Any]:
-        scene = sum(v for k, v in self.types.items() if k in _scene_message_types())
+        with self._lock:
+            types = dict(self.types)
+        scene = sum(v for k, v in types.items() if k in _scene_message_types())
         return {
             "windows": self.windows,
             "bytes": self.bytes,
-            "messages": sum(self.types.values()),
+            "messages": sum(types.values()),
             "scene_messages": scene,
-            "splats_messages": self.types.get("GaussianSplatsMessage", 0),
+            "splats_messages": types.get("GaussianSplatsMessage", 0),
             "error": self.error,
         }
 
