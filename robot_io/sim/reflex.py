@@ -19,6 +19,7 @@ import numpy as np
 # 1 cartesian position limits, 2 self collision, 3 joint velocity, 4 cartesian velocity,
 # 5 force control safety, 6 joint reflex, 7 cartesian reflex, ...).
 CARTESIAN_REFLEX_BIT = 7
+REARM_FRACTION = 0.5  # of the threshold: the force that lets the reflex trip again
 
 
 def external_force_n(
@@ -60,10 +61,13 @@ class ContactReflex:
         self._force6 = np.zeros(6)
         self._reflexed = False  # the last motion ended in a reflex (until the next one starts)
         self._motion = 0  # the motion id watched
-        # The force rose past the threshold only once it was below it in this motion: a
-        # motion that starts in contact, pressing on the obstacle that stopped the last one,
-        # can back out of it (the force falls), as the operator backs a real arm out.
+        # A motion that starts in contact, pressing on the obstacle that stopped the last
+        # one, can back out of it, as an operator backs a real arm out: the reflex arms only
+        # once the force has fallen to REARM_FRACTION of the threshold. (An arm held on a
+        # block pressed it with 30-35 N, around the threshold: without the margin its noise
+        # tripped the reflex again as the hand rose.)
         self._armed = False
+        self._stale_command: tuple | None = None  # O_T_EE_c at the last reflex (see check)
         self.events: list[tuple[float, float]] = []
 
     def force_n(self, data) -> float:
@@ -95,16 +99,20 @@ class ContactReflex:
         if not motion or not server.tcp_connected:
             return
         force = self.force_n(data)
+        released = force <= REARM_FRACTION * self.threshold_n
         if motion != self._motion:  # a new motion clears the last one's errors
             self._motion, self._reflexed = motion, False
-            self._armed = force <= self.threshold_n
-        if force <= self.threshold_n:
-            self._armed = True
-            return
-        if not self._armed:  # it started pressing (on what stopped the last one): let it out
-            return
+            self._armed = released
+        self._armed = self._armed or released
+        if force <= self.threshold_n or not self._armed:
+            return  # (not armed: it started pressing on what stopped the last one)
         self.events.append((float(data.time), force))
         self._reflexed = True
+        # The last Cartesian command, inside the obstacle, stays in franky-sim's state; the
+        # next Cartesian motion would start from it (franky starts from O_T_EE_c) and push
+        # on into the obstacle. Until a new command replaces it, the state says the arm's
+        # measured pose instead, as the FR3 does after its reflex.
+        self._stale_command = tuple(server.robot_state.O_T_EE_c)
         BaseCommand.send_response(
             server._tcp_socket, RobotCommand.kMove, motion, MoveStatus.kReflexAborted
         )
@@ -117,6 +125,11 @@ class ContactReflex:
         reason after a reflex (libfranka's ``last_motion_errors``, which it names in the
         exception)."""
         state = server.robot_state
+        if self._stale_command is not None:
+            if tuple(state.O_T_EE_c) == self._stale_command:
+                state = state.replace(O_T_EE_c=state.O_T_EE, O_T_EE_d=state.O_T_EE)
+            else:  # a new Cartesian command: franky started from the measured pose
+                self._stale_command = None
         if self._reflexed:
             reason = [False] * len(state.reflex_reason)
             reason[CARTESIAN_REFLEX_BIT] = True
