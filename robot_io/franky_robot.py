@@ -111,6 +111,7 @@ class FrankyRobot:
     """An FR3 with a Franka Hand, driven through franky."""
 
     _enforce_rt = False  # set on connecting: real-time scheduling was asked for (enforce)
+    _link_lost = False  # a reconnect failed: the link is down until _linked() mends it
 
     def __init__(self, config: RobotConfig = RobotConfig()):
         import franky
@@ -126,19 +127,24 @@ class FrankyRobot:
         self.config = config
         self._franky = franky
         self._stop_requested = threading.Event()
+        self._link_lock = threading.Lock()
         self._connect()
 
     def _connect(self) -> None:
         franky, config = self._franky, self.config
         realtime = _realtime_config(config)
         self._enforce_rt = realtime == franky.RealtimeConfig.Enforce
+        robot = None
         try:
             with _scheduling_kept(self._enforce_rt):
-                self._robot = franky.Robot(config.hostname, realtime_config=realtime)
-            self._gripper = franky.Gripper(config.hostname)
+                robot = franky.Robot(config.hostname, realtime_config=realtime)
+            gripper = franky.Gripper(config.hostname)
         except Exception as e:  # franky raises its own types; say where we tried to connect
+            del robot  # a half-made link (arm without hand) must not block the next try
             raise RuntimeError(f"cannot connect to an FR3 at {config.hostname}: {e}") from e
-        self._robot.relative_dynamics_factor = config.relative_dynamics_factor
+        robot.relative_dynamics_factor = config.relative_dynamics_factor
+        # Both or neither: _linked() reconnects while either is missing.
+        self._robot, self._gripper = robot, gripper
 
     def reconnect(self, timeout_s: float | None = None) -> None:
         """Open a fresh connection to the arm and gripper, retrying for ``timeout_s`` [s].
@@ -152,22 +158,51 @@ class FrankyRobot:
         # Close the dead session first: the arm (and franky-sim) serves one client at a time,
         # and would leave the new connection waiting behind the old one.
         self._robot = self._gripper = None
+        self._link_lost = True  # until a connection is made: the next command tries again
         while True:
             try:
                 self._connect()
+                self._link_lost = False
                 return
             except RuntimeError:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
 
+    def _linked(self) -> None:
+        """Reconnect first when the link was lost and reconnecting then failed (the arm or
+        franky-sim's server was down): the next command, not a restart, brings it back.
+        Raises ``RuntimeError`` naming the address when the arm is still unreachable."""
+        if self._link_lost:
+            with self._link_lock:  # one reconnect at a time (a view may read the state too)
+                if self._link_lost:
+                    self.reconnect()
+
     def state(self) -> RobotState:
-        cs = self._robot.current_cartesian_state
-        return RobotState(
-            q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
-            T_base_ee=np.asarray(cs.pose.end_effector_pose.matrix, dtype=np.float64),
-            gripper_width_m=float(self._gripper.width),
-        )
+        """The arm's joints, pose and finger width now; a broken link raises
+        :class:`MotionError` (kind ``"connection"``) after one reconnect, like a motion."""
+        self._linked()
+        try:
+            cs = self._robot.current_cartesian_state
+            return RobotState(
+                q=np.asarray(self._robot.current_joint_state.position, dtype=np.float64),
+                T_base_ee=np.asarray(cs.pose.end_effector_pose.matrix, dtype=np.float64),
+                gripper_width_m=float(self._gripper.width),
+            )
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            with self._link_lock:
+                raise self._motion_error(e) from e
+
+    def _link_broken(self, e: Exception) -> bool:
+        """A network failure: franky's NetworkException, or one of libfranka's socket layer
+        (Poco's "Net Exception"), which reaches Python as a bare RuntimeError. A soak met
+        it in a state read after a stalled control loop; every later read failed the same
+        way until the link was made anew."""
+        if isinstance(e, self._franky.NetworkException):
+            return True
+        return isinstance(e, RuntimeError) and str(e).startswith("Net Exception")
 
     def _affine(self, T_base_ee: np.ndarray):
         T = np.asarray(T_base_ee, dtype=np.float64)
@@ -207,6 +242,7 @@ class FrankyRobot:
         """Run ``make_motion()``; after a planner failure, a fresh one (franky runs a motion
         only once), up to ``config.planner_retries`` times (none when asynchronous)."""
         retries = 0 if asynchronous else self.config.planner_retries
+        self._linked()
         # Cleared once per call, not per try: a stop() between tries must end the motion.
         self._stop_requested.clear()
         for attempt in range(retries + 1):
@@ -229,7 +265,7 @@ class FrankyRobot:
     def _motion_error(self, e: Exception, *, tries: int = 1) -> MotionError:
         """Classify a failed motion and bring the arm back to a usable state."""
         host = self.config.hostname
-        if isinstance(e, self._franky.NetworkException):
+        if self._link_broken(e):
             try:
                 self.reconnect()
             except RuntimeError as again:
@@ -265,6 +301,7 @@ class FrankyRobot:
 
     def grasp(self, width_m: float, force_n: float | None = None) -> bool:
         cfg = self.config
+        self._linked()
         try:
             return bool(
                 self._gripper.grasp(
@@ -275,25 +312,33 @@ class FrankyRobot:
                     epsilon_inner=cfg.grasp_epsilon_inner_m,
                 )
             )
-        except self._franky.NetworkException as e:
-            raise self._motion_error(e) from e
         except self._franky.CommandException as e:
             raise self._gripper_error("grasp", e) from e
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            raise self._motion_error(e) from e
 
     def _gripper_error(self, what: str, e: Exception) -> MotionError:
         return MotionError(f"gripper {what} failed on {self.config.hostname}: {e}", "gripper", True)
 
     def open(self, width_m: float = 0.08) -> None:
+        self._linked()
         try:
             self._gripper.move(width_m, self.config.gripper_speed_mps)
-        except self._franky.NetworkException as e:
-            raise self._motion_error(e) from e
         except self._franky.CommandException as e:
             raise self._gripper_error("move", e) from e
+        except Exception as e:
+            if not self._link_broken(e):
+                raise
+            raise self._motion_error(e) from e
 
     def stop(self) -> None:
         """Stop the running motion (safe from another thread); the arm holds where it is."""
         self._stop_requested.set()
+        robot = self._robot
+        if robot is None:  # the link is down: nothing moves, and nothing to stop
+            return
         # Nothing is moving over a dead link; the motion's own error reports the loss.
         with contextlib.suppress(self._franky.NetworkException):
-            self._robot.stop()
+            robot.stop()
