@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.drawer_spot import DrawerSpotConfig
 from app.follow import FollowConfig
 from app.place import PlaceConfig
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
@@ -104,6 +105,8 @@ class AppConfig:
     # handle's normal (pointing into the drawer) [deg]
     drawer_approach_deg: float = 30.0
     max_drawer_m: float = 0.30  # longest pull or push a drawer verb plans [m]
+    # The unseen inside of a drawer this engine opened, where a place into it goes
+    drawer_spot: DrawerSpotConfig = field(default_factory=DrawerSpotConfig)
     # Held Gaussians ride with the hand, a drawer's slide, a put-down object is looked at
     follow: FollowConfig = field(default_factory=FollowConfig)
 
@@ -1211,13 +1214,15 @@ class Engine:
             )
 
     def _slide_shut(self, plan: Plan) -> None:
-        """A push closed the drawer (its handle ends at most ``push_stop_m`` out): its
-        Gaussians slide in by the rest of the opening."""
+        """A push closed the drawer: its Gaussians slide in by the opening (a push to the
+        closed stop, ``push_press_m``: all of it; else it ends ``push_stop_m`` out)."""
         import torch
 
         dr = self._drawer or {}
         mask = dr.get("mask")
-        d = -float(plan.meta["distance_m"]) - self.config.plan.push_stop_m
+        d = -float(plan.meta["distance_m"])
+        if dr.get("face_m") is None:
+            d -= self.config.plan.push_stop_m
         with self.scene_lock:
             if mask is None or self.scene is None or len(self.scene) != len(mask) or d <= 0:
                 return
@@ -1403,6 +1408,8 @@ class Engine:
             opacity = self.scene.opacities.detach().cpu().numpy()
         mine = held.mask.cpu().numpy().astype(bool)
         on &= ~mine
+        if self._opened_in(start.drawer, on):
+            return self._plan_place_in_drawer(verb, start, held, text, sel, on, pts, yaw)
         rest = ~on & ~mine
         spot = spot_on(
             means[on], pts, means[rest], opacity[rest], yaw, self.config.place,
@@ -1415,6 +1422,80 @@ class Engine:
         meta = {"place_on": text, "receptacle": self._object_name(text, on) or text}
         meta["place_at"] = [round(x, 6), round(y, 6), yaw, round(z, 6)]
         return self._carry(verb, start, held, M, "place", meta, support=(text, z, on))
+
+    def _opened_in(self, drawer: dict | None, on: np.ndarray) -> bool:
+        """Whether the receptacle ``on`` [N] bool holds the drawer this engine opened (by
+        the start of the plan): its sliding Gaussians, or those planned to slide."""
+        if drawer is None:
+            return False
+        mask = drawer.get("mask")
+        if mask is None:
+            mask = self._slide_masks.get(drawer.get("plan"))
+        if mask is None or len(mask) != len(on):
+            return False
+        return bool((mask.cpu().numpy().astype(bool) & on).any())
+
+    def _plan_place_in_drawer(
+        self, verb: str, start: PlanStart, held: Held, text: str, sel: Selection, on, pts, yaw
+    ) -> Plan:
+        """Into the drawer opened (``start.drawer``): the spot from its front's Gaussians
+        (``app.drawer_spot``), the hand turned so that its housing (20 cm along the
+        closing axis) lies across the drawer, not along its pull."""
+        from app.drawer_spot import floor_z, spot_in_drawer
+        from app.place import place_motion
+        from grasp.gripper import gripper_boxes
+
+        dr = start.drawer
+        n = np.asarray(dr["n_world"], dtype=np.float64)
+        with self.scene_lock:
+            front = self._query_obj().part(self.config.follow.front_part, sel)
+            means = self.scene.means.detach().cpu().numpy().astype(np.float64)
+        if front.empty:
+            raise VerbRefusedError(
+                f"{verb}: the {text}'s {self.config.follow.front_part} was not found: "
+                f"{front.reason}; its inside is placed from it"
+            )
+        fp = means[front.indices.cpu().numpy()]
+        if dr.get("mask") is None:  # planned ahead of the pull: where it will leave them
+            fp = fp + n * dr["opening_m"]
+        # The hand's housing, as a grid of points (hand frame); only what of it comes below
+        # the front's top edge must fit inside (above, it clears the front and the carcass).
+        c, h = gripper_boxes(self.config.grasp.gripper)[0]
+        g = np.linspace(-1.0, 1.0, 5)
+        palm = c + np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) * h
+        top = float(np.percentile(fp[:, 2], 98)) + self.config.drawer_spot.clearance_m
+        y = held.T_world_grasp[:3, 1]
+        across = np.degrees(np.arctan2(n[0], -n[1]))  # the level direction square to n
+        turns = [yaw] if yaw is not None else []
+        if yaw is None:  # the closing axis across the drawer, either way round
+            base = across - np.degrees(np.arctan2(y[1], y[0]))
+            turns = [(base + k * 180.0 + 180.0) % 360.0 - 180.0 for k in (0, 1)]
+        refusals = []
+        for turn in turns:
+            M0 = place_motion(pts, 0.0, 0.0, turn)  # about the object's centre
+            T_hand = M0 @ held.T_world_grasp
+            moved = pts @ M0[:3, :3].T + M0[:3, 3]
+            hand = palm @ T_hand[:3, :3].T + T_hand[:3, 3]
+            # Heights as the hand will stand over the floor (the object's bottom on it).
+            floor = floor_z(fp, self.config.drawer_spot)
+            rise = floor + self.config.plan.place_clearance_m - float(np.percentile(moved[:, 2], 2))
+            hand = hand[hand[:, 2] + rise < top]
+            spot = spot_in_drawer(
+                fp, n, dr["opening_m"], np.vstack([moved[:, :2], hand[:, :2]]),
+                self.config.drawer_spot,
+            )  # fmt: skip
+            if isinstance(spot, str):
+                refusals.append(spot)
+                continue
+            x, y_m, z = spot
+            M = place_motion(pts, x, y_m, turn, z_m=z)
+            meta = {"place_on": text, "receptacle": "the opened drawer", "in_drawer": True}
+            meta["place_at"] = [round(x, 6), round(y_m, 6), round(turn, 3), round(z, 6)]
+            try:
+                return self._carry(verb, start, held, M, "place", meta, support=(text, z, on))
+            except VerbRefusedError as e:
+                refusals.append(str(e).removeprefix(f"{verb}: "))
+        raise VerbRefusedError(f"{verb}: into the opened drawer: {'; '.join(refusals)}")
 
     def _plan_put_back_at(self, start: PlanStart) -> Plan:
         held = _refuse_for_hand("plan_put_back", start.held)
@@ -1468,41 +1549,83 @@ class Engine:
             raise VerbRefusedError(f"{verb}: the {object}'s {part} was not found: {qr.reason}")
         with self.scene_lock:
             means = self.scene.means.detach().cpu().numpy().astype(np.float64)
-        handle = means[qr.part.indices.cpu().numpy()].mean(axis=0)
-        body = means[qr.object.indices.cpu().numpy()].mean(axis=0)
-        n = handle - body
-        n[2] = 0.0
-        if np.linalg.norm(n) < 0.01:
+            opacity = self.scene.opacities.detach().cpu().numpy().astype(np.float64)
+        bar = means[qr.part.indices.cpu().numpy()]
+        n = self._drawer_normal(verb, qr, means, bar)
+        front, why = self._handle_grasps(qr, means, opacity, bar, n)
+        if not front:
             raise VerbRefusedError(
-                f"{verb}: the handle's centre lies {np.linalg.norm(n) * 100:.1f} cm from the "
+                f"{verb}: no grasp on the handle approaches it from in front, closing across "
+                f"its bar (within {self.config.drawer_approach_deg:g}° of "
+                f"{np.round(-n, 2).tolist()}): {why}"
+            )
+        plan = self._drawer_grasp(verb, start, front, n, d)
+        self._slide_masks[plan.content_hash()] = self._sliding(qr)
+        return plan
+
+    def _drawer_normal(self, verb: str, qr: QueryResult, means, bar) -> np.ndarray:
+        """The way the drawer opens [3] (unit, level): its front panel's normal (the part
+        query's ``follow.front_part``), else square to the handle's bar, signed from the
+        drawer's centre to its handle. The handle-minus-centre direction alone was 14° off
+        the slide on seed 0 (the cabinet's Gaussians are not centred on the drawer)."""
+        from grasp.bar import front_normal
+
+        body = means[qr.object.indices.cpu().numpy()].mean(axis=0)
+        out = bar.mean(axis=0) - body
+        out[2] = 0.0
+        if np.linalg.norm(out) < 0.01:
+            raise VerbRefusedError(
+                f"{verb}: the handle's centre lies {np.linalg.norm(out) * 100:.1f} cm from the "
                 "drawer's (in x/y): cannot tell which way the drawer opens"
             )
-        n /= np.linalg.norm(n)
+        with self.scene_lock:
+            panel = self._query_obj().part(self.config.follow.front_part, qr.object)
+        n = None if panel.empty else front_normal(means[panel.indices.cpu().numpy()], out)
+        if n is None and len(bar) >= 3:  # square to the bar, level
+            axis = np.linalg.svd(bar - bar.mean(axis=0), full_matrices=False)[2][0]
+            n = np.cross(axis, [0.0, 0.0, 1.0])
+            n = n if n @ out >= 0 else -n
+        n = out if n is None or np.linalg.norm(n) < 0.5 else n
+        return n / np.linalg.norm(n)
+
+    def _handle_grasps(self, qr: QueryResult, means, opacity, bar, n) -> tuple[list, str]:
+        """Hands on the handle that approach the front along -n and close across its bar,
+        as (grasp, how far the bar's outer face lies beyond the hand along n [m], None when
+        not known): built on the bar (``grasp.bar``) first, then the sampler's that
+        qualify; and why there are none."""
+        from grasp.bar import bar_grasps, bar_section
+
+        out, why = [], []
+        sec = bar_section(bar, n)
+        if isinstance(sec, str):
+            why.append(f"bar: {sec}")
+        else:
+            others = np.ones(len(means), dtype=bool)
+            others[qr.part.indices.cpu().numpy()] = False
+            res = bar_grasps(sec, n, means[others], opacity[others], self.config.grasp.gripper)
+            out = [(g, sec.face_m) for g in res.grasps]
+            if res.reason:
+                why.append(f"bar: {res.reason}")
         # Grasped from in front: fingers above and below the bar, approaching into the front.
         config = replace(self.config.grasp, max_approach_angle_deg=None)
         grasps = self._grasps_on(qr.part, qr.object, config)
         cos_max = np.cos(np.deg2rad(self.config.drawer_approach_deg))
         # The fingers close across the bar, not along it: the closing axis (grasp y) within
         # the same angle of square to the handle's long axis (its Gaussians' main direction).
-        bar = means[qr.part.indices.cpu().numpy()]
         axis = np.linalg.svd(bar - bar.mean(axis=0), full_matrices=False)[2][0]
         sin_max = np.sin(np.deg2rad(self.config.drawer_approach_deg))
-        front = [
+        sampled = [
             g
             for g in grasps.grasps
             if g.T_world_grasp[:3, 2] @ -n >= cos_max
             and abs(g.T_world_grasp[:3, 1] @ axis) <= sin_max
         ]
-        if not front:
-            raise VerbRefusedError(
-                f"{verb}: no grasp on the handle approaches it from in front, closing across "
-                f"its bar (within "
-                f"{self.config.drawer_approach_deg:g}° of {np.round(-n, 2).tolist()}) of "
-                f"{len(grasps.grasps)} proposed{': ' + grasps.reason if grasps.reason else ''}"
-            )
-        plan = self._drawer_grasp(verb, start, front, n, d)
-        self._slide_masks[plan.content_hash()] = self._sliding(qr)
-        return plan
+        if not sampled:
+            why.append(f"sampler: none qualify of {len(grasps.grasps)} proposed")
+            why += [grasps.reason] if grasps.reason else []
+        # A sampled hand's depth on the bar is not known: the push after it stops where
+        # PlanConfig.push_stop_m says, not at the bar's face.
+        return out + [(g, None) for g in sampled], "; ".join(why)
 
     def _sliding(self, qr: QueryResult) -> Any:
         """The drawer's Gaussians [N] bool that slide with its handle: the handle and the
@@ -1516,26 +1639,27 @@ class Engine:
         return mask
 
     def _drawer_grasp(self, verb, start, grasps, n, d) -> Plan:
-        """The first of ``grasps`` (or its twin) whose pull of ``d`` along ``n`` the arm can
-        follow."""
+        """The first of ``grasps`` ((grasp, face_m) pairs, or its twin) whose pull of ``d``
+        along ``n`` the arm can follow; the plan's meta keeps the bar's face for the push."""
         from robot_io.plans import drawer_plan
         from robot_io.reach import PlanRefusedError, reachable_plan
 
-        def make(T, w):
+        def make(T, w, face_m):
+            meta = {} if face_m is None else {"face_m": round(float(face_m), 6)}
             return drawer_plan(
-                T, w, n, d, self.source.T_world_base, self.config.plan, target="drawer"
+                T, w, n, d, self.source.T_world_base, self.config.plan, target="drawer", meta=meta
             )
 
         robot = self.source.robot
         first = None
-        for g in grasps[: self.config.reach_check_top]:
+        for g, face_m in grasps[: self.config.reach_check_top]:
             w = min(g.width_m, self.config.plan.open_width_m)
             if robot is None or start.q is None:
-                return make(g.T_world_grasp, w)
+                return make(g.T_world_grasp, w, face_m)
             try:
                 plan, _ = reachable_plan(
                     self._executor_for(robot).reach,
-                    lambda T, w=w: make(T, w),
+                    lambda T, w=w, f=face_m: make(T, w, f),
                     g.T_world_grasp,
                     start.q,
                     start.T_base_ee,
@@ -1556,6 +1680,12 @@ class Engine:
                 f"{verb}: no drawer was opened in this session; the handle's pose after a pull "
                 "is known only for a drawer this engine opened"
             )
+        stop_m = None  # the hand's depth on the bar unknown: PlanConfig.push_stop_m
+        if dr.get("face_m") is not None:
+            # To the closed stop: the shut fingertips (tcp_to_tip past the hand) pressed
+            # push_press_m past where they meet the closed bar's outer face.
+            tip = self.config.grasp.gripper.tcp_to_tip_m
+            stop_m = dr["face_m"] + tip - self.config.plan.push_press_m
         plan = push_plan(
             dr["T_world_grasp"],
             dr["n_world"],
@@ -1563,6 +1693,7 @@ class Engine:
             self.source.T_world_base,
             self.config.plan,
             target="drawer",
+            stop_m=stop_m,
         )
         self._reach_end(verb, plan, start)
         return plan
@@ -1997,6 +2128,8 @@ def _drawer_after(plan: Plan, drawer: dict | None) -> dict | None:
         "width_m": close.expected_width_m,
         "n_world": np.asarray(plan.meta["n_world"]),
         "opening_m": d,
+        "face_m": plan.meta.get("face_m"),  # the bar's outer face beyond the grasp, or None
+        "plan": plan.content_hash(),  # the pull (its sliding Gaussians: Engine._slide_masks)
     }
 
 

@@ -54,6 +54,14 @@ class PlanConfig:
     # ... to this far short of the grasp pose on the closed drawer's handle, where the
     # fingertips meet the closed front [m]
     push_stop_m: float = 0.015
+    # Where the planner knows how far the handle's outer face lies beyond the grasp (a hand
+    # built on the bar, grasp.bar), the push goes to the closed stop instead: the shut
+    # fingertips are commanded this far past where they meet the closed handle's face as
+    # its Gaussians show it, and the drawer's stop holds it there [m]. On seed 0 the
+    # Gaussians of the bar's face and of the front lay 4-5 mm in front of the true surfaces,
+    # so this presses ~3 mm past the true face; a push to push_stop_m left the drawer 1.3 cm
+    # open in the task bench.
+    push_press_m: float = 0.008
 
     def __post_init__(self) -> None:
         for name in ("approach_dynamics", "transit_dynamics", "carry_dynamics"):
@@ -416,8 +424,10 @@ def drawer_plan(
     config: PlanConfig = PlanConfig(),
     *,
     target: str = "",
+    meta: dict | None = None,
 ) -> Plan:
-    """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off."""
+    """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off;
+    ``meta`` is added to the plan's (what the planner knew of the handle)."""
     T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
     T_world_base = _check_pose("T_world_base", T_world_base)
     n = _unit("n_world", n_world)
@@ -428,7 +438,11 @@ def drawer_plan(
         Move("pull" if distance_m >= 0 else "push", T_base_world @ moved, config.approach_dynamics),
         *_let_go_steps(moved, T_base_world, config),
     ]
-    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": round(float(distance_m), 6)}
+    meta = {
+        **(meta or {}),
+        "n_world": np.round(n, 6).tolist(),
+        "distance_m": round(float(distance_m), 6),
+    }
     return Plan("drawer", target, tuple(steps), T_world_base, meta)
 
 
@@ -493,9 +507,11 @@ def push_plan(
     config: PlanConfig = PlanConfig(),
     *,
     target: str = "",
+    stop_m: float | None = None,
 ) -> Plan:
     """Close a drawer without grasping it: shut the fingers, stand off in front of the
-    handle, push along -n until ``push_stop_m`` short of the closed handle, back off."""
+    handle, push along -n until the hand is ``stop_m`` (None: ``config.push_stop_m``) out
+    from the grasp pose on the closed handle, back off."""
     T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
     T_world_base = _check_pose("T_world_base", T_world_base)
     n = _unit("n_world", n_world)
@@ -503,13 +519,23 @@ def push_plan(
         raise ValueError(f"opening_m={opening_m} must be > 0 (the drawer is closed)")
     T_base_world = np.linalg.inv(T_world_base)
     front = _offset(T_world_grasp, n * (opening_m + config.push_standoff_m))
-    shut = _offset(T_world_grasp, n * config.push_stop_m)
+    stop = config.push_stop_m if stop_m is None else float(stop_m)
+    if not np.isfinite(stop):
+        raise ValueError(f"stop_m={stop_m} must be finite")
+    shut = _offset(T_world_grasp, n * stop)
     back = _offset(shut, n * config.retreat_m)
     steps = (
         Open("shut fingers", 0.0),
         Move("pre-push", T_base_world @ front, config.transit_dynamics),
         Move("push", T_base_world @ shut, config.approach_dynamics),
+        # The arm trails its moving target by ~7 mm in franky-sim (the drawer was left at the
+        # trail, 6 mm open, on seed 0): held at the end, it gets there.
+        Wait("settle", config.settle_s),
         Move("retreat", T_base_world @ back, config.transit_dynamics),
     )
-    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": -round(float(opening_m), 6)}
+    meta = {
+        "n_world": np.round(n, 6).tolist(),
+        "distance_m": -round(float(opening_m), 6),
+        "stop_m": round(stop, 6),
+    }
     return Plan("drawer", target, steps, T_world_base, meta)

@@ -19,12 +19,14 @@ propose_grasps, plan_*, execute with the plan's hash), as ``graspsplats execute`
   within 1.5 cm of its bottom), tilted <= 10°, the gripper empty, the arm home.
 - ``drawer``: open the drawer by ``--open-m`` (query "drawer"/"handle", pull), then close it
   (push). Success: it opened >= 80 % of the asked distance and is then shut (<= 1 cm).
-- ``chain``: open the drawer -> pick the mug by its handle -> place it in the drawer
-  (``plan_place_on("drawer")``) -> close, each step planned from the arm's state and
-  executed in turn. Success: every step ran, the mug rests in the drawer (on its part
-  ``drawer/drawer``), the drawer is shut again. (The scan sees the drawer shut, so no
-  Gaussian shows its inside, and today its Gaussians stay put when it is pulled: "drawer"
-  selects the cabinet, whose top is the surface ``spot_on`` finds; the row measures that.)
+- ``chain``: as the operator runs it: query the mug's handle, propose, and plan the chain
+  open the drawer by ``--chain-open-m`` -> home -> grasp -> place it in the drawer
+  (``plan_place_on("drawer")``) -> close in one ``plan_chain`` (each step planned from where
+  the one before leaves the arm, the drawer and the hand), approved once
+  (``execute_chain``). Success: every step ran, the drawer opened >= 80 % of the pull, the
+  mug rests in the drawer (on its part ``drawer/drawer``), the drawer is shut again. The
+  scan sees the drawer shut; the place into it is computed from the front's Gaussians as
+  the pull moves them and assumptions on the unseen inside (``app.drawer_spot``).
 
 After each place, with no new scan: the distance of the held object's Gaussian centroid to
 where the truth put it (its centroid before the grasp moved by the object's true motion), and
@@ -82,6 +84,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--front-views", type=int, default=2, help="views of the cabinet front (2)")
     p.add_argument("--iterations", type=int, default=200, help="optimisation iterations (200)")
     p.add_argument("--open-m", type=float, default=0.12, help="drawer pull [m] (0.12)")
+    # A mug held by its handle, with the hand's housing beside it, spanned 15.9 cm along the
+    # pull on seed 0: the chain opens the drawer its whole travel (app.drawer_spot).
+    p.add_argument(
+        "--chain-open-m", type=float, default=0.18, help="the chain's drawer pull [m] (0.18)"
+    )
     p.add_argument("--targets", type=int, default=8, help="clicked points tried per trial (8)")
     p.add_argument("--report", type=Path, default=Path("bench-results"), help="report folder")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
@@ -249,9 +256,10 @@ def _centroid(eng, mask) -> np.ndarray:
         return eng.scene.means[mask.to(eng.scene.device)].detach().cpu().numpy().mean(axis=0)
 
 
-def _pick(eng, t: Trial, obj: str, part: str, then: list, ranks: int = 5):
-    """Query, propose, and plan the chain grasp -> ``then`` with the first of the top
-    ``ranks`` grasps whose later steps the arm can follow (as ``graspsplats execute``)."""
+def _pick(eng, t: Trial, obj: str, part: str, then: list, ranks: int = 5, before: list = ()):
+    """Query, propose, and plan the chain ``before`` -> grasp -> ``then`` with the first of
+    the top ``ranks`` grasps whose later steps the arm can follow (as ``graspsplats
+    execute``)."""
     from app.engine import VerbRefusedError
 
     t.stage = "query"
@@ -266,7 +274,7 @@ def _pick(eng, t: Trial, obj: str, part: str, then: list, ranks: int = 5):
     refusals = []
     for r in range(min(ranks, len(g.grasps))):
         try:
-            return qr, eng.plan_chain([("plan_grasp", {"index": r}), *then])
+            return qr, eng.plan_chain([*before, ("plan_grasp", {"index": r}), *then])
         except VerbRefusedError as e:
             refusals.append(f"grasp {r}: {e}")
     raise _TrialFailedError("; ".join(refusals[:2]))
@@ -369,15 +377,13 @@ def _row_place_on(eng, src, t: Trial, args) -> None:
     _carry_and_home(eng, src, t, picked, "block", place, judge)
 
 
-def _open_close(eng, src, t: Trial, args, between: Callable[[], None] | None = None) -> None:
+def _open_close(eng, src, t: Trial, args) -> None:
     t.stage = "plan open"
     _execute(eng, t, eng.plan_open_drawer(args.open_m), "open")
     opened = src.world.drawer_opening("drawer")
     t.truth["opened_m"] = round(opened, 4)
     if opened < 0.8 * args.open_m:
         raise _TrialFailedError(f"the drawer opened {opened:.3f} m of the asked {args.open_m:g} m")
-    if between is not None:
-        between()
     t.stage = "plan close"
     _execute(eng, t, eng.plan_close_drawer(), "close")
     shut = src.world.drawer_opening("drawer")
@@ -391,27 +397,60 @@ def _row_drawer(eng, src, t: Trial, args) -> None:
     _open_close(eng, src, t, args)
 
 
-def _row_chain(eng, src, t: Trial, args) -> None:
-    def pick_and_place_in() -> None:
-        qr, chain = _pick(eng, t, "mug", "handle", [("plan_place_on", {"text": "drawer"})])
-        mask = qr.object.mask(len(eng.scene))
-        c0, T0 = _centroid(eng, mask), src.world.object_pose("mug")
-        _execute(eng, t, chain[0], "grasp")
-        t.stage = "plan place"
-        t0 = time.perf_counter()
-        prepared = eng.plan_place_on("drawer")
-        t.plan_place_s.append(round(time.perf_counter() - t0, 4))
-        _execute(eng, t, prepared, "place")
-        T1 = src.world.object_pose("mug")
-        t.follow.append(_follow(eng, "mug", c0, T0, T1, mask))
-        rest = src.world.rests_on("mug", "drawer")
-        t.truth["mug_rests"] = rest
-        if rest.get("below_part") != "drawer/drawer":
-            raise _TrialFailedError(
-                f"the mug is not in the drawer: it rests on {rest.get('below_part')}"
-            )
+class _DrawerWatch:
+    """Listens to executions: the drawer's opening after each drawer plan (truth, judges
+    only)."""
 
-    _open_close(eng, src, t, args, between=pick_and_place_in)
+    def __init__(self, src):
+        self.src, self.openings = src, []
+
+    def __call__(self, ev) -> None:
+        res = ev.data.get("result") if ev.kind == "executed" else None
+        if res is not None and res.kind == "drawer":
+            self.openings.append(round(self.src.world.drawer_opening("drawer"), 4))
+
+
+def _row_chain(eng, src, t: Trial, args) -> None:
+    """As the operator runs it: query the mug's handle, propose, queue open -> grasp ->
+    place in the drawer -> close, plan the chain once (each step from where the one before
+    leaves the arm, the drawer and the hand) and approve it once."""
+    t0 = time.perf_counter()
+    # Home between: from where the pull leaves the arm (low, in front of the drawer) the
+    # grasp's straight moves to the mug had no joint path on seed 0; from home they do.
+    before = [("plan_open_drawer", {"distance_m": args.chain_open_m}), ("plan_home", {})]
+    then = [("plan_place_on", {"text": "drawer"}), ("plan_close_drawer", {})]
+    # More of the proposed grasps than for a place on the table: inside the drawer, the
+    # hand's housing must fit beside the mug, and a steep grasp's does not (seed 0).
+    qr, _ = _pick(eng, t, "mug", "handle", then, ranks=10, before=before)
+    t.seconds["plan_chain"] = round(time.perf_counter() - t0, 2)
+    mask = qr.object.mask(len(eng.scene))
+    c0, T0 = _centroid(eng, mask), src.world.object_pose("mug")
+    watch = _DrawerWatch(src)
+    eng.add_listener(watch)
+    t.stage = "chain"
+    try:
+        res = eng.execute_chain(eng.chain.chain_hash)
+    finally:
+        eng._listeners.remove(watch)
+    w = src.world
+    t.truth["openings_m"] = watch.openings  # after the pull, after the push
+    t.truth["after_close_m"] = round(w.drawer_opening("drawer"), 4)
+    t.truth["mug_rests"] = w.rests_on("mug", "drawer")
+    if not res.ok:
+        t.truth["failed_log"] = res.results[-1].log if res.results else None
+        raise _TrialFailedError(f"chain: {res.reason}")
+    t.follow.append(_follow(eng, "mug", c0, T0, w.object_pose("mug"), mask))
+    t.stage = "done"
+    opened = watch.openings[0] if watch.openings else 0.0
+    if opened < 0.8 * args.chain_open_m:
+        raise _TrialFailedError(
+            f"the drawer opened {opened:.3f} m of the asked {args.chain_open_m:g} m"
+        )
+    below = t.truth["mug_rests"].get("below_part")
+    if below != "drawer/drawer":
+        raise _TrialFailedError(f"the mug is not in the drawer: it rests on {below}")
+    if t.truth["after_close_m"] > SHUT_M:
+        raise _TrialFailedError(f"the drawer stayed {t.truth['after_close_m']:.3f} m open")
 
 
 _ROW_FNS = {
@@ -583,6 +622,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "front_views": args.front_views,
             "iterations": args.iterations,
             "open_m": args.open_m,
+            "chain_open_m": args.chain_open_m,
             "quick": bool(args.quick),
             "jobs": args.jobs,
         },

@@ -159,14 +159,21 @@ def test_a_joint_move_is_reach_checked_along_its_way():
 def test_closing_a_drawer_pushes_its_handle_with_the_fingers_shut():
     T = _top_down((0.55, -0.4, 0.1))
     plan = push_plan(T, (-2.0, 0.0, 0.0), 0.10, np.eye(4), target="drawer")
-    assert [s.label for s in plan.steps] == ["shut fingers", "pre-push", "push", "retreat"]
+    labels = ["shut fingers", "pre-push", "push", "settle", "retreat"]
+    assert [s.label for s in plan.steps] == labels  # held at the push's end, then back
     assert plan.steps[0].width_m == 0.0 and plan.meta["distance_m"] == -0.10
     front, push, back = (m.T_base_ee[:3, 3] for m in plan.moves)
     np.testing.assert_allclose(front, T[:3, 3] + [-0.15, 0, 0])  # in front of the open handle
     np.testing.assert_allclose(push, T[:3, 3] + [-0.015, 0, 0])  # short of the closed one
     np.testing.assert_allclose(back - push, [-0.10, 0, 0], atol=1e-12)
+    # Where the planner knows the handle's face: to a stop it names (here 4 mm out).
+    to_stop = push_plan(T, (-1.0, 0.0, 0.0), 0.10, np.eye(4), stop_m=0.004)
+    np.testing.assert_allclose(to_stop.moves[1].T_base_ee[:3, 3], T[:3, 3] + [-0.004, 0, 0])
+    assert to_stop.meta["stop_m"] == 0.004
     with pytest.raises(ValueError, match="opening_m=0 must be > 0"):
         push_plan(T, (1.0, 0.0, 0.0), 0, np.eye(4))
+    with pytest.raises(ValueError, match="stop_m=nan must be finite"):
+        push_plan(T, (1.0, 0.0, 0.0), 0.1, np.eye(4), stop_m=float("nan"))
 
 
 def test_bad_input_says_what_is_wrong():
