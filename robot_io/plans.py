@@ -45,6 +45,11 @@ class PlanConfig:
     carry_dynamics: float = 0.3
     place_clearance_m: float = 0.01  # release this far above the place pose [m]
     retreat_m: float = 0.10  # after releasing, back off this far along -approach [m]
+    # ... after letting go of a pulled drawer handle: the hand stands low in front of the
+    # drawer, and a pull of 18 cm then 10 cm back took it 17.5 cm from the base, where the
+    # simulated arm's motion never finished (the chain on seed 10); 5 cm clears the pads
+    # (18.5 mm) off the bar [m]
+    drawer_retreat_m: float = 0.05
     # Before the joint-space move home, rise straight up to at least this height in the base
     # frame, clear of what stands on the table [m].
     home_rise_base_z_m: float = 0.25
@@ -68,7 +73,14 @@ class PlanConfig:
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"PlanConfig.{name} must be in (0, 1], got {v}")
-        for name in ("pre_grasp_m", "hold_s", "settle_s", "grasp_force_n", "retreat_m"):
+        for name in (
+            "pre_grasp_m",
+            "hold_s",
+            "settle_s",
+            "grasp_force_n",
+            "retreat_m",
+            "drawer_retreat_m",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"PlanConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -320,9 +332,17 @@ def _release_steps(T_world_place: np.ndarray, T_base_world: np.ndarray, cfg: Pla
     ]
 
 
-def _let_go_steps(T_world_ee: np.ndarray, T_base_world: np.ndarray, cfg: PlanConfig):
-    """Open where the hand is (``T_world_ee``), back off ``retreat_m`` along -approach."""
-    back = _offset(T_world_ee, -T_world_ee[:3, 2] * cfg.retreat_m)
+def _let_go_steps(
+    T_world_ee: np.ndarray,
+    T_base_world: np.ndarray,
+    cfg: PlanConfig,
+    retreat_m: float | None = None,
+):
+    """Open where the hand is (``T_world_ee``), back off ``retreat_m`` (None: the config's)
+    along -approach."""
+    back = _offset(
+        T_world_ee, -T_world_ee[:3, 2] * (cfg.retreat_m if retreat_m is None else retreat_m)
+    )
     return [
         Open("release", cfg.open_width_m),
         Move("retreat", T_base_world @ back, cfg.transit_dynamics),
@@ -436,7 +456,7 @@ def drawer_plan(
     steps = [
         *_approach_steps(T_world_grasp, width_m, T_base_world, config),
         Move("pull" if distance_m >= 0 else "push", T_base_world @ moved, config.approach_dynamics),
-        *_let_go_steps(moved, T_base_world, config),
+        *_let_go_steps(moved, T_base_world, config, config.drawer_retreat_m),
     ]
     meta = {
         **(meta or {}),

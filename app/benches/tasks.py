@@ -21,7 +21,7 @@ propose_grasps, plan_*, execute with the plan's hash), as ``graspsplats execute`
   (push). Success: it opened >= 80 % of the asked distance and is then shut (<= 1 cm).
 - ``chain``: as the operator runs it: query the mug's handle, propose, and plan the chain
   open the drawer by ``--chain-open-m`` -> home -> grasp -> place it in the drawer
-  (``plan_place_on("drawer")``) -> close in one ``plan_chain`` (each step planned from where
+  (``plan_place_on("drawer")``) -> home -> close in one ``plan_chain`` (each step planned from where
   the one before leaves the arm, the drawer and the hand), approved once
   (``execute_chain``). Success: every step ran, the drawer opened >= 80 % of the pull, the
   mug rests in the drawer (on its part ``drawer/drawer``), the drawer is shut again. The
@@ -67,6 +67,7 @@ PLAN_TARGET_S = 0.3
 XY_TOLERANCE_M = 0.02
 TILT_TOLERANCE_DEG = 10.0
 SHUT_M = 0.01  # a drawer this little open counts as shut [m]
+CHAIN_TIMEOUT_S = 600.0  # the chain's execution is stopped after this (wall clock) [s]
 FEATURES = "sim-labels (simulator ground truth embedded by a real text model)"
 TUNED_ON = (0,)  # the seeds the spot-on settings were tried on (with 12 frames, 400 iterations)
 SCENES = Path("bench-results/task-scenes")  # where each seed's scan and scene are kept
@@ -418,7 +419,9 @@ def _row_chain(eng, src, t: Trial, args) -> None:
     # Home between: from where the pull leaves the arm (low, in front of the drawer) the
     # grasp's straight moves to the mug had no joint path on seed 0; from home they do.
     before = [("plan_open_drawer", {"distance_m": args.chain_open_m}), ("plan_home", {})]
-    then = [("plan_place_on", {"text": "drawer"}), ("plan_close_drawer", {})]
+    # ... and before the push: from above the drawer, the push's stand-off in front of the
+    # pulled handle had no joint path on seed 0.
+    then = [("plan_place_on", {"text": "drawer"}), ("plan_home", {}), ("plan_close_drawer", {})]
     # More of the proposed grasps than for a place on the table: inside the drawer, the
     # hand's housing must fit beside the mug, and a steep grasp's does not (seed 0).
     qr, _ = _pick(eng, t, "mug", "handle", then, ranks=10, before=before)
@@ -428,9 +431,14 @@ def _row_chain(eng, src, t: Trial, args) -> None:
     watch = _DrawerWatch(src)
     eng.add_listener(watch)
     t.stage = "chain"
+    # A motion the simulated arm never finishes would stall the whole run (the pull's
+    # retreat did, once): stopped, the chain fails with the step it was on.
+    stuck = threading.Timer(CHAIN_TIMEOUT_S, eng.stop_robot)
+    stuck.start()
     try:
         res = eng.execute_chain(eng.chain.chain_hash)
     finally:
+        stuck.cancel()
         eng._listeners.remove(watch)
     w = src.world
     t.truth["openings_m"] = watch.openings  # after the pull, after the push

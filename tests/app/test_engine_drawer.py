@@ -90,7 +90,7 @@ def test_the_engine_opens_the_drawer_by_its_handle_and_pushes_it_shut(tmp_path):
     try:
         world = src.world
         frames = capture_scan(
-            world, ScanConfig(frames=3, front_views=2), robot=src.robot
+            world, ScanConfig(frames=2, front_views=2), robot=src.robot
         )  # labelled: the test's ground truth
         scene, parts = _labelled_scene(frames)
         with Engine(src, AppConfig(features="none")) as eng:
@@ -115,7 +115,7 @@ def test_the_engine_opens_the_drawer_by_its_handle_and_pushes_it_shut(tmp_path):
             assert eng.state().hand["holding"] is None
 
             closing = eng.plan_close_drawer()
-            print(opened.plan.meta, opened.description, closing.description)
+            print(closing.description)
             res = eng.execute(closing.plan_hash)
             assert res.ok, (res.reason, res.log)
             shut = world.drawer_opening("drawer")
