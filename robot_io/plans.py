@@ -45,6 +45,11 @@ class PlanConfig:
     carry_dynamics: float = 0.3
     place_clearance_m: float = 0.01  # release this far above the place pose [m]
     retreat_m: float = 0.10  # after releasing, back off this far along -approach [m]
+    # ... after letting go of a pulled drawer handle: the hand stands low in front of the
+    # drawer, and a pull of 18 cm then 10 cm back took it 17.5 cm from the base, where the
+    # simulated arm's motion never finished (the chain on seed 10); 5 cm clears the pads
+    # (18.5 mm) off the bar [m]
+    drawer_retreat_m: float = 0.05
     # Before the joint-space move home, rise straight up to at least this height in the base
     # frame, clear of what stands on the table [m].
     home_rise_base_z_m: float = 0.25
@@ -54,13 +59,28 @@ class PlanConfig:
     # ... to this far short of the grasp pose on the closed drawer's handle, where the
     # fingertips meet the closed front [m]
     push_stop_m: float = 0.015
+    # Where the planner knows how far the handle's outer face lies beyond the grasp (a hand
+    # built on the bar, grasp.bar), the push goes to the closed stop instead: the shut
+    # fingertips are commanded this far past where they meet the closed handle's face as
+    # its Gaussians show it, and the drawer's stop holds it there [m]. On seed 0 the
+    # Gaussians of the bar's face and of the front lay 4-5 mm in front of the true surfaces,
+    # so this presses ~3 mm past the true face; a push to push_stop_m left the drawer 1.3 cm
+    # open in the task bench.
+    push_press_m: float = 0.008
 
     def __post_init__(self) -> None:
         for name in ("approach_dynamics", "transit_dynamics", "carry_dynamics"):
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"PlanConfig.{name} must be in (0, 1], got {v}")
-        for name in ("pre_grasp_m", "hold_s", "settle_s", "grasp_force_n", "retreat_m"):
+        for name in (
+            "pre_grasp_m",
+            "hold_s",
+            "settle_s",
+            "grasp_force_n",
+            "retreat_m",
+            "drawer_retreat_m",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"PlanConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -312,9 +332,17 @@ def _release_steps(T_world_place: np.ndarray, T_base_world: np.ndarray, cfg: Pla
     ]
 
 
-def _let_go_steps(T_world_ee: np.ndarray, T_base_world: np.ndarray, cfg: PlanConfig):
-    """Open where the hand is (``T_world_ee``), back off ``retreat_m`` along -approach."""
-    back = _offset(T_world_ee, -T_world_ee[:3, 2] * cfg.retreat_m)
+def _let_go_steps(
+    T_world_ee: np.ndarray,
+    T_base_world: np.ndarray,
+    cfg: PlanConfig,
+    retreat_m: float | None = None,
+):
+    """Open where the hand is (``T_world_ee``), back off ``retreat_m`` (None: the config's)
+    along -approach."""
+    back = _offset(
+        T_world_ee, -T_world_ee[:3, 2] * (cfg.retreat_m if retreat_m is None else retreat_m)
+    )
     return [
         Open("release", cfg.open_width_m),
         Move("retreat", T_base_world @ back, cfg.transit_dynamics),
@@ -416,8 +444,10 @@ def drawer_plan(
     config: PlanConfig = PlanConfig(),
     *,
     target: str = "",
+    meta: dict | None = None,
 ) -> Plan:
-    """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off."""
+    """Grasp the handle, pull (or push) it ``distance_m`` along its normal, release, back off;
+    ``meta`` is added to the plan's (what the planner knew of the handle)."""
     T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
     T_world_base = _check_pose("T_world_base", T_world_base)
     n = _unit("n_world", n_world)
@@ -426,9 +456,13 @@ def drawer_plan(
     steps = [
         *_approach_steps(T_world_grasp, width_m, T_base_world, config),
         Move("pull" if distance_m >= 0 else "push", T_base_world @ moved, config.approach_dynamics),
-        *_let_go_steps(moved, T_base_world, config),
+        *_let_go_steps(moved, T_base_world, config, config.drawer_retreat_m),
     ]
-    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": round(float(distance_m), 6)}
+    meta = {
+        **(meta or {}),
+        "n_world": np.round(n, 6).tolist(),
+        "distance_m": round(float(distance_m), 6),
+    }
     return Plan("drawer", target, tuple(steps), T_world_base, meta)
 
 
@@ -493,9 +527,11 @@ def push_plan(
     config: PlanConfig = PlanConfig(),
     *,
     target: str = "",
+    stop_m: float | None = None,
 ) -> Plan:
     """Close a drawer without grasping it: shut the fingers, stand off in front of the
-    handle, push along -n until ``push_stop_m`` short of the closed handle, back off."""
+    handle, push along -n until the hand is ``stop_m`` (None: ``config.push_stop_m``) out
+    from the grasp pose on the closed handle, back off."""
     T_world_grasp = _check_pose("T_world_grasp", T_world_grasp)
     T_world_base = _check_pose("T_world_base", T_world_base)
     n = _unit("n_world", n_world)
@@ -503,13 +539,23 @@ def push_plan(
         raise ValueError(f"opening_m={opening_m} must be > 0 (the drawer is closed)")
     T_base_world = np.linalg.inv(T_world_base)
     front = _offset(T_world_grasp, n * (opening_m + config.push_standoff_m))
-    shut = _offset(T_world_grasp, n * config.push_stop_m)
+    stop = config.push_stop_m if stop_m is None else float(stop_m)
+    if not np.isfinite(stop):
+        raise ValueError(f"stop_m={stop_m} must be finite")
+    shut = _offset(T_world_grasp, n * stop)
     back = _offset(shut, n * config.retreat_m)
     steps = (
         Open("shut fingers", 0.0),
         Move("pre-push", T_base_world @ front, config.transit_dynamics),
         Move("push", T_base_world @ shut, config.approach_dynamics),
+        # The arm trails its moving target by ~7 mm in franky-sim (the drawer was left at the
+        # trail, 6 mm open, on seed 0): held at the end, it gets there.
+        Wait("settle", config.settle_s),
         Move("retreat", T_base_world @ back, config.transit_dynamics),
     )
-    meta = {"n_world": np.round(n, 6).tolist(), "distance_m": -round(float(opening_m), 6)}
+    meta = {
+        "n_world": np.round(n, 6).tolist(),
+        "distance_m": -round(float(opening_m), 6),
+        "stop_m": round(stop, 6),
+    }
     return Plan("drawer", target, steps, T_world_base, meta)
