@@ -29,6 +29,7 @@ from robot_io.geometry import backproject, voxel_groups, voxel_means
 # right-front so both the arm and the objects on the table are in view.
 DEFAULT_CAMERA_POSITION = (1.9, -1.25, 1.25)
 DEFAULT_CAMERA_LOOK_AT = (0.35, 0.0, 0.2)
+DEFAULT_CAMERA_FOV_DEG = 50.0  # vertical
 
 # Frustum colours per camera name; wrist frames differ from the fixed third-person cameras.
 _CAMERA_COLORS = {"wrist": (40, 110, 230)}
@@ -68,7 +69,7 @@ def set_initial_camera(
     *,
     position: Sequence[float] = DEFAULT_CAMERA_POSITION,
     look_at: Sequence[float] = DEFAULT_CAMERA_LOOK_AT,
-    fov_deg: float = 50.0,
+    fov_deg: float = DEFAULT_CAMERA_FOV_DEG,
 ) -> None:
     """Camera pose of clients that connect from now on (the connected ones keep theirs)."""
     cam = server.initial_camera

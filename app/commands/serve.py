@@ -216,12 +216,18 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         elif ev.kind == "failed":
             errors.append(ev.message)
             print(ev.message, file=sys.stderr, flush=True)
-        elif ev.kind == "executed":  # one line per motion, for logs and scripts
+        measured = None if truth is None else truth.on_event(ev)
+        if ev.kind == "executed":  # one line per motion, for logs and scripts
             r = ev.data["result"]
-            line = {k: r.to_dict()[k] for k in ("ok", "kind", "target", "lift_m", "held_s")}
+            keys = ("ok", "kind", "target", "lift_m", "held_s", "reason")
+            line = {k: r.to_dict()[k] for k in keys}
             line["plan_hash"] = ev.data.get("plan_hash")
+            if truth is not None:
+                line["truth"] = measured
             print(f"executed {json.dumps(line)}", flush=True)
 
+    # With the simulator, each executed line carries its ground truth (judges only).
+    truth = _TaskTruth(engine) if getattr(source, "world", None) is not None else None
     engine.add_listener(on_event)
     server = ui = None
     try:
@@ -262,6 +268,47 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         engine.close()
         if server is not None:
             server.stop()
+
+
+class _TaskTruth:
+    """The simulator's ground truth after each motion (``graspsplats execute``'s ``truth``),
+    for the ``executed`` line: a task starts at a grasp, and its later plans (place, release,
+    home) are judged against where the objects stood before that grasp's motion began."""
+
+    MOTION_VERBS = ("execute", "execute_chain")
+    MAX_PLANS = 64  # plans remembered by hash (a page plans far fewer between two motions)
+
+    def __init__(self, engine):
+        from app.commands.execute import _Truth
+
+        self._truth_of, self.engine = _Truth, engine
+        self.plans: dict[str, object] = {}  # plan hash -> plan, as planned
+        self.before = self.task = _Truth(engine.source)  # poses before a motion / the task
+        self.done: list = []  # the task's executed plans
+
+    def _remember(self, prepared) -> None:
+        self.plans[prepared.plan_hash] = prepared.plan
+        while len(self.plans) > self.MAX_PLANS:
+            self.plans.pop(next(iter(self.plans)))
+
+    def on_event(self, ev) -> dict | None:
+        """Follow the engine's events; the truth report on an ``executed`` one, else None."""
+        if ev.kind == "plan":
+            self._remember(ev.data["prepared"])
+        elif ev.kind == "chain" and ev.data.get("chain") is not None:
+            for step in ev.data["chain"].steps:
+                self._remember(step)
+        elif ev.kind == "started" and ev.verb in self.MOTION_VERBS:
+            if not self.engine.state().hand.get("holding"):  # an empty hand: a task may start
+                self.before = self._truth_of(self.engine.source)
+        elif ev.kind == "executed":
+            plan = self.plans.get(ev.data.get("plan_hash"))
+            if plan is not None and plan.kind == "grasp":
+                self.task, self.done = self.before, []
+            if plan is not None:
+                self.done.append(plan)
+            return self.task.report(self.done, self.engine.config.execute)
+        return None
 
 
 def run(args: argparse.Namespace) -> int:

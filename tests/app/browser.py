@@ -10,8 +10,9 @@ handlers see the same input and click events either way.
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 # The screenshot script's launch flags and browser lookup (software WebGL, no sandbox).
 from scripts.screenshot import CHROMIUM_ARGS
@@ -19,6 +20,7 @@ from scripts.screenshot import find_chromium as chromium_path
 
 __all__ = [
     "CHROMIUM_ARGS",
+    "canvas_box",
     "choose",
     "chromium_path",
     "click",
@@ -28,6 +30,8 @@ __all__ = [
     "press_until",
     "read",
     "screenshot",
+    "shift_click",
+    "view_pixel",
     "wait_text",
 ]
 
@@ -108,6 +112,17 @@ _SLOW_FRAMES = """(() => {
 })();"""
 
 
+# A page that needs only the panel (a viewer refused at each step) need not draw: viser draws
+# no 3-D frame while its canvas is out of view (react-intersection-observer's inView starts
+# false, and this observer never reports). The page keeps its websocket, its panel, its
+# camera and its canvas's pointer handlers, and costs the GPU process no frames.
+_NO_DRAWING = """(() => {
+  window.IntersectionObserver = class {
+    observe() {} unobserve() {} disconnect() {} takeRecords() { return []; }
+  };
+})();"""
+
+
 def open_page(
     browser,
     url: str,
@@ -115,10 +130,12 @@ def open_page(
     width: int = 900,
     height: int = 800,
     fps: float = 0.25,
+    draws: bool = True,
     timeout_s: float = 60,
 ):
-    """A new page on ``url`` with animation frames throttled to ``fps``; ``page.errors``
-    collects the page's script errors and console errors (for failure messages)."""
+    """A new page on ``url`` with animation frames throttled to ``fps`` (``draws=False``: one
+    that never draws the 3-D view, :data:`_NO_DRAWING`); ``page.errors`` collects the page's
+    script errors and console errors (for failure messages)."""
     page = browser.new_page(viewport={"width": width, "height": height})
     page.errors = []
     page.on("pageerror", lambda e: page.errors.append(f"pageerror: {e}"))
@@ -131,6 +148,8 @@ def open_page(
         ),
     )
     page.add_init_script(_SLOW_FRAMES.replace("FPS", repr(float(fps))))
+    if not draws:
+        page.add_init_script(_NO_DRAWING)
     page.goto(url, timeout=timeout_s * 1000, wait_until="commit")
     return page
 
@@ -246,3 +265,70 @@ def press_until(
             if attempt == tries - 1:
                 raise
     raise ValueError(f"press_until: tries must be >= 1, got {tries}")
+
+
+def canvas_box(page, timeout_s: float = 30.0) -> dict[str, float]:
+    """The 3-D view's canvas on the page: x, y, width, height [CSS px]."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            box = page.evaluate(
+                """() => { const c = document.querySelector('canvas');
+                  if (!c) return null; const r = c.getBoundingClientRect();
+                  return {x: r.x, y: r.y, width: r.width, height: r.height}; }"""
+            )
+            if box and box["width"] > 0 and box["height"] > 0:
+                return box
+        except Exception:  # the page was busy re-rendering
+            pass
+        if time.monotonic() > t_end:
+            raise TimeoutError(f"no 3-D view canvas on the page within {timeout_s:.0f} s")
+        time.sleep(0.25)
+
+
+def view_pixel(
+    p_world: Sequence[float],  # [3] a point [m]
+    box: dict[str, float],  # the canvas (canvas_box)
+    position: Sequence[float],  # [3] the page's camera [m]
+    look_at: Sequence[float],  # [3]
+    fov_deg: float,  # vertical field of view
+) -> tuple[float, float]:  # (x, y) CSS px on the page
+    """Where a world point appears in the page's 3-D view (+z up, three.js' perspective
+    camera looking from ``position`` at ``look_at``; viser puts pixel k's centre at k + 0.5)."""
+    pos, at, p = (tuple(float(v) for v in a) for a in (position, look_at, p_world))
+    f = _unit(tuple(a - b for a, b in zip(at, pos)))
+    r = _unit((f[1], -f[0], 0.0))  # f x up, up = +z
+    u = (r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0])
+    d = tuple(a - b for a, b in zip(p, pos))
+    x, y, z = (sum(a * b for a, b in zip(d, e)) for e in (r, u, f))
+    if z <= 0:
+        raise ValueError(f"view_pixel: {p_world} is behind the camera at {position}")
+    t = math.tan(math.radians(fov_deg) / 2)
+    ndc_x = x / (z * t * box["width"] / box["height"])
+    ndc_y = y / (z * t)
+    return (
+        box["x"] + (ndc_x + 1) / 2 * box["width"] - 0.5,
+        box["y"] + (1 - ndc_y) / 2 * box["height"] - 0.5,
+    )
+
+
+def _unit(v: tuple[float, ...]) -> tuple[float, ...]:
+    n = math.sqrt(sum(a * a for a in v))
+    return tuple(a / n for a in v)
+
+
+def shift_click(page, x: float, y: float) -> None:
+    """A real Shift+click at page point (x, y) [CSS px]: Playwright's keyboard and mouse go
+    through the browser's own input path (hit-testing, pointer events, modifiers); the
+    element there must be the 3-D view's canvas, not the panel over it."""
+    hit = page.evaluate(
+        "([x, y]) => { const e = document.elementFromPoint(x, y); return e ? e.tagName : null; }",
+        [x, y],
+    )
+    if hit != "CANVAS":
+        raise ValueError(f"shift_click: ({x:.0f}, {y:.0f}) px is on a {hit}, not the 3-D view")
+    page.keyboard.down("Shift")
+    try:
+        page.mouse.click(x, y)
+    finally:
+        page.keyboard.up("Shift")

@@ -2,17 +2,24 @@
 
 ``graspsplats serve`` runs the simulated FR3 in its own process (as an operator would start
 it) on a tabletop built from a wrist scan (the session's ``built_tabletop``). One browser
-unlocks operator controls, types "mug" / "handle", queries, proposes grasps and picks the
-top one; a second browser without the passcode is refused the approval and the grasp
-choice, and changes the choice again between the operator's look and press; the first
-approves twice: exactly one motion runs, the plan the operator saw, and the simulated lift
-succeeds (the mug rises >= 5 cm and is held 3 s), which the page shows. Screenshots go to
-tests/artifacts/.
+unlocks operator controls, types "mug" / "handle" and queries (the part is found), then
+"mug" alone, proposes grasps and picks the top one; a second browser without the passcode
+is refused the approval and the grasp choice, and changes the choice again between the
+operator's look and press; the first approves twice: exactly one motion runs, the plan the
+operator saw, and the simulated lift succeeds (the mug rises >= 5 cm and is held 3 s),
+which the page shows. Then the next steps: the operator Shift+clicks a table point in the
+3-D view (a real click; the page's ray becomes the place point), plans the place, approves
+it, and Home likewise; at each step the viewer tries the same (a click on the table, Plan
+place / Plan home, the Approve button) and is refused. The simulator's truth (on the
+server's ``executed`` lines) says the mug stands upright within 2 cm of the clicked point,
+let go, and the arm is home. Screenshots go to tests/artifacts/, with the wall time of each
+phase (operator_browser_phases.json).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import socket
@@ -26,6 +33,7 @@ import pytest
 
 from tests.app.browser import (
     CHROMIUM_ARGS,
+    canvas_box,
     choose,
     chromium_path,
     click,
@@ -33,12 +41,27 @@ from tests.app.browser import (
     press_until,
     read,
     screenshot,
+    shift_click,
+    view_pixel,
     wait_text,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "tests" / "artifacts"
 PASSCODE = "4711"
+# Where the operator clicks: a free table spot the arm reaches with the mug held whole, left
+# of the panel that floats over the 3-D view; the viewer clicks another one.
+PLACE_XY_M = (0.40, 0.05)
+VIEWER_CLICK_XY_M = (0.45, -0.02)
+# 2 cm is the task bench's success criterion; the mug grasped whole, the CLI test's landed
+# 1.4-1.5 mm off where its plan put it (by its handle the pinch slips in the hand).
+PLACE_TOLERANCE_M = 0.02
+# A click's table point lies within this of the point aimed at: a pixel spans up to ~7 mm
+# of the table seen this obliquely (0.04° of view, 2.3 m away).
+CLICK_TOLERANCE_M = 0.01
+
+
+_EXECUTED = "executed {"  # serve's line after each motion (JSON)
 
 
 def _free_port() -> int:
@@ -67,18 +90,29 @@ class _Server:
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
-    def wait_line(self, prefix: str, timeout_s: float) -> str:
+    def said(self, n: int = 40) -> str:
+        return "\n".join(self.lines[-n:])
+
+    def wait_line(self, prefix: str, timeout_s: float, nth: int = 1) -> str:
+        """The ``nth`` line that holds ``prefix``, from there on (a progress bar that did not
+        finish leaves its line open: stderr's bar and stdout's next line share it)."""
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
-            hits = [ln for ln in self.lines if ln.startswith(prefix)]
-            if hits:
-                return hits[0]
+            hits = self.holding(prefix)
+            if len(hits) >= nth:
+                return hits[nth - 1]
             if self.proc.poll() is not None:
                 break
             time.sleep(0.2)
-        raise TimeoutError(
-            f"no line {prefix!r} from serve; it said:\n" + "\n".join(self.lines[-40:])
-        )
+        raise TimeoutError(f"no line {prefix!r} (#{nth}) from serve; it said:\n{self.said()}")
+
+    def holding(self, prefix: str) -> list[str]:
+        """Every line that holds ``prefix``, from there on."""
+        return [ln[ln.index(prefix) :] for ln in list(self.lines) if prefix in ln]
+
+    def executed(self, timeout_s: float, nth: int) -> dict:
+        """The ``nth`` motion's ``executed`` line, parsed."""
+        return json.loads(self.wait_line(_EXECUTED, timeout_s, nth)[len(_EXECUTED) - 1 :])
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -93,6 +127,53 @@ def _refusals(server: _Server) -> list[str]:
     return [ln for ln in server.lines if "refused an update of 'Grasp'" in ln]
 
 
+class _Phases:
+    """The wall time of each phase, for tests/artifacts/operator_browser_phases.json."""
+
+    def __init__(self) -> None:
+        self.t0 = self.t = time.monotonic()
+        self.rows: list[tuple[str, float]] = []
+
+    def __call__(self, name: str) -> None:
+        now = time.monotonic()
+        self.rows.append((name, round(now - self.t, 1)))
+        self.t = now
+
+    def write(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        total = round(time.monotonic() - self.t0, 1)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"phases_s": dict(self.rows), "total_s": total}, indent=1))
+        tmp.replace(path)
+
+
+def _refused(page, act, note: str, what: str) -> None:
+    """``act()`` on ``page`` is refused with ``note`` (an earlier same note closes first)."""
+    wait_text(page, lambda t: note not in t, 30, f"the earlier note {note!r} to close")
+    act()
+    wait_text(page, lambda t: note in t, 30, f"the refusal of {what}")
+
+
+def _table_pixel(page, xy_m: tuple[float, float]) -> tuple[float, float]:
+    """Where table point ``xy_m`` appears in ``page``'s 3-D view (the camera a new page gets)."""
+    from app.viewer import DEFAULT_CAMERA_FOV_DEG, DEFAULT_CAMERA_LOOK_AT, DEFAULT_CAMERA_POSITION
+
+    box = canvas_box(page)
+    p = (*xy_m, 0.0)  # the simulated table top is at z = 0
+    return view_pixel(
+        p, box, DEFAULT_CAMERA_POSITION, DEFAULT_CAMERA_LOOK_AT, DEFAULT_CAMERA_FOV_DEG
+    )
+
+
+def _plan_shown(page, kind: str, timeout_s: float = 60) -> str:
+    """The hash (12 characters) of the ``kind`` plan the page shows, once its Approve shows."""
+    shown = re.compile(rf"plan (\w{{12}}) \({re.escape(kind)}\); approve")
+    plan = shown.search(wait_text(page, lambda t: shown.search(t) is not None, timeout_s, kind))
+    approve = f"Approve & execute plan {plan.group(1)}"
+    wait_text(page, lambda t: approve in t, 30, f"the approve button of the {kind}")
+    return plan.group(1)
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.e2e
@@ -100,6 +181,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
     if chromium_path() is None:
         pytest.skip("no chromium on PATH (make test installs Debian's chromium)")
     sync_api = pytest.importorskip("playwright.sync_api")
+    phase = _Phases()
     port = _free_port()
     server = _Server(
         [
@@ -116,11 +198,16 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 url = server.wait_line("serving ", 120).split()[-1]
                 assert url == f"http://127.0.0.1:{port}"
                 server.wait_line("ready: ", 600)
+                phase("server start and scene load")
                 op = open_page(browser, url, width=800, height=640)
-                viewer = open_page(browser, url, width=480, height=560)  # a second client
+                # A second client, the viewer: it needs the panel only, so it draws no 3-D
+                # frames (two software-WebGL pages want more than 2 cores: with it drawing,
+                # the operator's page stopped taking updates while the arm moved).
+                viewer = open_page(browser, url, width=800, height=640, draws=False)
                 # The first sync sends every Gaussian and mesh; software WebGL is slow to take it.
                 for page in (op, viewer):
                     wait_text(page, lambda t: "Operator passcode" in t, 240, "the panel")
+                phase("pages' first sync")
                 press_until(
                     op,
                     "Unlock operator controls",
@@ -128,6 +215,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     "the operator role",
                     fields={"Operator passcode": PASSCODE},
                 )
+                phase("unlock")
                 text = press_until(
                     op,
                     "Query",
@@ -137,22 +225,36 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 )
                 m = re.search(r"selection: (\d+) Gaussians of 'mug', (\d+) of part", text)
                 assert m and int(m.group(1)) > int(m.group(2)) > 0, text[-800:]
+                phase("query of the part")
+                # The mug is grasped whole for the place: held by its handle the pinch moves
+                # in the hand (the CLI's pick → place test failed 3 of 6 runs so).
+                whole = re.compile(r"selection: (\d+) Gaussians of 'mug'(?!, \d+ of part)")
+                text = press_until(
+                    op,
+                    "Query",
+                    lambda t: whole.search(t) is not None,
+                    "the whole mug's selection",
+                    fields={"Object": "mug", "Part": ""},
+                )
+                m = whole.search(text)
+                assert m and int(m.group(1)) > 0, text[-800:]
+                phase("query of the whole mug")
 
                 click(op, "Propose grasps")
                 wait_text(op, lambda t: "grasps: pick one" in t, 60, "grasp proposals")
                 choose(op, "Grasp", "#0 ")
-                text = wait_text(op, lambda t: "approve to execute" in t, 60, "the plan")
-                plan = re.search(r"plan (\w{12}) \(grasp #0\)", text)
-                assert plan, text[-800:]
-                approve = f"Approve & execute plan {plan.group(1)}"  # the button names the plan
-                assert approve in wait_text(op, lambda t: approve in t, 30, "the approve button")
+                grasp_plan = _plan_shown(op, "grasp #0")
+                approve = f"Approve & execute plan {grasp_plan}"  # the button names the plan
+                phase("propose and plan the grasp")
                 screenshot(op, ARTIFACTS / "operator_plan.png")
+                phase("screenshot of the plan")
 
                 # The second client, without the passcode, sees the same plan but can neither
                 # run it nor change the choice it was made from.
                 wait_text(viewer, lambda t: approve in t, 60, "the plan (viewer)")
-                click(viewer, approve)
-                wait_text(viewer, lambda t: "only the operator may do this" in t, 30, "refusal")
+                _refused(
+                    viewer, lambda: click(viewer, approve), "execute: only the operator", "approve"
+                )
                 choose(viewer, "Grasp", "#1 ")
                 wait_text(viewer, lambda t: "only the operator may change" in t, 30, "refusal")
                 t_end = time.monotonic() + 30
@@ -161,21 +263,17 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     time.sleep(0.25)
 
                 # Between the operator's look and press, the viewer changes the grasp choice
-                # again: what runs is the plan the operator saw. The viewer is closed before
-                # the arm moves: with a second page open, or closed, while it moved, the
-                # operator's page stopped taking updates in 4 of 5 runs here (two software
-                # WebGL pages on 2 cores), though the server had sent them.
+                # again: what runs is the plan the operator saw.
                 refusals = len(_refusals(server))
                 choose(viewer, "Grasp", "#1 ")
                 t_end = time.monotonic() + 30
                 while len(_refusals(server)) <= refusals:
                     assert time.monotonic() < t_end, "the server never heard the viewer's change"
                     time.sleep(0.1)
-                viewer.close()
+                phase("the viewer refused the grasp")
                 click(op, approve)
-                click(op, approve)  # a double press runs one motion
-                done = server.wait_line("executed ", 180)
-                t_done = time.monotonic()
+                click(op, approve)  # a double press runs one motion (checked at the end)
+                picked = server.executed(180, 1)
                 try:
                     text = wait_text(
                         op,
@@ -184,22 +282,103 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                         "the execution",
                     )
                 except TimeoutError as e:
-                    said = "\n".join(server.lines[-40:])
-                    raise TimeoutError(f"{e}\nthe server said:\n{said}") from None
-                screenshot(op, ARTIFACTS / "operator_executed.png")
+                    raise TimeoutError(f"{e}\nthe server said:\n{server.said()}") from None
+                assert picked["kind"] == "grasp" and picked["target"] == "mug", picked
+                assert picked["plan_hash"].startswith(grasp_plan), (picked, grasp_plan)
+                # The top grasp held the mug, and the page reports what the engine measured.
+                assert picked["ok"], picked
+                assert picked["lift_m"] >= 0.05 and picked["held_s"] >= 3.0, picked
+                assert "execution: success" in text, text[-600:]
+                wait_text(op, lambda t: "hand: holds mug" in t, 30, "the mug in the hand")
+                phase("the pick")
+
+                # Place: the operator Shift+clicks the table in the 3-D view.
+                shift_click(op, *_table_pixel(op, PLACE_XY_M))
+                text = wait_text(op, lambda t: "place point x" in t, 30, "the clicked point")
+                m = re.search(r"place point x ([-+\d.]+) m, y ([-+\d.]+) m", text)
+                assert m, text[-800:]
+                clicked = (float(m.group(1)), float(m.group(2)))
+                assert math.dist(clicked, PLACE_XY_M) <= CLICK_TOLERANCE_M, (clicked, PLACE_XY_M)
+                # The viewer's click on the table does not move the point, nor does it plan.
+                _refused(
+                    viewer,
+                    lambda: shift_click(viewer, *_table_pixel(viewer, VIEWER_CLICK_XY_M)),
+                    "place point: only the operator",
+                    "the viewer's place point",
+                )
+                _refused(
+                    viewer,
+                    lambda: click(viewer, "Plan place"),
+                    "plan_place: only the operator",
+                    "the viewer's Plan place",
+                )
+                click(op, "Plan place")
+                place_plan = _plan_shown(op, "place plan")
+                wait_text(op, lambda t: "place plan for mug" in t, 30, "the place plan's steps")
+                approve = f"Approve & execute plan {place_plan}"
+                wait_text(viewer, lambda t: approve in t, 60, "the place plan (viewer)")
+                _refused(
+                    viewer, lambda: click(viewer, approve), "execute: only the operator", "approve"
+                )
+                phase("click and plan the place; the viewer refused")
+                click(op, approve)
+                placed = server.executed(180, 2)
+                text = wait_text(
+                    op,
+                    lambda t: "hand: empty" in t and "plan: none (the scene changed)" in t,
+                    60,
+                    "the place executed",
+                )
+                assert "execution: success" in text, text[-600:]
+                phase("the place")
+                screenshot(op, ARTIFACTS / "operator_placed.png")
+                phase("screenshot of the place")
+
+                # Home: the viewer may neither plan it nor approve the operator's plan.
+                _refused(
+                    viewer,
+                    lambda: click(viewer, "Plan home"),
+                    "plan_home: only the operator",
+                    "the viewer's Plan home",
+                )
+                click(op, "Plan home")
+                home_plan = _plan_shown(op, "home plan")
+                approve = f"Approve & execute plan {home_plan}"
+                wait_text(viewer, lambda t: approve in t, 60, "the home plan (viewer)")
+                _refused(
+                    viewer, lambda: click(viewer, approve), "execute: only the operator", "approve"
+                )
+                click(op, approve)
+                homed = server.executed(180, 3)
+                text = wait_text(
+                    op,
+                    lambda t: approve not in t and "plan: none (the scene changed)" in t,
+                    60,
+                    "home executed",
+                )
+                assert "execution: success" in text and "hand: empty" in text, text[-600:]
+                phase("home")
             finally:
                 browser.close()
-        # A second motion, had one been queued, would have reported by 2 s after the first (the
-        # page's answer and the screenshot took part of those 2 s already).
-        time.sleep(max(0.0, t_done + 2.0 - time.monotonic()))
-        executed = [ln for ln in server.lines if ln.startswith("executed ")]
-        assert len(executed) == 1, executed
-        result = json.loads(done[len("executed ") :])
-        assert result["kind"] == "grasp" and result["target"] == "mug"
-        assert result["plan_hash"].startswith(plan.group(1)), (result, plan.group(1))
-        # The top grasp held the mug, and the page reports what the engine measured.
-        assert result["ok"], result
-        assert result["lift_m"] >= 0.05 and result["held_s"] >= 3.0
-        assert "execution: success" in text, text[-600:]
+        # The double press ran one grasp: the motions were the three the operator approved
+        # (a second grasp, had it been queued, would have run before the place was planned).
+        executed = server.holding(_EXECUTED)
+        assert len(executed) == 3, executed
+        assert [placed["kind"], homed["kind"]] == ["place", "home"], (placed, homed)
+        assert placed["plan_hash"].startswith(place_plan) and placed["ok"], placed
+        assert homed["plan_hash"].startswith(home_plan) and homed["ok"], homed
+        # The simulator's truth: the mug stands where the operator clicked, upright, let go.
+        truth = placed["truth"]
+        assert truth["object"] == "mug", truth
+        mug_xy = [row[3] for row in truth["pose"][:2]]
+        assert math.dist(mug_xy, clicked) <= PLACE_TOLERANCE_M, (mug_xy, clicked, truth)
+        assert truth["xy_error_m"] <= PLACE_TOLERANCE_M, truth  # where its plan put it
+        assert truth["tilt_deg"] <= 10.0, truth
+        assert truth["gripper_empty"], truth
+        # ... and after Home, the arm is home with nothing in the hand, the mug still there.
+        truth = homed["truth"]
+        assert truth["arm_home"] and truth["gripper_empty"], truth
+        assert math.dist([row[3] for row in truth["pose"][:2]], mug_xy) <= 0.005, truth
     finally:
         server.stop()
+        phase.write(ARTIFACTS / "operator_browser_phases.json")
