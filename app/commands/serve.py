@@ -7,7 +7,9 @@
 The page binds 127.0.0.1 unless ``--host`` says otherwise. Moving the robot needs the
 operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or an 80-bit one generated and
 printed at start-up); ``--no-passcode`` lets every client operate and is refused off loopback.
-The page saves and loads scenes only inside ``--scenes-dir``.
+The page saves and loads scenes only inside ``--scenes-dir``. Each motion prints one line,
+``executed {JSON}`` (ok, kind, target, lift, hold, reason, plan hash); on the simulator it
+carries the simulator's ground truth under ``truth``, as ``graspsplats execute`` does.
 """
 
 from __future__ import annotations

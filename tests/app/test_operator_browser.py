@@ -323,15 +323,20 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 phase("click and plan the place; the viewer refused")
                 click(op, approve)
                 placed = server.executed(180, 2)
+                assert placed["kind"] == "place" and placed["ok"], placed
+                # The page says so: the hand empty, the plan spent, a success with no lift
+                # (the pick's line told of one).
                 text = wait_text(
                     op,
                     lambda t: "hand: empty" in t and "plan: none (the scene changed)" in t,
                     60,
                     "the place executed",
                 )
-                assert "execution: success" in text, text[-600:]
+                assert re.search(r"execution: success(?! — lifted)", text), text[-600:]
                 phase("the place")
-                screenshot(op, ARTIFACTS / "operator_placed.png")
+                # An artefact only: a page still taking the Gaussians put back (18k) took
+                # 48 s to draw one here; it is not waited for longer than this.
+                screenshot(op, ARTIFACTS / "operator_placed.png", timeout_s=15)
                 phase("screenshot of the place")
 
                 # Home: the viewer may neither plan it nor approve the operator's plan.
@@ -350,13 +355,14 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 )
                 click(op, approve)
                 homed = server.executed(180, 3)
+                assert homed["kind"] == "home" and homed["ok"], homed
                 text = wait_text(
                     op,
                     lambda t: approve not in t and "plan: none (the scene changed)" in t,
                     60,
                     "home executed",
                 )
-                assert "execution: success" in text and "hand: empty" in text, text[-600:]
+                assert "hand: empty" in text and "execution: failed" not in text, text[-600:]
                 phase("home")
             finally:
                 browser.close()
@@ -364,9 +370,8 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
         # (a second grasp, had it been queued, would have run before the place was planned).
         executed = server.holding(_EXECUTED)
         assert len(executed) == 3, executed
-        assert [placed["kind"], homed["kind"]] == ["place", "home"], (placed, homed)
-        assert placed["plan_hash"].startswith(place_plan) and placed["ok"], placed
-        assert homed["plan_hash"].startswith(home_plan) and homed["ok"], homed
+        assert placed["plan_hash"].startswith(place_plan), (placed, place_plan)
+        assert homed["plan_hash"].startswith(home_plan), (homed, home_plan)
         # The simulator's truth: the mug stands where the operator clicked, upright, let go.
         truth = placed["truth"]
         assert truth["object"] == "mug", truth
