@@ -128,11 +128,13 @@ def _refusals(server: _Server) -> list[str]:
 
 
 class _Phases:
-    """The wall time of each phase, for tests/artifacts/operator_browser_phases.json."""
+    """The wall time of each phase, and what was measured (``notes``), for
+    tests/artifacts/operator_browser_phases.json."""
 
     def __init__(self) -> None:
         self.t0 = self.t = time.monotonic()
         self.rows: list[tuple[str, float]] = []
+        self.notes: dict[str, object] = {}
 
     def __call__(self, name: str) -> None:
         now = time.monotonic()
@@ -143,7 +145,8 @@ class _Phases:
         path.parent.mkdir(parents=True, exist_ok=True)
         total = round(time.monotonic() - self.t0, 1)
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"phases_s": dict(self.rows), "total_s": total}, indent=1))
+        out = {"phases_s": dict(self.rows), "total_s": total, **self.notes}
+        tmp.write_text(json.dumps(out, indent=1))
         tmp.replace(path)
 
 
@@ -376,6 +379,12 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
         truth = placed["truth"]
         assert truth["object"] == "mug", truth
         mug_xy = [row[3] for row in truth["pose"][:2]]
+        phase.notes.update(
+            clicked_xy_m=clicked,
+            mug_to_click_m=round(math.dist(mug_xy, clicked), 4),
+            place_truth=truth,
+            home_truth=homed["truth"],
+        )
         assert math.dist(mug_xy, clicked) <= PLACE_TOLERANCE_M, (mug_xy, clicked, truth)
         assert truth["xy_error_m"] <= PLACE_TOLERANCE_M, truth  # where its plan put it
         assert truth["tilt_deg"] <= 10.0, truth
