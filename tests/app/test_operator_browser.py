@@ -329,10 +329,12 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 assert placed["kind"] == "place" and placed["ok"], placed
                 # The page says so: the hand empty, the plan spent, a success with no lift
                 # (the pick's line told of one).
+                # The page takes back the mug's Gaussians first (all 18k are sent again when
+                # the ride ends): one run here needed more than 60 s for that under load.
                 text = wait_text(
                     op,
                     lambda t: "hand: empty" in t and "plan: none (the scene changed)" in t,
-                    60,
+                    240,
                     "the place executed",
                 )
                 assert re.search(r"execution: success(?! — lifted)", text), text[-600:]
@@ -362,7 +364,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 text = wait_text(
                     op,
                     lambda t: approve not in t and "plan: none (the scene changed)" in t,
-                    60,
+                    120,
                     "home executed",
                 )
                 assert "hand: empty" in text and "execution: failed" not in text, text[-600:]
