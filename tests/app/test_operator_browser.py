@@ -339,10 +339,8 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 )
                 assert re.search(r"execution: success(?! — lifted)", text), text[-600:]
                 phase("the place")
-                # An artefact only: a page still taking the Gaussians put back (18k) took
-                # 48 s to draw one here; it is not waited for longer than this.
-                screenshot(op, ARTIFACTS / "operator_placed.png", timeout_s=15)
-                phase("screenshot of the place")
+                # No picture here: the page, still taking back the 18k Gaussians put down, drew
+                # none within 15 s in two runs of two, and an artefact is not worth that wait.
 
                 # Home: the viewer may neither plan it nor approve the operator's plan.
                 _refused(
