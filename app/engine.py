@@ -1470,6 +1470,7 @@ class Engine:
         top = float(np.percentile(fp[:, 2], 98)) + self.config.drawer_spot.clearance_m
         y = held.T_world_grasp[:3, 1]
         across = np.degrees(np.arctan2(n[0], -n[1]))  # the level direction square to n
+        floor = floor_z(fp, self.config.drawer_spot)
         turns = [yaw] if yaw is not None else []
         if yaw is None:  # the closing axis across the drawer, either way round
             base = across - np.degrees(np.arctan2(y[1], y[0]))
@@ -1481,7 +1482,6 @@ class Engine:
             moved = pts @ M0[:3, :3].T + M0[:3, 3]
             hand = palm @ T_hand[:3, :3].T + T_hand[:3, 3]
             # Heights as the hand will stand over the floor (the object's bottom on it).
-            floor = floor_z(fp, self.config.drawer_spot)
             rise = floor + self.config.plan.place_clearance_m - float(np.percentile(moved[:, 2], 2))
             hand = hand[hand[:, 2] + rise < top]
             spot = spot_in_drawer(
@@ -1572,7 +1572,7 @@ class Engine:
         query's ``follow.front_part``), else square to the handle's bar, signed from the
         drawer's centre to its handle. The handle-minus-centre direction alone was 14° off
         the slide on seed 0 (the cabinet's Gaussians are not centred on the drawer)."""
-        from grasp.bar import front_normal
+        from grasp.bar import bar_axis, front_normal
 
         body = means[qr.object.indices.cpu().numpy()].mean(axis=0)
         out = bar.mean(axis=0) - body
@@ -1586,8 +1586,7 @@ class Engine:
             panel = self._query_obj().part(self.config.follow.front_part, qr.object)
         n = None if panel.empty else front_normal(means[panel.indices.cpu().numpy()], out)
         if n is None and len(bar) >= 3:  # square to the bar, level
-            axis = np.linalg.svd(bar - bar.mean(axis=0), full_matrices=False)[2][0]
-            n = np.cross(axis, [0.0, 0.0, 1.0])
+            n = np.cross(bar_axis(bar), [0.0, 0.0, 1.0])
             n = n if n @ out >= 0 else -n
         n = out if n is None or np.linalg.norm(n) < 0.5 else n
         return n / np.linalg.norm(n)
@@ -1597,7 +1596,7 @@ class Engine:
         as (grasp, how far the bar's outer face lies beyond the hand along n [m], None when
         not known): built on the bar (``grasp.bar``) first, then the sampler's that
         qualify; and why there are none."""
-        from grasp.bar import bar_grasps, bar_section
+        from grasp.bar import bar_axis, bar_grasps, bar_section
 
         out, why = [], []
         sec = bar_section(bar, n)
@@ -1616,7 +1615,7 @@ class Engine:
         cos_max = np.cos(np.deg2rad(self.config.drawer_approach_deg))
         # The fingers close across the bar, not along it: the closing axis (grasp y) within
         # the same angle of square to the handle's long axis (its Gaussians' main direction).
-        axis = np.linalg.svd(bar - bar.mean(axis=0), full_matrices=False)[2][0]
+        axis = bar_axis(bar)
         sin_max = np.sin(np.deg2rad(self.config.drawer_approach_deg))
         sampled = [
             g

@@ -62,6 +62,11 @@ class BarSection:
     length_m: float  # extent along ``axis``
 
 
+def bar_axis(points: np.ndarray) -> np.ndarray:  # [K, 3] -> [3] unit
+    """The main direction of a bar's points (their first principal axis), either sign."""
+    return np.linalg.svd(points - points.mean(axis=0), full_matrices=False)[2][0]
+
+
 def bar_section(
     bar: np.ndarray,  # [K, 3] the bar's Gaussian means (world)
     n_world: np.ndarray,  # [3] unit, out of the front the bar stands off
@@ -74,7 +79,7 @@ def bar_section(
         return f"{len(bar)} Gaussians on the bar (need {config.min_points})"
     flat = bar - np.outer(bar @ n, n)  # the bar seen along n
     c = flat.mean(axis=0)
-    axis = np.linalg.svd(flat - c, full_matrices=False)[2][0]
+    axis = bar_axis(flat)
     axis = unit(axis - (axis @ n) * n)
     closing = unit(np.cross(n, axis))
     t = (bar - c) @ axis

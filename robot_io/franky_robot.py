@@ -111,7 +111,6 @@ class FrankyRobot:
     """An FR3 with a Franka Hand, driven through franky."""
 
     _enforce_rt = False  # set on connecting: real-time scheduling was asked for (enforce)
-    _link_lost = False  # a reconnect failed: the link is down until _linked() mends it
 
     def __init__(self, config: RobotConfig = RobotConfig()):
         import franky
@@ -157,12 +156,11 @@ class FrankyRobot:
         )
         # Close the dead session first: the arm (and franky-sim) serves one client at a time,
         # and would leave the new connection waiting behind the old one.
+        # Until a connection is made, no arm: the next command tries again (_linked).
         self._robot = self._gripper = None
-        self._link_lost = True  # until a connection is made: the next command tries again
         while True:
             try:
                 self._connect()
-                self._link_lost = False
                 return
             except RuntimeError:
                 if time.monotonic() > deadline:
@@ -173,9 +171,9 @@ class FrankyRobot:
         """Reconnect first when the link was lost and reconnecting then failed (the arm or
         franky-sim's server was down): the next command, not a restart, brings it back.
         Raises ``RuntimeError`` naming the address when the arm is still unreachable."""
-        if self._link_lost:
+        if self._robot is None:  # _connect sets the arm and the hand together, or neither
             with self._link_lock:  # one reconnect at a time (a view may read the state too)
-                if self._link_lost:
+                if self._robot is None:
                     self.reconnect()
 
     def state(self) -> RobotState:

@@ -255,6 +255,7 @@ def test_a_failed_gripper_command_is_a_reported_step_failure():
 
     robot = FrankyRobot.__new__(FrankyRobot)
     robot.config, robot._franky, robot._gripper = RobotConfig(), franky, Hand()
+    robot._robot = object()  # linked: only the hand is under test
     for call in (lambda: robot.grasp(0.02, 40.0), lambda: robot.open(0.08)):
         with pytest.raises(MotionError, match=r"gripper .* failed") as e:
             call()
