@@ -395,6 +395,7 @@ class Engine:
         self._drawer: dict | None = None
         # The Gaussians each planned pull slides (drawer front and handle), by plan hash
         self._slide_masks: dict[str, Any] = {}
+        self._ride_T = np.eye(4)  # the running ride's motion applied so far (HandRider.T_total)
         # (mask, motion, what) of the last object or drawer the robot moved, to re-optimise
         self._moved_region: tuple[Any, np.ndarray, str] | None = None
         self._closed = False
@@ -1124,9 +1125,11 @@ class Engine:
         if robot is None or mask is None or scene is None or len(scene) != len(mask):
             return None
         T_world_base = self.source.T_world_base
+        self._ride_T = np.eye(4)  # the ride's motion applied so far (the views' node pose)
         self._emit("ride", None, f"{name} rides with the hand", object=name, mask=mask, T=None)
 
         def moved(T: np.ndarray) -> None:
+            self._ride_T = T
             self._emit("ride", None, "", object=name, T=T)
 
         return HandRider(
@@ -1175,12 +1178,21 @@ class Engine:
             self.held, self._drawer = held, drawer
             if follow.moved:  # grasps on the object point at where it was
                 self.grasps = None
-        if follow.rode:  # the view merges the riding Gaussians back
-            self._emit("ride", None, "", object=None, T=None)
         if follow.moved:
             self._emit("grasps", None, "cleared", result=None)
+        T_after, put_down = np.eye(4), None
         if follow.released is not None and plan.kind != "drawer":
-            self._put_down(plan, *follow.released, released=self.held is None)
+            mask, T_moved = follow.released
+            T_after = self._put_down(plan, mask, T_moved, released=self.held is None)
+            put_down = (mask, T_after @ T_moved)
+        if follow.rode:
+            # The ride's end. The ride's motion, then the fall and the look at rest after it,
+            # are all that moved the ridden Gaussians: the views keep them in their own node
+            # posed by T (no resend of the scene), until their next full redraw.
+            self._emit("ride", None, "", object=None, T=T_after @ self._ride_T)
+        if put_down is not None:
+            if self.config.follow.refine:
+                self._refine_moved(*put_down, what="the object")
         elif follow.released is not None and self.config.follow.refine:
             self._refine_moved(*follow.released, what="the drawer")
         elif plan.kind == "grasp" and result.ok and held is not None and held.mask is not None:
@@ -1237,10 +1249,12 @@ class Engine:
         if self.config.follow.refine:
             self._refine_moved(mask, M, what="the drawer")
 
-    def _put_down(self, plan: Plan, mask: Any, T_moved: np.ndarray, *, released: bool) -> None:
+    def _put_down(
+        self, plan: Plan, mask: Any, T_moved: np.ndarray, *, released: bool
+    ) -> np.ndarray:  # [4, 4] world -> world
         """An object was let go where the hand put it (``T_moved`` since the grasp): it falls
-        to where ``plan`` meant it to rest (the place's clearance), a look at rest corrects
-        its pose, and the regions it left and came to are re-optimised."""
+        to where ``plan`` meant it to rest (the place's clearance) and a look at rest
+        corrects its pose; the motion both applied to its Gaussians."""
         import torch
 
         from app.follow import fall_to_rest, settle_at_rest
@@ -1248,13 +1262,13 @@ class Engine:
         cfg = self.config.follow
         with self.scene_lock:
             if self.scene is None or len(self.scene) != len(mask):
-                return
+                return np.eye(4)
             m = mask.to(self.scene.device)
             now = self.scene.means.detach()[m].double().mean(0).cpu().numpy()
             planned = plan.meta.get("T_world_object_motion")
             F = fall_to_rest(now, T_moved, None if planned is None else np.asarray(planned))
             self.scene.apply_rigid(torch.as_tensor(F, dtype=torch.float32), m)
-        T_moved = F @ T_moved
+        T_after = F
         settled = None
         frames = self._frames_after("the look at rest") if released and cfg.settle else None
         if frames:
@@ -1262,13 +1276,13 @@ class Engine:
                 self.scene, mask, frames, self.config.track, cfg, lock=self.scene_lock
             )
         if settled is not None:
-            T_moved = settled.T_correction @ T_moved
+            T_after = settled.T_correction @ T_after
             c = settled.centre_m
             why = "" if not settled.reason else f" (pose as put down: {settled.reason})"
             msg = f"put down at x {c[0]:.3f}, y {c[1]:.3f}, z {c[2]:.3f} m{why}"
+            # Only the put-down object moved: the ride's end that follows poses it.
             self._emit("scene", "execute", msg, settled=settled.as_dict())
-        if cfg.refine:
-            self._refine_moved(mask, T_moved, what="the object")
+        return T_after
 
     def _frames_after(self, what: str) -> list[Frame]:
         """Live frames for ``what`` follows a motion; none (and the operator told why) from a

@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 MayChange = Callable[[int, Any], bool]  # (client_id, handle) -> may this client change it
 OnRefused = Callable[[int, Any, str], None]  # (client_id, handle, why)
 OnUnknown = Callable[[int, str], None]  # (client_id, uuid) of an input this GUI does not hold
+OnSeen = Callable[[int, Any], None]  # (client_id, handle or None): every update, in order
 NOT_YOURS = "this client may not change it"  # the refusal when may_change says no
 
 
@@ -94,19 +95,26 @@ def guard_gui_updates(
     may_change: MayChange,
     on_refused: OnRefused,
     on_unknown: OnUnknown | None = None,
+    on_seen: OnSeen | None = None,
 ) -> None:
     """Put the check in front of viser's update handler of ``gui`` (a ``viser.GuiApi``, the
     server's or one client's).
 
     viser hands every client message to the server's GUI and to the sender's own GUI, so an
     input that one of them does not hold is normal; ``on_unknown`` hears of those (a
-    client's GUI: a button removed since the page drew it)."""
+    client's GUI: a button removed since the page drew it). ``on_seen`` hears of every
+    update message first, on the server's event loop in the order the client sent them,
+    before any of it is applied: what it reads of the other inputs is what the earlier
+    messages left (a button's own callback runs later, on viser's thread pool, when later
+    messages may have changed them)."""
     original = gui._handle_gui_updates
     interface = gui._websock_interface
     interface.unregister_handler(_messages.GuiUpdateMessage, original)
 
     async def guarded(client_id: int, message: _messages.GuiUpdateMessage) -> None:
         handle = gui._gui_input_handle_from_uuid.get(message.uuid)
+        if on_seen is not None:
+            on_seen(client_id, handle)
         if handle is None:
             if on_unknown is not None:
                 on_unknown(client_id, message.uuid)
@@ -140,10 +148,15 @@ def guard_gui_updates(
     interface.register_handler(_messages.FileTransferStartUpload, guarded_upload)
 
 
-def send_value(client: Any, handle: Any) -> None:
-    """Send one client the value the server holds for ``handle`` (its field shows the truth)."""
+_HELD = object()  # send_value's default: the value the server holds now
+
+
+def send_value(client: Any, handle: Any, value: Any = _HELD) -> None:
+    """Send one client the value the server holds for ``handle`` (its field shows the truth),
+    or ``value``: the one a verb read from it."""
     if handle is None or handle._impl.is_button:
         return
+    value = handle._impl.value if value is _HELD else value
     client._websock_connection.queue_message(
-        _messages.GuiUpdateMessage(handle._impl.uuid, {"value": handle._impl.value})
+        _messages.GuiUpdateMessage(handle._impl.uuid, {"value": value})
     )

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,16 @@ import viser
 from app.command_lock import CommandLock
 from app.engine import Engine, Event, VerbRefusedError
 from app.gui_guard import NOT_YOURS, guard_gui_updates, send_value
+from app.operator_words import (
+    count_words,
+    plan_duration_s,
+    plan_goal,
+    plan_headline,
+    plan_steps_md,
+    reason_words,
+    verb_name,
+    verb_running,
+)
 from app.passcode import UnlockLimitConfig, UnlockLimiter, passcode_matches
 from app.scene_store import DEFAULT_ROOT, SceneNameError, SceneStore
 from app.viewer import (
@@ -63,6 +74,10 @@ class UIConfig:
     joint_rate_hz: float = 15.0  # robot pose updates [Hz]
     track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
     scenes_dir: Path = DEFAULT_ROOT  # Save and Load stay inside this folder
+    # A Query press this soon after another change on the same page is not run [s]: viser's
+    # page sends one GUI message per 50 ms and keeps only the latest pending one, so the
+    # change before a quick press may never reach the server (QueryPress).
+    query_settle_s: float = 0.3
     unlock: UnlockLimitConfig = field(default_factory=UnlockLimitConfig)  # passcode back-off
 
 
@@ -151,6 +166,20 @@ def _plan_kind(prepared: Any) -> str:
     return f"{plan.kind} plan" if plan is not None else "plan"
 
 
+def _steps_md(prepared: Any) -> str:
+    """A prepared plan's steps as a list that wraps in the panel (or its description)."""
+    if prepared.plan is None:
+        return prepared.description
+    return plan_steps_md(prepared.plan)
+
+
+def _proposal_name(qr: Any) -> str:
+    """ "object proposal 5 (1,234 Gaussians)" for a selection made by clicking a proposal."""
+    number = qr.object_text.removeprefix("proposal ")
+    name = f"object proposal {int(number) + 1}" if number.isdigit() else qr.object_text
+    return f"{name} ({len(qr.object):,} Gaussians)"
+
+
 def _hand_text(hand: dict | None) -> str:
     if not hand or not hand.get("holding"):
         return "hand: empty"
@@ -199,9 +228,9 @@ def _chain_text(
             mark = "not run"
         else:
             mark = "running" if running and k == chain.done else ("next" if k == chain.done else "")
-        lines.append(
-            f"{k + 1}. {p.plan.kind} plan `{p.plan_hash[:12]}` {mark}\n```\n{p.description}\n```"
-        )
+        goal = plan_goal(p.plan) if p.plan is not None else p.description
+        lines.append(f"**step {k + 1}: {goal}** (plan `{p.plan_hash[:12]}`) {mark}")
+        lines.append(_steps_md(p))
     if chain.failed is not None:
         f = chain.failed
         rest = {n - 1: f" (step {n} did not run)", n: ""}.get(
@@ -213,6 +242,44 @@ def _chain_text(
     elif blocker and not running:
         lines.append(f"cannot run: {blocker.removeprefix('execute_chain: ')}")
     return "\n\n".join(lines)
+
+
+@dataclass(frozen=True)
+class QueryPress:
+    """The query's fields as the server held them when a client's Query press arrived.
+
+    Read on the server's event loop in the order the client's messages came (app.gui_guard's
+    ``on_seen``), so an edit that arrives after the press never leaks into the query (the
+    press's callback runs later, on viser's thread pool). viser 1.1.1's page sends every GUI
+    message through one sender that sends one per 50 ms and keeps only the latest pending:
+    a press within 50 ms of a keystroke replaces that keystroke's message, which the server
+    then never hears. No server can see the dropped keystroke, so the page sends the
+    clicking client the fields as the query reads them (its page shows the words that run),
+    and a press that came ``after_s`` < ``UIConfig.query_settle_s`` after another message of
+    that page is not run: the operator checks the fields and presses again."""
+
+    object: str
+    part: str
+    negatives: str  # as typed: comma-separated
+    thresholds: tuple[float, float]  # (object, part)
+    after_s: float | None  # since this client's previous GUI message (None: its first)
+
+
+@dataclass
+class _Split:
+    """An object's Gaussians drawn in their own node, so that tracking or the hand moves the
+    node's pose instead of sending the Gaussians again. ``splats`` holds them as they were
+    at the split, under the frame ``root`` posed by ``T``, the motion since; a ride or track
+    that begins later moves on from ``base``, the pose it found. ``active``: something moves
+    it now; otherwise it stays as it is until the next full redraw merges it back."""
+
+    mask: np.ndarray  # [N] bool: its Gaussians in the scene
+    root: str  # the frame's scene path, /world/objects/<name>
+    frame: Any  # viser FrameHandle
+    splats: Any  # viser GaussianSplatHandle, a child of the frame
+    T: np.ndarray = field(default_factory=lambda: np.eye(4))  # [4, 4] the frame's pose
+    base: np.ndarray = field(default_factory=lambda: np.eye(4))  # [4, 4] at this motion's start
+    active: bool = True
 
 
 # ---------------------------------------------------------------------------- the app
@@ -238,17 +305,25 @@ class OperatorUI:
         self._planned_queue: list[tuple[str, dict, str]] | None = None
         self._splats = None
         self._splat_index: np.ndarray | None = None
-        self._tracked_node = None
+        self._split: _Split | None = None  # an object drawn in its own node
+        self._selection: Any = None  # the selection drawn (app.engine.QueryResult)
         self._selection_nodes: list[Any] = []
         self._grasp_nodes: list[Any] = []
         self._frusta: list[Any] = []
         self._proposal_nodes: list[Any] = []
         self._last_track_draw = 0.0
+        self._last_message_at: dict[int, float] = {}  # client id -> its last GUI message
+        self._query_presses: dict[int, QueryPress] = {}  # client id -> its unread press
+        self._query_ran: QueryPress | None = None  # the fields of the last query submitted
+        self._saved_path: str | None = None  # where the last Save or Load was sent
+        self._plan_goals: dict[str, str] = {}  # plan hash -> its goal, as shown
+        self._running_goal: str | None = None  # the goal of the motion approved last
         self._closed = False
 
         set_initial_camera(server)
         gui = server.gui
         self.status = StatusPanel(server, title=config.title)
+        self.overlay_md = gui.add_markdown("view: nothing drawn yet")
         self.source_md = gui.add_markdown(f"source: {engine.source.description}")
         self.role_note = gui.add_markdown(self._role_text())
 
@@ -340,6 +415,7 @@ class OperatorUI:
             gui,
             may_change=lambda cid, h: h._impl.is_button or self.is_operator(cid),
             on_refused=self._on_refused_update,
+            on_seen=self._on_gui_message,
         )
         self.table = None
         table = engine.table
@@ -590,7 +666,11 @@ class OperatorUI:
         if plan_hash is None:
             self._tell(client, "Refused", "no plan to approve: pick a grasp")
             return
-        self._submit(event, "execute", plan_hash=plan_hash)
+        with self._lock:  # before the submit: the motion's "started" may come back at once
+            before, self._running_goal = self._running_goal, self._plan_goals.get(plan_hash)
+        if not self._submit(event, "execute", plan_hash=plan_hash):
+            with self._lock:
+                self._running_goal = before
 
     def _on_approve_chain(self, event: Any, owner_id: int, key: tuple[str, int] | None) -> None:
         if event.client_id != owner_id:
@@ -724,7 +804,7 @@ class OperatorUI:
         self.proposals_button.on_click(lambda e: self._submit(e, "propose_objects"))
         self.propose_button.on_click(lambda e: self._submit(e, "propose_grasps"))
         self.grasp_choice.on_update(self._on_grasp_choice)
-        self.stop_button.on_click(lambda e: self.engine.stop_robot())  # open to everyone
+        self.stop_button.on_click(self._on_stop)  # open to everyone
         self.track_toggle.on_update(self._on_track_toggle)
         self.refine_button.on_click(lambda e: self._submit(e, "refine"))
         self.pca_view.on_update(lambda e: self._redraw_splats())
@@ -773,6 +853,20 @@ class OperatorUI:
             event.client, "Place", f"place point x {hit[0]:.3f} m, y {hit[1]:.3f} m", color="blue"
         )
 
+    def _on_stop(self, event: Any) -> None:
+        """Stop robot, open to every page; the pages are told whether a motion stopped."""
+        moving = self.engine.state().executing
+        self.engine.stop_robot()
+        who = "the operator" if self.is_operator(event.client_id) else "a viewer"
+        text = (
+            f"Robot stopped by {who}: the running motion was aborted"
+            if moving
+            else f"Stop robot pressed by {who}: no motion was running; the robot stays still"
+        )
+        self.status.set(text)
+        for c in self.server.get_clients().values():
+            self._notify(c, "Stop robot", text, color="orange")
+
     def _on_cancel(self, event: Any) -> None:
         if self._operator_only(event, "cancel"):
             self.engine.cancel()
@@ -804,18 +898,69 @@ class OperatorUI:
         except SceneNameError as e:
             self._tell(event.client, "Refused", str(e))
             return
-        self._submit(event, verb, path=str(path))
+        with self._lock:  # before the submit: the verb's "started" may come back at once
+            before, self._saved_path = self._saved_path, str(path)
+        if not self._submit(event, verb, path=str(path)):
+            with self._lock:
+                self._saved_path = before
+
+    def _query_fields(self, after_s: float | None = None) -> QueryPress:
+        return QueryPress(
+            self.object_text.value,
+            self.part_text.value,
+            self.negatives_text.value,
+            (float(self.object_threshold.value), float(self.part_threshold.value)),
+            after_s,
+        )
+
+    def _on_gui_message(self, client_id: int, handle: Any) -> None:
+        """Every GUI message of a client, on the event loop in its order (QueryPress)."""
+        now = time.monotonic()
+        with self._lock:
+            last = self._last_message_at.get(client_id)
+            self._last_message_at[client_id] = now
+            if handle is not None and handle._impl.uuid == self.query_button._impl.uuid:
+                after = None if last is None else now - last
+                self._query_presses[client_id] = self._query_fields(after)
 
     def _on_query(self, event: Any) -> None:
-        negatives = tuple(w.strip() for w in self.negatives_text.value.split(",") if w.strip())
-        self._submit(
+        if not self._operator_only(event, "query"):
+            return
+        with self._lock:
+            press = self._query_presses.pop(event.client_id, None)
+        press = press or self._query_fields()
+        client = event.client
+        for handle, value in (
+            (self.object_text, press.object),
+            (self.part_text, press.part),
+            (self.negatives_text, press.negatives),
+            (self.object_threshold, press.thresholds[0]),
+            (self.part_threshold, press.thresholds[1]),
+        ):
+            send_value(client, handle, value)  # the page shows the words the query reads
+        if press.after_s is not None and press.after_s < self.config.query_settle_s:
+            self._tell(
+                client,
+                "Query not run",
+                f"Query was pressed {1000 * press.after_s:.0f} ms after another change on this "
+                "page, which may not have reached the server (the page sends one change per "
+                f"50 ms). The fields now show what the server has: Object {press.object!r}, "
+                f"Part {press.part!r}. Check them and press Query again.",
+            )
+            return
+        negatives = tuple(w.strip() for w in press.negatives.split(",") if w.strip())
+        with self._lock:  # before the submit: the query's "started" may come back at once
+            before, self._query_ran = self._query_ran, press
+        if not self._submit(
             event,
             "query",
-            object=self.object_text.value,
-            part=self.part_text.value,
+            object=press.object,
+            part=press.part,
             negatives=negatives,
-            thresholds=(float(self.object_threshold.value), float(self.part_threshold.value)),
-        )
+            thresholds=press.thresholds,
+        ):
+            with self._lock:
+                self._query_ran = before
 
     def _on_grasp_choice(self, event: Any) -> None:
         if event.client_id is None:
@@ -844,6 +989,8 @@ class OperatorUI:
     def _on_show_splats(self, _event: Any) -> None:
         if self._splats is not None:
             self._splats.visible = bool(self.show_splats.value)
+        if self._split is not None:
+            self._split.splats.visible = bool(self.show_splats.value)
 
     # ------------------------------------------------------------------ engine events
     def _on_event(self, ev: Event) -> None:
@@ -855,7 +1002,7 @@ class OperatorUI:
             self.status.set(ev.message, d["done"] / max(d["total"], 1), busy=True)
         elif kind in ("started", "finished", "failed", "cancelled"):
             self.status.set(
-                self.engine.state().status,
+                self._status_words(kind, ev),
                 1.0 if kind == "finished" else None,
                 busy=kind == "started",
             )
@@ -863,7 +1010,10 @@ class OperatorUI:
             if kind == "failed":
                 for c in self.server.get_clients().values():
                     c.add_notification(
-                        f"{ev.verb} failed", ev.message, color="red", auto_close=8000
+                        f"{verb_name(ev.verb)} failed",
+                        reason_words(ev.verb, ev.message),
+                        color="red",
+                        auto_close=8000,
                     )
             if kind == "finished" and ev.verb == "save":
                 self._refresh_scene_list()
@@ -875,25 +1025,33 @@ class OperatorUI:
             if ev.verb == "scan":
                 self._draw_frusta()
             elif "preview" in ev.data:
+                self._remove_split()
+                self._clear_proposals("the scene is being rebuilt")
                 self._draw_splats(ev.data["preview"])
+            elif "settled" in ev.data and self._split is not None:
+                # The put-down object's look at rest: the ride's end poses its node so.
+                self._overlay_note(f"{ev.message}; its Gaussians are drawn there")
             else:
+                self._clear_proposals(f"the scene changed ({verb_name(ev.verb)})")
                 self._redraw_splats()
         elif kind == "selection":
-            self._draw_selection(ev.data.get("result"))
+            self._draw_selection(ev.data.get("result"), ev.verb)
         elif kind == "proposals":
             self._draw_proposals(ev.data.get("proposals") or [])
         elif kind == "grasps":
-            self._draw_grasps(ev.data.get("result"))
+            self._draw_grasps(ev.data.get("result"), self._grasps_cleared_why())
         elif kind == "plan":
             p = ev.data["prepared"]
             what = f"grasp #{p.grasp_index}" if p.grasp_index >= 0 else _plan_kind(p)
             chain = self.engine.chain
             if chain is not None and getattr(chain.next_step, "plan_hash", None) == p.plan_hash:
                 what = f"chain step {chain.done + 1}/{len(chain.steps)}: {what}"
+            headline = self._plan_headline(p)
             self.plan_md.content = (
-                f"plan `{p.plan_hash[:12]}` ({what}); approve to execute:\n\n```\n"
-                f"{p.description}\n```"
+                f"**{headline}.** Check the steps, then approve plan `{p.plan_hash[:12]}` "
+                f"({what}):\n\n{_steps_md(p)}"
             )
+            self.status.set(f"{headline}: check it, then approve")
             self._refresh_approvals()
         elif kind == "chain":
             self._refresh_chain()
@@ -909,8 +1067,10 @@ class OperatorUI:
             r = ev.data["result"]
             self.execution_md.content = (
                 f"execution: **{'success' if r.ok else 'failed'}**"
+                + (f" — {self._running_goal}" if self._running_goal else "")
                 + (f" — lifted {r.lift_m:.3f} m, held {r.held_s:.1f} s" if r.lift_m else "")
                 + (f" — {r.reason}" if r.reason else "")
+                + f" ({r.seconds:.0f} s)"
             )
             self.plan_md.content = "plan: none (the scene changed)"
             self._refresh_approvals()
@@ -922,6 +1082,114 @@ class OperatorUI:
             self._on_ride(ev)
         elif kind == "log" and "scene version" in ev.message:
             self._refresh_approvals()
+
+    def _status_words(self, kind: str, ev: Event) -> str:
+        """The shared status line for a verb's start or end, in the operator's words."""
+        verb = ev.verb
+        if kind == "failed":
+            return f"{verb_name(verb)} failed: {reason_words(verb, ev.message)}"
+        if kind == "cancelled":
+            return f"{verb_name(verb)} cancelled"
+        asked = self._query_ran
+        words = (
+            ""
+            if asked is None
+            else f" '{asked.object}'" + (f" / '{asked.part}'" if asked.part else "")
+        )
+        if kind == "started":
+            if verb == "query":
+                return f"Querying{words}…"
+            if verb in ("save", "load") and self._saved_path:
+                return f"{verb_running(verb)} ({self._saved_path})…"
+            if verb == "execute" and self._running_goal:
+                return f"Moving the robot: {self._running_goal}…"
+            return f"{verb_running(verb)}…"
+        return self._finished_words(verb, words) or self.engine.state().status
+
+    def _finished_words(self, verb: str | None, asked: str) -> str | None:
+        """What a finished verb did, read from the engine's state (None: its own line)."""
+        eng = self.engine
+        if verb == "query":
+            qr = eng.query_result
+            if qr is None:
+                return None
+            if qr.reason:
+                return f"Query{asked}: {qr.reason}"
+            s = qr.summary()
+            part = (
+                f", {s['part_count']:,} of its {s['part']}" if s["part_count"] is not None else ""
+            )
+            return f"Selected {s['object_count']:,} Gaussians of '{s['object']}'{part}"
+        if verb == "propose_objects":
+            n = len(getattr(eng, "proposals", None) or [])
+            if not n:
+                return "No object proposals: nothing stands out of the table"
+            return f"{n} object proposals: click one in the 3-D view"
+        if verb == "select_proposal":
+            qr = eng.query_result
+            return None if qr is None else f"Selected {_proposal_name(qr)}"
+        if verb == "propose_grasps":
+            g = eng.grasps
+            if g is None:
+                return None
+            if not g.grasps:
+                return f"No grasp: {g.reason}"
+            shown = min(len(g.grasps), self.config.max_grasps_drawn)
+            return f"{count_words(shown, len(g.grasps), 'grasps')} drawn: pick one"
+        if verb in ("save", "load") and self._saved_path:
+            return f"{'Saved the scene to' if verb == 'save' else 'Loaded'} {self._saved_path}"
+        if verb == "refine":
+            return "Re-optimised the changed region; the selection was cleared: query again"
+        if verb == "track_start":
+            qr = eng.query_result
+            return f"Tracking '{qr.object_text}'" if qr is not None else "Tracking"
+        if verb == "execute":
+            r = eng.last_execution
+            if r is None:
+                return None
+            goal = self._running_goal or f"the {r.kind} plan"
+            if not r.ok:
+                return f"The motion failed ({goal}): {r.reason}"
+            held = f": lifted {r.lift_m:.3f} m, held {r.held_s:.1f} s" if r.lift_m else ""
+            return f"Done: {goal}{held}"
+        if verb is not None and verb.startswith("plan_") and eng.prepared is not None:
+            return f"{self._plan_headline(eng.prepared)}: check it, then approve"
+        if verb == "move_object":
+            return "Moved the object (as a person would)"
+        return None
+
+    def _plan_headline(self, prepared: Any) -> str:
+        """ "Plan ready: pick the mug by its handle, 7 steps, about 25 s" (remembered by
+        hash: the motion's line names what was approved)."""
+        plan = prepared.plan
+        if plan is None:
+            return f"Plan ready: {prepared.description}"
+        robot = self.engine.source.robot
+        T0 = q0 = None
+        try:
+            if robot is not None:
+                st = robot.state()
+                T0, q0 = st.T_base_ee, st.q
+        except Exception:  # a robot that cannot say: the estimate starts at step 1
+            T0 = q0 = None
+        factor = getattr(getattr(robot, "config", None), "relative_dynamics_factor", 0.15)
+        seconds = plan_duration_s(plan, T_base_ee_start=T0, q_start=q0, dynamics_factor=factor)
+        with self._lock:
+            self._plan_goals[prepared.plan_hash] = plan_goal(plan)
+            while len(self._plan_goals) > 64:
+                self._plan_goals.pop(next(iter(self._plan_goals)))
+        return plan_headline(plan, seconds)
+
+    def _grasps_cleared_why(self) -> str:
+        """Why the engine cleared the grasps now, from what it is doing."""
+        busy = self.engine.state().busy or ""
+        if busy in ("execute", "execute_chain"):
+            return "the object moved; propose grasps again"
+        if busy in ("query", "select_proposal"):
+            return "a new selection"
+        if busy in ("refine", "load", "build"):
+            return "the scene changed; query and propose grasps again"
+        return "the scene changed" if self.engine.tracking or busy else ""
 
     def _set_busy(self, busy: bool) -> None:
         for b in (self.scan_button, self.build_button, self.query_button, self.propose_button):
@@ -958,30 +1226,76 @@ class OperatorUI:
             self._splat_index = a["index"]
 
     def _redraw_splats(self) -> None:
+        """Every Gaussian as the scene holds them now. A split-off object that nothing moves
+        any more is merged back here (its node goes: nothing is drawn twice); one that
+        still moves keeps its node, and the rest are drawn without it."""
         with self.engine.scene_lock:
             scene = self.engine.scene
             if scene is None:
                 return
-            self._draw_splats(scene)
+            split = self._split
+            if split is not None and (not split.active or len(split.mask) != len(scene)):
+                self._remove_split()
+                split = None
+            self._draw_splats(scene, mask=None if split is None else ~split.mask)
+        self._draw_selection_nodes()
 
-    def _draw_selection(self, result: Any) -> None:
+    def _draw_selection(self, result: Any, verb: str | None = None) -> None:
+        """The selection's line, and its highlight (:meth:`_draw_selection_nodes`)."""
+        self._selection = result
+        self._clear_proposals("a new selection" if result is not None else "the scene changed")
+        if result is None:
+            why = {
+                "refine": "Re-optimise changed the scene: query again",
+                "load": "a scene was loaded: query again",
+                "build": "the scene was rebuilt: query again",
+            }.get(self.engine.state().busy or "", "")
+            self.selection_md.content = "selection: none" + (f" ({why})" if why else "")
+            if why:
+                self._overlay_note(f"the selection highlight was cleared: {why}")
+        else:
+            s = result.summary()
+            if verb == "select_proposal":
+                text = f"selection: **{_proposal_name(result)}**"
+            else:
+                text = f"selection: **{s['object_count']}** Gaussians of '{s['object']}'"
+                if s["part_count"] is not None:
+                    text += f", **{s['part_count']}** of part '{s['part']}'"
+            if result.reason:
+                text += f" — {result.reason}"
+            ran, now = self._query_ran, self._query_fields()
+            if (
+                verb == "query"
+                and ran is not None
+                and (ran.object, ran.part)
+                != (
+                    now.object,
+                    now.part,
+                )
+            ):
+                text += (
+                    f" (the fields changed since Query was pressed: now '{now.object}' / "
+                    f"'{now.part}'; press Query to run them)"
+                )
+            self.selection_md.content = text
+        self._draw_selection_nodes()
+
+    def _draw_selection_nodes(self) -> None:
+        """The selection's highlight where its Gaussians are now: the part of it that an
+        object's own node moves (tracked, riding, or put down since) is drawn in that node,
+        so it follows the object instead of staying behind as a ghost."""
         for h in self._selection_nodes:
             h.remove()
         self._selection_nodes = []
-        if result is None:
-            self.selection_md.content = "selection: none"
+        result, scene, split = self._selection, self.engine.scene, self._split
+        if result is None or scene is None:
             return
-        s = result.summary()
-        text = f"selection: **{s['object_count']}** Gaussians of '{s['object']}'"
-        if s["part_count"] is not None:
-            text += f", **{s['part_count']}** of part '{s['part']}'"
-        if result.reason:
-            text += f" — {result.reason}"
-        self.selection_md.content = text
-        scene = self.engine.scene
-        if scene is None:
-            return
-        means = scene.means.detach().cpu().numpy()
+        with self.engine.scene_lock:
+            means = scene.means.detach().cpu().numpy()
+        inside = None
+        if split is not None and len(split.mask) == len(means):
+            inside = split.mask
+            back = np.linalg.inv(split.T)  # world now -> the node's frame
         for name, sel, tint, size in (
             ("object", result.object, OBJECT_TINT, 0.006),
             ("part", result.part, PART_TINT, 0.008),
@@ -989,16 +1303,35 @@ class OperatorUI:
             if sel is None or sel.empty:
                 continue
             idx = sel.indices.cpu().numpy()
-            colors = np.tile((255 * tint).astype(np.uint8), (len(idx), 1))
-            self._selection_nodes.append(
-                self.server.scene.add_point_cloud(
-                    f"/world/selection/{name}",
-                    means[idx],
-                    colors,
-                    point_size=size,
-                    point_shading="flat",
+            groups = [("/world/selection", idx, None)]
+            if inside is not None:
+                groups = [
+                    ("/world/selection", idx[~inside[idx]], None),
+                    (f"{split.root}/selection", idx[inside[idx]], back),
+                ]
+            for root, ids, T in groups:
+                if len(ids) == 0:
+                    continue
+                p = means[ids] if T is None else means[ids] @ T[:3, :3].T + T[:3, 3]
+                colors = np.tile((255 * tint).astype(np.uint8), (len(ids), 1))
+                self._selection_nodes.append(
+                    self.server.scene.add_point_cloud(
+                        f"{root}/{name}", p, colors, point_size=size, point_shading="flat"
+                    )
                 )
-            )
+
+    def _overlay_note(self, text: str) -> None:
+        """The page's line on what the 3-D view dropped or moved, and why."""
+        self.overlay_md.content = f"view: {text}"
+
+    def _clear_proposals(self, why: str) -> None:
+        """The proposal boxes go (a new selection, a changed scene); the page says why."""
+        if self._proposal_nodes:
+            n = len(self._proposal_nodes)
+            self._overlay_note(f"the {n} object proposal boxes were cleared: {why}")
+        for h in self._proposal_nodes:
+            h.remove()
+        self._proposal_nodes = []
 
     def _draw_proposals(self, proposals: list) -> None:
         for h in self._proposal_nodes:
@@ -1020,9 +1353,16 @@ class OperatorUI:
             )
             box.on_click(lambda e, k=k: self._submit(e, "select_proposal", index=k))
             self._proposal_nodes.append(box)
-        self.selection_md.content = f"{len(proposals)} object proposals: click one in the 3-D view"
+        self.selection_md.content = (
+            f"{len(proposals)} object proposals: click one in the 3-D view"
+            if proposals
+            else "no object proposals: nothing stands out of the table"
+        )
 
-    def _draw_grasps(self, result: Any) -> None:
+    def _draw_grasps(self, result: Any, why: str = "") -> None:
+        if self._grasp_nodes and result is None:
+            n = len(self._grasp_nodes)
+            self._overlay_note(f"the {n} grippers drawn were cleared" + (f": {why}" if why else ""))
         for h in self._grasp_nodes:
             h.remove()
         self._grasp_nodes = []
@@ -1051,7 +1391,11 @@ class OperatorUI:
             options.append(f"#{k} score {g.score:.2f} width {1000 * g.width_m:.0f} mm")
         self.grasp_choice.options = options
         self.grasp_choice.value = "(none)"
-        self.plan_md.content = f"{len(result.grasps)} grasps: pick one (list or click a gripper)"
+        shown = len(options) - 1
+        self.plan_md.content = (
+            f"{count_words(shown, len(result.grasps), 'grasps')} drawn: pick one (in the list, "
+            "or click a gripper)"
+        )
 
     def _pick_grasp(self, event: Any, k: int) -> None:
         """A click on gripper ``k`` chooses it, with the clicking client's authority."""
@@ -1072,8 +1416,6 @@ class OperatorUI:
                 node.color = score_color(g.grasps[i].score)
 
     def _on_track(self, ev: Event) -> None:
-        import time
-
         info = ev.data.get("info") or {}
         status = info.get("status", ev.message)
         self.track_md.content = (
@@ -1083,42 +1425,48 @@ class OperatorUI:
             + f" · lost steps {info.get('lost_steps', 0)}"
             + _settle_text(info.get("settle"))
         )
+        T = np.asarray(info.get("T_total", np.eye(4)), dtype=np.float64)
         if status in ("stopped", "error"):
             self.track_toggle.value = False
-            self._end_tracked_node()
+            self._end_split(T)
+            if self._grasp_nodes and self.engine.grasps is None:
+                self._draw_grasps(None, "the tracked object moved; propose grasps again")
             return
         if ev.verb == "track_start":
-            self._start_tracked_node()
+            self._start_split()
             return
         now = time.monotonic()
-        if self._tracked_node is not None and (
-            now - self._last_track_draw >= 1.0 / self.config.track_draw_hz
-        ):
+        if now - self._last_track_draw >= 1.0 / self.config.track_draw_hz:
             self._last_track_draw = now
-            self._move_tracked_node(np.asarray(info.get("T_total", np.eye(4))))
+            self._move_split(T)
 
     def _on_ride(self, ev: Event) -> None:
         """Gaussians riding with the hand: split off at the start (the event carries their
-        mask), moved by the hand's motion since, merged back when the plan ends."""
+        mask), moved by the hand's motion since; at the end (posed by the motion the engine
+        applied in all) they stay in their node until the next full redraw."""
         d = ev.data
         if d.get("mask") is not None:
-            self._end_tracked_node()
-            self._start_tracked_node(d["mask"], d.get("object") or "held")
-        elif d.get("T") is not None:
-            self._move_tracked_node(np.asarray(d["T"]))
+            self._start_split(d["mask"], d.get("object") or "held")
         elif d.get("object") is None:
-            self._end_tracked_node()
+            self._end_split(None if d.get("T") is None else np.asarray(d["T"]))
+        elif d.get("T") is not None:
+            self._move_split(np.asarray(d["T"]))
 
-    def _move_tracked_node(self, T: np.ndarray) -> None:  # [4, 4] motion since the split
+    def _move_split(self, T: np.ndarray) -> None:  # [4, 4] motion since this ride/track began
         import viser.transforms as vtf
 
-        if self._tracked_node is not None:
-            self._tracked_node.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
-            self._tracked_node.position = T[:3, 3]
+        split = self._split
+        if split is None:
+            return
+        split.T = np.asarray(T, dtype=np.float64) @ split.base
+        split.frame.wxyz = vtf.SO3.from_matrix(split.T[:3, :3]).wxyz
+        split.frame.position = split.T[:3, 3]
 
-    def _start_tracked_node(self, mask: Any = None, name: str | None = None) -> None:
+    def _start_split(self, mask: Any = None, name: str | None = None) -> None:
         """Split a moving object off into its own node (the tracked one, or ``mask`` [N]
-        bool); tracking or the hand then only moves the node."""
+        bool); tracking or the hand then only moves the node. An object whose node is still
+        there (it rode or was tracked before, and no full redraw came since) moves on from
+        where it is, with nothing sent again."""
         eng = self.engine
         qr = eng.query_result
         if eng.scene is None or (mask is None and qr is None):
@@ -1129,21 +1477,48 @@ class OperatorUI:
             mask = np.asarray(mask.cpu() if hasattr(mask, "cpu") else mask, dtype=bool)
             if len(mask) != len(eng.scene):
                 return
+            split = self._split
+            if split is not None and np.array_equal(split.mask, mask):
+                split.base, split.active = split.T.copy(), True
+                return
+            self._remove_split()
             self._draw_splats(eng.scene, mask=~mask)
-            a = splat_arrays(eng.scene, mask=mask, colors=self._colors(eng.scene))
-        self._tracked_node = self.server.scene.add_gaussian_splats(
-            f"/world/objects/{_node_name(name)}/splats",
+            a = splat_arrays(
+                eng.scene,
+                mask=mask,
+                colors=self._colors(eng.scene),
+                min_opacity=self.config.splat_opacity_min,
+            )
+        root = f"/world/objects/{_node_name(name or 'object')}"
+        frame = self.server.scene.add_frame(root, show_axes=False)
+        splats = self.server.scene.add_gaussian_splats(
+            f"{root}/splats",
             centers=a["centers"],
             covariances=a["covariances"],
             rgbs=a["rgbs"],
             opacities=a["opacities"],
+            visible=bool(self.show_splats.value),
         )
+        self._split = _Split(mask, root, frame, splats)
+        self._draw_selection_nodes()  # the highlight moves with it
 
-    def _end_tracked_node(self) -> None:
-        if self._tracked_node is not None:
-            self._tracked_node.remove()
-            self._tracked_node = None
-            self._redraw_splats()
+    def _end_split(self, T: np.ndarray | None) -> None:
+        """Nothing moves the split-off object any more: its node stays, posed by ``T`` (the
+        motion since this ride or track began, as applied to the scene; None: as it is)."""
+        if self._split is None:
+            return
+        if T is not None:
+            self._move_split(T)
+        self._split.active = False
+
+    def _remove_split(self) -> None:
+        split, self._split = self._split, None
+        if split is not None:
+            for h in self._selection_nodes:  # some are the node's children
+                h.remove()
+            self._selection_nodes = []
+            split.splats.remove()
+            split.frame.remove()
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:

@@ -31,6 +31,7 @@ __all__ = [
     "read",
     "screenshot",
     "shift_click",
+    "type_and_press",
     "view_pixel",
     "wait_text",
 ]
@@ -85,6 +86,12 @@ _CLICK_BUTTON = """(name) => {
   b.click();
   return true;
 }"""
+
+_TYPE_AND_PRESS = """([fields, name]) => {
+  const set = (SET), click = (CLICK);
+  for (const [label, value] of fields) if (!set([label, value])) return false;
+  return click(name);
+}""".replace("SET", _SET_VALUE).replace("CLICK", _CLICK_BUTTON)
 
 _CLICK_OPTION = """(prefix) => {
   const o = [...document.querySelectorAll('[role=option]')].find(
@@ -191,6 +198,19 @@ def fill(page, label: str, value: str, timeout_s: float = 30.0) -> None:
 def click(page, name: str, timeout_s: float = 30.0) -> None:
     """Click the visible, enabled button whose text is ``name``."""
     _retry(page, _CLICK_BUTTON, name, f"no enabled button {name!r}", timeout_s)
+
+
+def type_and_press(page, fields: dict[str, str], name: str, timeout_s: float = 30.0) -> None:
+    """Type ``fields`` (label -> value) and click button ``name`` in one go, as fast as a
+    script can: within viser's 50 ms, so the page's last typed change and the press race
+    (see :func:`fill`)."""
+    _retry(
+        page,
+        _TYPE_AND_PRESS,
+        [list(fields.items()), name],
+        f"no inputs {list(fields)} and button {name!r}",
+        timeout_s,
+    )
 
 
 def choose(page, label: str, option_prefix: str, timeout_s: float = 30.0) -> None:

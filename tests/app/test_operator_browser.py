@@ -42,6 +42,7 @@ from tests.app.browser import (
     read,
     screenshot,
     shift_click,
+    type_and_press,
     view_pixel,
     wait_text,
 )
@@ -170,7 +171,7 @@ def _table_pixel(page, xy_m: tuple[float, float]) -> tuple[float, float]:
 
 def _plan_shown(page, kind: str, timeout_s: float = 60) -> str:
     """The hash (12 characters) of the ``kind`` plan the page shows, once its Approve shows."""
-    shown = re.compile(rf"plan (\w{{12}}) \({re.escape(kind)}\); approve")
+    shown = re.compile(rf"approve plan (\w{{12}}) \({re.escape(kind)}\)")
     plan = shown.search(wait_text(page, lambda t: shown.search(t) is not None, timeout_s, kind))
     approve = f"Approve & execute plan {plan.group(1)}"
     wait_text(page, lambda t: approve in t, 30, f"the approve button of the {kind}")
@@ -219,6 +220,28 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     fields={"Operator passcode": PASSCODE},
                 )
                 phase("unlock")
+                # Typed and pressed at once (faster than the page's 50 ms sender): the page
+                # may not have sent the last typed change. The query either runs with what
+                # was typed, or does not run and the page's fields show what the server has.
+                type_and_press(op, {"Object": "mug", "Part": "handle"}, "Query")
+                text = wait_text(
+                    op,
+                    lambda t: "Query not run" in t or re.search(r"selection: \d+ Gauss", t),
+                    60,
+                    "the query typed and pressed at once",
+                )
+                if "Query not run" in text:
+                    m = re.search(r"Object '([^']*)', Part '([^']*)'", text)
+                    assert m, text[-800:]
+                    t_end = time.monotonic() + 30
+                    while (read(op, "Object"), read(op, "Part")) != m.groups():
+                        assert time.monotonic() < t_end, (m.groups(), read(op, "Part"))
+                        time.sleep(0.25)
+                    phase.notes["typed_and_pressed_at_once"] = f"not run; server had {m.groups()}"
+                else:
+                    assert "of 'mug', " in text and "of part 'handle'" in text, text[-800:]
+                    phase.notes["typed_and_pressed_at_once"] = "ran with both fields"
+                phase("query typed and pressed at once")
                 text = press_until(
                     op,
                     "Query",
@@ -244,7 +267,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 phase("query of the whole mug")
 
                 click(op, "Propose grasps")
-                wait_text(op, lambda t: "grasps: pick one" in t, 60, "grasp proposals")
+                wait_text(op, lambda t: "drawn: pick one" in t, 60, "grasp proposals")
                 choose(op, "Grasp", "#0 ")
                 grasp_plan = _plan_shown(op, "grasp #0")
                 approve = f"Approve & execute plan {grasp_plan}"  # the button names the plan
@@ -317,7 +340,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 )
                 click(op, "Plan place")
                 place_plan = _plan_shown(op, "place plan")
-                wait_text(op, lambda t: "place plan for mug" in t, 30, "the place plan's steps")
+                wait_text(op, lambda t: "Plan ready: place the mug at" in t, 30, "the place plan")
                 approve = f"Approve & execute plan {place_plan}"
                 wait_text(viewer, lambda t: approve in t, 60, "the place plan (viewer)")
                 _refused(
@@ -337,7 +360,9 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     240,
                     "the place executed",
                 )
-                assert re.search(r"execution: success(?! — lifted)", text), text[-600:]
+                m = re.search(r"execution: success — ([^\n]*)", text)  # no lift: the place's
+                assert m and m.group(1).startswith("place the mug"), text[-600:]
+                assert "lifted" not in m.group(1), text[-600:]
                 phase("the place")
                 # No picture here: the page, still taking back the 18k Gaussians put down, drew
                 # none within 15 s in two runs of two, and an artefact is not worth that wait.

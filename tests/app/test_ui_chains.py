@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.operator_words import plan_goal, plan_steps_md
 from tests.app.hostile_client import HostileClient, drain, settle
 from tests.app.test_engine_chains import PLACE_XY, chain_engine
 from tests.app.test_ui_roles import _notes, _unlock, _wait_notes, open_page
@@ -75,7 +76,8 @@ def test_the_operator_approves_a_chain_once_and_a_viewer_is_refused_at_each_step
     assert f"planned chain `{chain.chain_hash[:12]}` (3 steps)" in ui.chain_md.content
     for step in chain.steps:
         assert f"`{step.plan_hash[:12]}`" in ui.chain_md.content
-        assert step.description in ui.chain_md.content
+        assert plan_goal(step.plan) in ui.chain_md.content
+        assert plan_steps_md(step.plan) in ui.chain_md.content  # wraps: no code block
     assert "chain step 1/3: grasp plan" in ui.plan_md.content
 
     # The viewer's own Approve buttons run nothing, and the chain stays as planned.
