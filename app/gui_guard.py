@@ -35,7 +35,8 @@ log = logging.getLogger(__name__)
 MayChange = Callable[[int, Any], bool]  # (client_id, handle) -> may this client change it
 OnRefused = Callable[[int, Any, str], None]  # (client_id, handle, why)
 OnUnknown = Callable[[int, str], None]  # (client_id, uuid) of an input this GUI does not hold
-OnSeen = Callable[[int, Any], None]  # (client_id, handle or None): every update, in order
+OnSeen = Callable[[int, str, Any], None]  # (client_id, uuid, handle or None): each, in order
+OnApplied = Callable[[int, Any], None]  # (client_id, handle): an update viser has applied
 NOT_YOURS = "this client may not change it"  # the refusal when may_change says no
 
 
@@ -96,6 +97,7 @@ def guard_gui_updates(
     on_refused: OnRefused,
     on_unknown: OnUnknown | None = None,
     on_seen: OnSeen | None = None,
+    on_applied: OnApplied | None = None,
 ) -> None:
     """Put the check in front of viser's update handler of ``gui`` (a ``viser.GuiApi``, the
     server's or one client's).
@@ -106,7 +108,8 @@ def guard_gui_updates(
     update message first, on the server's event loop in the order the client sent them,
     before any of it is applied: what it reads of the other inputs is what the earlier
     messages left (a button's own callback runs later, on viser's thread pool, when later
-    messages may have changed them)."""
+    messages may have changed them). ``on_applied`` hears of each update that viser has
+    applied, on the event loop too, right after it."""
     original = gui._handle_gui_updates
     interface = gui._websock_interface
     interface.unregister_handler(_messages.GuiUpdateMessage, original)
@@ -114,7 +117,7 @@ def guard_gui_updates(
     async def guarded(client_id: int, message: _messages.GuiUpdateMessage) -> None:
         handle = gui._gui_input_handle_from_uuid.get(message.uuid)
         if on_seen is not None:
-            on_seen(client_id, handle)
+            on_seen(client_id, message.uuid, handle)
         if handle is None:
             if on_unknown is not None:
                 on_unknown(client_id, message.uuid)
@@ -128,6 +131,8 @@ def guard_gui_updates(
             on_refused(client_id, handle, why)
             return
         await original(client_id, message)
+        if on_applied is not None:
+            on_applied(client_id, handle)
 
     interface.register_handler(_messages.GuiUpdateMessage, guarded)
 

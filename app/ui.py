@@ -74,10 +74,6 @@ class UIConfig:
     joint_rate_hz: float = 15.0  # robot pose updates [Hz]
     track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
     scenes_dir: Path = DEFAULT_ROOT  # Save and Load stay inside this folder
-    # A Query press this soon after another change on the same page is not run [s]: viser's
-    # page sends one GUI message per 50 ms and keeps only the latest pending one, so the
-    # change before a quick press may never reach the server (QueryPress).
-    query_settle_s: float = 0.3
     unlock: UnlockLimitConfig = field(default_factory=UnlockLimitConfig)  # passcode back-off
 
 
@@ -246,23 +242,30 @@ def _chain_text(
 
 @dataclass(frozen=True)
 class QueryPress:
-    """The query's fields as the server held them when a client's Query press arrived.
+    """The query's fields as the server holds them (at a Query press: as they were when the
+    press arrived).
 
-    Read on the server's event loop in the order the client's messages came (app.gui_guard's
-    ``on_seen``), so an edit that arrives after the press never leaks into the query (the
-    press's callback runs later, on viser's thread pool). viser 1.1.1's page sends every GUI
-    message through one sender that sends one per 50 ms and keeps only the latest pending:
-    a press within 50 ms of a keystroke replaces that keystroke's message, which the server
-    then never hears. No server can see the dropped keystroke, so the page sends the
-    clicking client the fields as the query reads them (its page shows the words that run),
-    and a press that came ``after_s`` < ``UIConfig.query_settle_s`` after another message of
-    that page is not run: the operator checks the fields and presses again."""
+    viser 1.1.1's page sends every GUI message through one sender that sends one per 50 ms
+    and keeps only the latest pending one: a press within 50 ms of a keystroke replaces the
+    keystroke's message, which the server then never hears, and no server can tell. So the
+    Query button names the words the server holds ("Query 'mug' / 'handle'") and is made
+    anew whenever they change, as Approve is for each plan: a press runs the words of the
+    button pressed, and a press of a button drawn for other words is refused (the page
+    sends that client the fields as the server holds them). The press is read on the event
+    loop in message order (app.gui_guard's ``on_seen``): an edit that arrives after it
+    never leaks into the query, whose callback runs later on viser's thread pool."""
 
     object: str
     part: str
     negatives: str  # as typed: comma-separated
     thresholds: tuple[float, float]  # (object, part)
-    after_s: float | None  # since this client's previous GUI message (None: its first)
+
+    def label(self) -> str:
+        """The Query button's label: the words it runs."""
+        if not self.object.strip():
+            return "Query (type an object)"
+        words = f"Query '{self.object}'" + (f" / '{self.part}'" if self.part else "")
+        return words + (f", not '{self.negatives}'" if self.negatives.strip() else "")
 
 
 @dataclass
@@ -312,8 +315,10 @@ class OperatorUI:
         self._frusta: list[Any] = []
         self._proposal_nodes: list[Any] = []
         self._last_track_draw = 0.0
-        self._last_message_at: dict[int, float] = {}  # client id -> its last GUI message
+        # On the event loop for every GUI message: a lock of its own, never held for long.
+        self._press_lock = threading.Lock()
         self._query_presses: dict[int, QueryPress] = {}  # client id -> its unread press
+        self._retired_queries: dict[str, str] = {}  # a removed Query button's uuid -> label
         self._query_ran: QueryPress | None = None  # the fields of the last query submitted
         self._saved_path: str | None = None  # where the last Save or Load was sent
         self._plan_goals: dict[str, str] = {}  # plan hash -> its goal, as shown
@@ -339,7 +344,8 @@ class OperatorUI:
             self.save_button = gui.add_button("Save scene", icon=viser.Icon.DEVICE_FLOPPY)
             self.saved_scenes = gui.add_dropdown("Saved scene", self._scene_options())
             self.load_button = gui.add_button("Load scene", icon=viser.Icon.FOLDER_OPEN)
-        with gui.add_folder("Query"):
+        self.query_folder = gui.add_folder("Query")
+        with self.query_folder:
             self.object_text = gui.add_text("Object", "", hint="what to grasp, e.g. mug")
             self.part_text = gui.add_text("Part", "", hint="which part, e.g. handle (optional)")
             self.negatives_text = gui.add_text(
@@ -350,7 +356,8 @@ class OperatorUI:
                 "Object threshold", 0.0, 1.0, 0.01, q.object_threshold
             )
             self.part_threshold = gui.add_slider("Part threshold", 0.0, 1.0, 0.01, q.part_threshold)
-            self.query_button = gui.add_button("Query", icon=viser.Icon.SEARCH)
+            self._query_at = self._query_fields()  # the words the Query button runs
+            self.query_button = gui.add_button(self._query_at.label(), icon=viser.Icon.SEARCH)
             self.proposals_button = gui.add_button("Object proposals (click one)")
             self.selection_md = gui.add_markdown("selection: none")
         self.grasps_folder = gui.add_folder("Grasps")
@@ -416,6 +423,7 @@ class OperatorUI:
             may_change=lambda cid, h: h._impl.is_button or self.is_operator(cid),
             on_refused=self._on_refused_update,
             on_seen=self._on_gui_message,
+            on_applied=self._on_gui_applied,
         )
         self.table = None
         table = engine.table
@@ -541,6 +549,8 @@ class OperatorUI:
             self._approve_buttons.pop(client.client_id, None)
             self._chain_buttons.pop(client.client_id, None)
             self._approve_folders.pop(client.client_id, None)
+        with self._press_lock:
+            self._query_presses.pop(client.client_id, None)
 
     def _client(self, client_id: int) -> viser.ClientHandle | None:
         return self.server.get_clients().get(client_id)
@@ -904,50 +914,73 @@ class OperatorUI:
             with self._lock:
                 self._saved_path = before
 
-    def _query_fields(self, after_s: float | None = None) -> QueryPress:
+    def _query_fields(self) -> QueryPress:
         return QueryPress(
             self.object_text.value,
             self.part_text.value,
             self.negatives_text.value,
             (float(self.object_threshold.value), float(self.part_threshold.value)),
-            after_s,
         )
 
-    def _on_gui_message(self, client_id: int, handle: Any) -> None:
+    def _query_inputs(self) -> tuple[Any, ...]:
+        return (
+            self.object_text,
+            self.part_text,
+            self.negatives_text,
+            self.object_threshold,
+            self.part_threshold,
+        )
+
+    def _on_gui_message(self, client_id: int, uuid: str, handle: Any) -> None:
         """Every GUI message of a client, on the event loop in its order (QueryPress)."""
-        now = time.monotonic()
-        with self._lock:
-            last = self._last_message_at.get(client_id)
-            self._last_message_at[client_id] = now
-            if handle is not None and handle._impl.uuid == self.query_button._impl.uuid:
-                after = None if last is None else now - last
-                self._query_presses[client_id] = self._query_fields(after)
+        with self._press_lock:
+            if uuid == self.query_button._impl.uuid:
+                self._query_presses[client_id] = self._query_at
+                return
+            label = self._retired_queries.get(uuid)
+        client = self._client(client_id) if label is not None else None
+        if client is not None and self.is_operator(client_id):
+            self._send_query_fields(client, self._query_fields())
+            self._notify(
+                client,
+                "Query not run",
+                f"the words changed since your page drew {label!r}: the fields and the button "
+                f"now show what the server has ({self.query_button.label!r}); check them and "
+                "press it again",
+            )
+
+    def _on_gui_applied(self, client_id: int, handle: Any) -> None:
+        """A query input changed: the Query button is made anew, naming the new words."""
+        if not any(handle is h for h in self._query_inputs()):
+            return
+        with self._press_lock:
+            now = self._query_fields()
+            if now == self._query_at:
+                return
+            old = self.query_button
+            self._query_at = now
+            with self.query_folder:
+                self.query_button = self.server.gui.add_button(
+                    now.label(), icon=viser.Icon.SEARCH, disabled=old.disabled, order=old.order
+                )
+            self.query_button.on_click(self._on_query)
+            self._retired_queries[old._impl.uuid] = old.label
+            while len(self._retired_queries) > 256:
+                self._retired_queries.pop(next(iter(self._retired_queries)))
+            old.remove()
+
+    def _send_query_fields(self, client: Any, press: QueryPress) -> None:
+        """Show ``client`` the query's fields as ``press`` holds them."""
+        values = (press.object, press.part, press.negatives, *press.thresholds)
+        for handle, value in zip(self._query_inputs(), values, strict=True):
+            send_value(client, handle, value)
 
     def _on_query(self, event: Any) -> None:
         if not self._operator_only(event, "query"):
             return
-        with self._lock:
-            press = self._query_presses.pop(event.client_id, None)
-        press = press or self._query_fields()
-        client = event.client
-        for handle, value in (
-            (self.object_text, press.object),
-            (self.part_text, press.part),
-            (self.negatives_text, press.negatives),
-            (self.object_threshold, press.thresholds[0]),
-            (self.part_threshold, press.thresholds[1]),
-        ):
-            send_value(client, handle, value)  # the page shows the words the query reads
-        if press.after_s is not None and press.after_s < self.config.query_settle_s:
-            self._tell(
-                client,
-                "Query not run",
-                f"Query was pressed {1000 * press.after_s:.0f} ms after another change on this "
-                "page, which may not have reached the server (the page sends one change per "
-                f"50 ms). The fields now show what the server has: Object {press.object!r}, "
-                f"Part {press.part!r}. Check them and press Query again.",
-            )
-            return
+        with self._press_lock:
+            press = self._query_presses.pop(event.client_id, None) or self._query_at
+        self._send_query_fields(event.client, press)  # the page shows the words that run
         negatives = tuple(w.strip() for w in press.negatives.split(",") if w.strip())
         with self._lock:  # before the submit: the query's "started" may come back at once
             before, self._query_ran = self._query_ran, press
@@ -1192,8 +1225,10 @@ class OperatorUI:
         return "the scene changed" if self.engine.tracking or busy else ""
 
     def _set_busy(self, busy: bool) -> None:
-        for b in (self.scan_button, self.build_button, self.query_button, self.propose_button):
+        for b in (self.scan_button, self.build_button, self.propose_button):
             b.disabled = busy
+        with self._press_lock:  # the Query button is swapped on the event loop
+            self.query_button.disabled = busy
 
     # ------------------------------------------------------------------ drawing
     def _draw_frusta(self) -> None:

@@ -87,11 +87,15 @@ _CLICK_BUTTON = """(name) => {
   return true;
 }"""
 
-_TYPE_AND_PRESS = """([fields, name]) => {
-  const set = (SET), click = (CLICK);
+_TYPE_AND_PRESS = """([fields, prefix]) => {
+  const set = (SET);
+  const b = [...document.querySelectorAll('button')].find(
+    b => b.innerText.trim().startsWith(prefix) && b.offsetParent !== null && !b.disabled);
+  if (!b) return false;
   for (const [label, value] of fields) if (!set([label, value])) return false;
-  return click(name);
-}""".replace("SET", _SET_VALUE).replace("CLICK", _CLICK_BUTTON)
+  b.click();
+  return true;
+}""".replace("SET", _SET_VALUE)
 
 _CLICK_OPTION = """(prefix) => {
   const o = [...document.querySelectorAll('[role=option]')].find(
@@ -200,15 +204,15 @@ def click(page, name: str, timeout_s: float = 30.0) -> None:
     _retry(page, _CLICK_BUTTON, name, f"no enabled button {name!r}", timeout_s)
 
 
-def type_and_press(page, fields: dict[str, str], name: str, timeout_s: float = 30.0) -> None:
-    """Type ``fields`` (label -> value) and click button ``name`` in one go, as fast as a
-    script can: within viser's 50 ms, so the page's last typed change and the press race
-    (see :func:`fill`)."""
+def type_and_press(page, fields: dict[str, str], prefix: str, timeout_s: float = 30.0) -> None:
+    """Type ``fields`` (label -> value) and click the button whose text starts with
+    ``prefix`` (as it was before the typing) in one go, as fast as a script can: within
+    viser's 50 ms, so the page's last typed change and the press race (see :func:`fill`)."""
     _retry(
         page,
         _TYPE_AND_PRESS,
-        [list(fields.items()), name],
-        f"no inputs {list(fields)} and button {name!r}",
+        [list(fields.items()), prefix],
+        f"no inputs {list(fields)} and button {prefix!r}…",
         timeout_s,
     )
 

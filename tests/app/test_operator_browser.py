@@ -222,7 +222,8 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 phase("unlock")
                 # Typed and pressed at once (faster than the page's 50 ms sender): the page
                 # may not have sent the last typed change. The query either runs with what
-                # was typed, or does not run and the page's fields show what the server has.
+                # was typed, or does not run, and the page's fields and its Query button
+                # (which names the words it runs) show what the server has.
                 type_and_press(op, {"Object": "mug", "Part": "handle"}, "Query")
                 text = wait_text(
                     op,
@@ -231,20 +232,21 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                     "the query typed and pressed at once",
                 )
                 if "Query not run" in text:
-                    m = re.search(r"Object '([^']*)', Part '([^']*)'", text)
+                    m = re.search(r"server has \(\"Query '([^']*)'(?: / '([^']*)')?", text)
                     assert m, text[-800:]
+                    held = (m.group(1), m.group(2) or "")
                     t_end = time.monotonic() + 30
-                    while (read(op, "Object"), read(op, "Part")) != m.groups():
-                        assert time.monotonic() < t_end, (m.groups(), read(op, "Part"))
+                    while (read(op, "Object"), read(op, "Part")) != held:
+                        assert time.monotonic() < t_end, (held, read(op, "Part"))
                         time.sleep(0.25)
-                    phase.notes["typed_and_pressed_at_once"] = f"not run; server had {m.groups()}"
+                    phase.notes["typed_and_pressed_at_once"] = f"not run; server had {held}"
                 else:
                     assert "of 'mug', " in text and "of part 'handle'" in text, text[-800:]
                     phase.notes["typed_and_pressed_at_once"] = "ran with both fields"
                 phase("query typed and pressed at once")
                 text = press_until(
                     op,
-                    "Query",
+                    "Query 'mug' / 'handle'",  # the button names the words it runs
                     lambda t: "of part 'handle'" in t,
                     "a selection",
                     fields={"Object": "mug", "Part": "handle"},
@@ -257,7 +259,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 whole = re.compile(r"selection: (\d+) Gaussians of 'mug'(?!, \d+ of part)")
                 text = press_until(
                     op,
-                    "Query",
+                    "Query 'mug'",
                     lambda t: whole.search(t) is not None,
                     "the whole mug's selection",
                     fields={"Object": "mug", "Part": ""},
