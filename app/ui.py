@@ -16,7 +16,10 @@ them. Save and Load stay inside the scenes folder (:mod:`app.scene_store`).
 UI callbacks only record intent: they call :meth:`Engine.submit`, which queues a verb on
 the engine's worker and returns at once (or refuses with a reason, shown to that client).
 The engine's events come back on its worker or tracker thread and update the handles;
-big data (the Gaussians) is sent once per change, tracking then only moves a node's pose.
+big data (the Gaussians) is sent once per change: an object that tracking or the hand
+moves is split off into its own node, whose pose alone is sent, and which stays (posed as
+the engine left the object) until the next full redraw merges it back. The Query button
+names the words it runs and is made anew when they change (:class:`QueryPress`).
 """
 
 from __future__ import annotations
