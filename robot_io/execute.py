@@ -42,6 +42,10 @@ class ExecuteConfig:
     width_tolerance_m: float = 0.015
     min_lift_m: float = 0.05  # object must rise this much to count as lifted (paper: 5 cm) [m]
     min_hold_s: float = 3.0  # and stay up this long (paper: 3 s) [s]
+    # A close must find the hand this near the move before it: fingers closed short of the
+    # grasp pinch something else, or nothing. A free approach settles within 0.3 mm (3.7 mm
+    # after a 0.05 s settle); one landed on a cabinet's top stood 18 mm short [m].
+    arrive_tolerance_m: float = 0.006
 
 
 @dataclass
@@ -55,7 +59,7 @@ class ExecutionResult:
     steps_done: int = 0  # steps that completed
     failed_step: str | None = None  # label of the step that failed
     reason: str | None = None
-    # "reflex" | "planner" | "connection" | "stopped" | "grasp" | "drop"
+    # "reflex" | "planner" | "connection" | "stopped" | "grasp" | "drop" | "blocked"
     error_kind: str | None = None
     recovered: bool = True  # the arm is usable after the failure
     gripper_width_m: float | None = None  # width after closing [m]
@@ -142,6 +146,7 @@ class Executor:
         res = ExecutionResult(ok=False, kind=plan.kind, target=plan.target, approval=approved)
         z0 = self._height(plan.target)
         expected_width = None
+        last_move: Move | None = None
         n = len(plan.steps)
         for i, step in enumerate(plan.steps):
             if self._abort.is_set():
@@ -150,7 +155,7 @@ class Executor:
             if self._report(i, n, res, step.label):
                 break
             try:
-                failure = self._step(step, res, z0)
+                failure = self._step(step, res, z0, last_move)
             except MotionError as e:
                 res.reason, res.error_kind, res.recovered = str(e), e.kind, e.recovered
                 res.failed_step = step.label
@@ -158,10 +163,14 @@ class Executor:
                 break
             if isinstance(step, Close):
                 expected_width = step.expected_width_m
+            if isinstance(step, Move):
+                last_move = step
             if failure is not None:
                 res.error_kind, res.reason = failure
                 res.failed_step = step.label
                 res.log.append(f"{step.label}: {res.reason}")
+                if res.error_kind == "blocked":
+                    self._back_off(plan.steps[:i], res)
                 break
             res.steps_done = i + 1
             if on_step is not None:
@@ -172,6 +181,20 @@ class Executor:
             self._progress("execute", res.steps_done, n)
         res.seconds = time.perf_counter() - t0
         return res
+
+    def _back_off(self, before: list, res: ExecutionResult) -> None:
+        """Retrace the approved path to the last pose before a blocked move (the pre-grasp),
+        so the open hand does not rest on what stopped it."""
+        moves = [s for s in before if isinstance(s, Move)]
+        if len(moves) < 2:
+            return
+        back = moves[-2]  # moves[-1] is the blocked one
+        try:
+            self.robot.move(back.T_base_ee, dynamics=back.dynamics)
+            res.log.append(f"{back.label}: backed off to it")
+        except MotionError as e:
+            res.recovered = e.recovered
+            res.log.append(f"{back.label}: backing off failed: {e.kind}: {e}")
 
     def _report(self, done: int, n: int, res: ExecutionResult, label: str) -> bool:
         """Progress to the caller before step ``label``; a callback that raises is the caller
@@ -185,8 +208,11 @@ class Executor:
             return True
         return False
 
-    def _step(self, step, res: ExecutionResult, z0: float | None) -> tuple[str, str] | None:
-        """Run one step; a ``(kind, reason)`` pair when it failed without an exception."""
+    def _step(
+        self, step, res: ExecutionResult, z0: float | None, last_move: Move | None = None
+    ) -> tuple[str, str] | None:
+        """Run one step; a ``(kind, reason)`` pair when it failed without an exception.
+        ``last_move``: the move before this step, where a close must find the hand."""
         robot, cfg = self.robot, self.config
         if isinstance(step, Move):
             robot.move(step.T_base_ee, dynamics=step.dynamics)
@@ -198,6 +224,18 @@ class Executor:
             robot.open(step.width_m)
             res.log.append(f"{step.label}: opened to {step.width_m * 1000:.0f} mm")
         elif isinstance(step, Close):
+            if last_move is not None:
+                # The pose of the measured joints: franky-sim 1.0.4 reports the desired
+                # pose as O_T_EE (its FK result is aliased), the hand's true one only in q.
+                T = self.reach.fk(robot.state().q)
+                off = float(np.linalg.norm(T[:3, 3] - last_move.T_base_ee[:3, 3]))
+                res.log.append(f"{last_move.label}: the hand is {off * 1000:.1f} mm from it")
+                if off > cfg.arrive_tolerance_m:
+                    return "blocked", (
+                        f"the hand stopped {off * 1000:.1f} mm from the planned grasp "
+                        f"(allowed {cfg.arrive_tolerance_m * 1000:.0f} mm): something is in "
+                        "the way; the gripper was not closed"
+                    )
             robot.grasp(step.width_m, step.force_n)
             w = robot.state().gripper_width_m
             res.gripper_width_m = w

@@ -90,6 +90,28 @@ def test_stop_works_mid_motion(sim):
     robot.move_joints(q_home)
 
 
+@pytest.mark.sim
+def test_a_hand_stopped_short_of_its_grasp_does_not_close_and_backs_off():
+    spec = SceneSpec(name="blocked", objects=(ObjectSpec("cabinet", "cabinet", xy_m=(0.45, 0.36)),))
+    with executor_on(spec) as (world, robot, gate, ex, _):
+        # A grasp 1 cm inside the fixed cabinet's top: the fingertips land on the top, 1 cm
+        # short and more (the hand tilts on it), past the 6 mm a close allows.
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        T[:3, 3] = (0.45, 0.36, world.object_boxes("cabinet")[..., 2].max() - 0.01)
+        plan = grasp_plan(T, 0.03, world.T_world_base, PlanConfig(hold_s=0.2), target="cabinet")
+        res = ex.execute(plan, gate.issue(plan).token)
+        assert not res.ok and res.error_kind == "blocked" and res.failed_step == "close", res
+        assert "something is in the way" in res.reason and res.gripper_width_m is None, res
+        # The open hand went back up its approach to the pre-grasp, off the cabinet.
+        pre = next(s for s in plan.steps if s.label == "pre-grasp").T_base_ee
+        world.wait_sim(0.5)  # franky-sim's arm trails a motion's end, then settles
+        T_world_pre = world.T_world_base @ pre
+        assert np.linalg.norm(world.ee_pose()[:3, 3] - T_world_pre[:3, 3]) < 0.003, res.log
+        assert robot.state().gripper_width_m > 0.07 and not world.finger_contacts(), res.log
+        # (Free approaches pass the same check in every executed grasp: tests/app/.)
+
+
 def test_a_reflex_is_reported_and_cleared():
     import franky
 
