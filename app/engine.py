@@ -159,6 +159,8 @@ class QueryResult:
 
     @property
     def reason(self) -> str | None:
+        if self.object.ambiguous:  # "2 instances of 'mug': choose one"
+            return self.object.reason
         if self.object.empty:
             return f"object {self.object_text!r}: {self.object.reason}"
         if self.part is not None and self.part.empty:
@@ -175,6 +177,9 @@ class QueryResult:
                 self.object.seconds + (self.part.seconds if self.part is not None else 0.0), 4
             ),
         }
+        if len(self.object.instances) > 1:
+            out["instances"] = [i.summary() for i in self.object.instances]
+            out["instance"] = self.object.info.get("instance")
         if self.reason:
             out["reason"] = self.reason
         return out
@@ -586,8 +591,19 @@ class Engine:
     def build(self) -> GaussianScene:
         return self._call("build")
 
-    def query(self, object: str, part: str = "", negatives: Sequence[str] = ()) -> QueryResult:
-        return self._call("query", object=object, part=part, negatives=tuple(negatives))
+    def query(
+        self,
+        object: str,
+        part: str = "",
+        negatives: Sequence[str] = (),
+        instance: int | None = None,
+    ) -> QueryResult:
+        """Select ``object`` (and ``part`` in it). When the object text matches several
+        instances, none is selected unless ``instance`` names one (0 = the best ranked);
+        the result lists them all."""
+        return self._call(
+            "query", object=object, part=part, negatives=tuple(negatives), instance=instance
+        )
 
     def propose_grasps(self) -> GraspResult:
         return self._call("propose_grasps")
@@ -780,6 +796,7 @@ class Engine:
         part: str = "",
         negatives: tuple[str, ...] = (),
         thresholds: tuple[float, float] | None = None,  # object, part; None: the config's
+        instance: int | None = None,
     ) -> QueryResult:
         object, part = (object or "").strip(), (part or "").strip()
         if not object:
@@ -790,7 +807,7 @@ class Engine:
             if thresholds is not None:
                 cfg = replace(cfg, object_threshold=thresholds[0], part_threshold=thresholds[1])
             q.config = cfg
-            obj = q.object(object, negatives)
+            obj = q.object(object, negatives, instance)
             part_sel = q.part(part, obj, negatives) if part and not obj.empty else None
             if part and obj.empty:
                 part_sel = Selection.nothing("no object selected", text=part, level="part")
@@ -2174,7 +2191,8 @@ def _done_message(verb: str, result: Any) -> str:
         if result.reason:
             return f"query: {result.reason}"
         part = f", part {s['part_count']}" if s["part_count"] is not None else ""
-        return f"selected {s['object_count']} Gaussians of {s['object']!r}{part}"
+        which = f" (instance {s['instance']} of {len(s['instances'])})" if "instances" in s else ""
+        return f"selected {s['object_count']} Gaussians of {s['object']!r}{which}{part}"
     if verb == "propose_grasps" and isinstance(result, GraspResult):
         return f"{len(result.grasps)} grasps" if result.grasps else f"no grasp: {result.reason}"
     if verb.startswith("plan_") and isinstance(result, PreparedPlan):

@@ -21,6 +21,7 @@ big data (the Gaussians) is sent once per change, tracking then only moves a nod
 
 from __future__ import annotations
 
+import colorsys
 import logging
 import threading
 from collections.abc import Callable
@@ -275,6 +276,9 @@ class OperatorUI:
                 "Object threshold", 0.0, 1.0, 0.01, q.object_threshold
             )
             self.part_threshold = gui.add_slider("Part threshold", 0.0, 1.0, 0.01, q.part_threshold)
+            self.instance_number = gui.add_number(
+                "Instance", -1, min=-1, step=1, hint="-1: ask when the object matches several"
+            )
             self.query_button = gui.add_button("Query", icon=viser.Icon.SEARCH)
             self.proposals_button = gui.add_button("Object proposals (click one)")
             self.selection_md = gui.add_markdown("selection: none")
@@ -815,6 +819,7 @@ class OperatorUI:
             part=self.part_text.value,
             negatives=negatives,
             thresholds=(float(self.object_threshold.value), float(self.part_threshold.value)),
+            instance=None if self.instance_number.value < 0 else int(self.instance_number.value),
         )
 
     def _on_grasp_choice(self, event: Any) -> None:
@@ -999,6 +1004,34 @@ class OperatorUI:
                     point_shading="flat",
                 )
             )
+        self._draw_instances(result, means)
+
+    def _draw_instances(self, result: Any, means: np.ndarray) -> None:
+        """Several instances of the object: each drawn in its own colour with its number,
+        listed under the selection, so the operator can pick one with "Instance"."""
+        instances = result.object.instances
+        if len(instances) < 2:
+            return
+        lines = []
+        for k, inst in enumerate(instances):
+            idx = inst.indices.cpu().numpy()
+            rgb = (255 * np.array(colorsys.hsv_to_rgb(k / len(instances), 0.8, 1.0))).astype(
+                np.uint8
+            )
+            name = f"/world/selection/instance_{k}"
+            self._selection_nodes += [
+                self.server.scene.add_point_cloud(
+                    name, means[idx], np.tile(rgb, (len(idx), 1)), point_size=0.006
+                ),
+                self.server.scene.add_label(
+                    f"{name}_label", f"instance {k}", position=inst.centroid_m
+                ),
+            ]
+            c = ", ".join(f"{v:.3f}" for v in inst.centroid_m)
+            lines.append(
+                f"- instance {k}: {len(inst)} Gaussians at ({c}), similarity {inst.similarity:.2f}"
+            )
+        self.selection_md.content += "\n\n" + "\n".join(lines)
 
     def _draw_proposals(self, proposals: list) -> None:
         for h in self._proposal_nodes:

@@ -81,12 +81,22 @@ class QueryConfig:
     eps_spacing: float = 2.5
     """Minimum DBSCAN radius in units of the median nearest-neighbour spacing."""
     keep: str = "similar"
-    """Which DBSCAN clusters to keep: ``"similar"``, the one cluster with the most similarity
-    above the floor (the sum over its Gaussians of ``cos - min_similarity``: one object to
-    grasp); ``"largest"``, the cluster with the most Gaussians (the released code); ``"all"``,
-    every cluster (all mugs), only noise dropped. "largest" lost the screwdriver to the
-    robot's arm in two of 24 bench arrangements: 650 arm Gaussians decoded at cosine ~0.68
-    (just over the floor), the screwdriver's 100 at ~0.99."""
+    """How DBSCAN clusters are ranked into instances: ``"similar"``, by their similarity mass
+    above the floor (the sum over a cluster's Gaussians of ``cos - min_similarity``, i.e.
+    size x mean margin); ``"largest"``, by their number of Gaussians (the released code);
+    ``"all"``, every cluster as one instance (all mugs), only noise dropped. "largest" lost
+    the screwdriver to the robot's arm in two of 24 bench arrangements: 650 arm Gaussians
+    decoded at cosine ~0.68 (just over the floor), the screwdriver's 100 at ~0.99; by mass
+    the screwdriver's 34 beats the arm's 20."""
+    instance_mass_ratio: float = 0.3
+    """A cluster after the first is another instance of the word (not a fragment) when its
+    similarity mass is at least this share of the first's: two copies of one object give
+    ~1; a DBSCAN-split mug handle is ~20 % of the mug's Gaussians at the same cosine; a
+    smaller object of the same word (a 6 cm cup beside an 8 cm mug) has ~(6/8)² = 56 % of
+    its surface. Lesser clusters are dropped, as before instances existed."""
+    instance_margin_ratio: float = 0.5
+    """...and when its mean margin above the floor is at least this share of the first's:
+    another copy decodes alike, a look-alike does not (the arm above: 0.03 against 0.34)."""
     chunk: int = 131_072
     """Gaussians decoded per chunk (bounds memory on big scenes)."""
     min_similarity: float | None = None
@@ -108,6 +118,8 @@ class QueryConfig:
             and self.object_min_samples >= 1
             and self.part_min_samples >= 1
             and self.keep in KEEP_MODES
+            and 0 <= self.instance_mass_ratio <= 1
+            and 0 <= self.instance_margin_ratio <= 1
             and self.chunk >= 1
             and all(
                 m is None or -1 <= m <= 1 for m in (self.min_similarity, self.part_min_similarity)
@@ -118,10 +130,36 @@ class QueryConfig:
 
 
 @dataclass(frozen=True, eq=False)
+class Instance:
+    """One separate cluster (one copy of the object) that an object query matched."""
+
+    indices: torch.Tensor  # [M] int64 into the scene
+    scores: torch.Tensor  # [M] float32 positive probability
+    centroid_m: tuple[float, float, float]  # mean of its Gaussians' centres, world
+    similarity: float  # median cosine of its Gaussians to the text
+    mass: float  # sum over its Gaussians of (cosine - floor): what ranks instances
+
+    def __len__(self) -> int:
+        return int(self.indices.numel())
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "count": len(self),
+            "centroid_m": [round(v, 4) for v in self.centroid_m],
+            "similarity": round(self.similarity, 4),
+            "score_mean": round(float(self.scores.mean()), 4) if len(self) else 0.0,
+            "mass": round(self.mass, 3),
+        }
+
+
+@dataclass(frozen=True, eq=False)
 class Selection:
     """Gaussians chosen by a query: ``indices [M]`` into the scene and their ``scores [M]``.
 
     ``reason`` is None for a normal non-empty answer, else why it is empty (or a note).
+    ``instances``: every separate copy an object query matched, best first; the selection
+    is one of them, or none (empty, :attr:`ambiguous`) when there are several and the
+    caller did not say which.
     """
 
     indices: torch.Tensor  # [M] int64
@@ -131,6 +169,7 @@ class Selection:
     level: str = "object"  # "object" | "part" | "proposal"
     seconds: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+    instances: tuple[Instance, ...] = ()
 
     def __len__(self) -> int:
         return int(self.indices.numel())
@@ -138,6 +177,11 @@ class Selection:
     @property
     def empty(self) -> bool:
         return len(self) == 0
+
+    @property
+    def ambiguous(self) -> bool:
+        """Several instances matched and none was chosen."""
+        return self.empty and len(self.instances) > 1
 
     def mask(self, n: int) -> torch.Tensor:  # -> [n] bool
         m = torch.zeros(n, dtype=torch.bool)
@@ -189,6 +233,63 @@ def relevancy(cos: torch.Tensor, temperature: float) -> torch.Tensor:  # [N,T] -
 KEEP_MODES = ("similar", "largest", "all")
 
 
+def dbscan_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """scikit-learn DBSCAN cluster label of each point ``[M,3]`` -> ``[M]`` (-1 = noise)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    from sklearn.cluster import DBSCAN
+
+    return DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
+
+
+def rank_clusters(
+    labels: np.ndarray,  # [M] DBSCAN labels, -1 = noise
+    keep: str = "largest",
+    weights: np.ndarray | None = None,  # [M] >= 0, for keep="similar"
+) -> list[np.ndarray]:  # -> [K] of [m_k] int64 positions into labels, best first
+    """The clusters best first: by the sum of ``weights`` (``"similar"``; ties: the larger),
+    by size (``"largest"``), or every cluster merged into one (``"all"``); noise is dropped."""
+    if keep not in KEEP_MODES:
+        raise ValueError(f"rank_clusters: keep must be one of {KEEP_MODES}, got {keep!r}")
+    if keep == "similar" and (weights is None or len(weights) != len(labels)):
+        raise ValueError(
+            f"rank_clusters: keep='similar' needs one weight per point ({len(labels)}), got "
+            f"{None if weights is None else len(weights)}"
+        )
+    good = labels >= 0
+    if not good.any():
+        return []
+    if keep == "all":
+        return [np.nonzero(good)[0]]
+    size = np.bincount(labels[good]).astype(np.float64)
+    if keep == "largest":
+        order = np.argsort(-size, kind="stable")
+    else:
+        mass = np.bincount(labels[good], weights=np.asarray(weights, np.float64)[good])
+        order = np.lexsort((size, mass))[::-1]  # the most similarity; ties go to the larger
+    return [np.nonzero(labels == k)[0] for k in order if size[k] > 0]
+
+
+def distinct_instances(
+    masses: Sequence[float],  # [K] similarity mass of each ranked cluster
+    sizes: Sequence[int],  # [K] its Gaussian count
+    mass_ratio: float,
+    margin_ratio: float,
+) -> list[int]:
+    """Which ranked clusters are separate instances of the word: the first, and each later
+    one with at least ``mass_ratio`` of the first's mass and ``margin_ratio`` of its mean
+    margin (mass / size); the rest are fragments or look-alikes (QueryConfig)."""
+    if not len(masses):
+        return []
+    m0, s0 = float(masses[0]), max(int(sizes[0]), 1)
+    return [0] + [
+        k
+        for k in range(1, len(masses))
+        if masses[k] >= mass_ratio * m0
+        and masses[k] / max(int(sizes[k]), 1) >= margin_ratio * m0 / s0
+    ]
+
+
 def dbscan_keep(
     points: np.ndarray,  # [M,3]
     eps: float,
@@ -198,29 +299,11 @@ def dbscan_keep(
 ) -> np.ndarray:  # -> [M] bool
     """Points that DBSCAN puts in a cluster (``"all"``), in the largest one (``"largest"``)
     or in the one with the largest sum of ``weights`` (``"similar"``; ties: the larger)."""
-    if keep not in KEEP_MODES:
-        raise ValueError(f"dbscan_keep: keep must be one of {KEEP_MODES}, got {keep!r}")
-    if keep == "similar" and (weights is None or len(weights) != len(points)):
-        raise ValueError(
-            f"dbscan_keep: keep='similar' needs one weight per point ({len(points)}), got "
-            f"{None if weights is None else len(weights)}"
-        )
-    if len(points) == 0:
-        return np.zeros(0, dtype=bool)
-    from sklearn.cluster import DBSCAN
-
-    labels = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
-    if keep == "all":
-        return labels >= 0
-    good = labels >= 0
-    if not good.any():
-        return np.zeros(len(points), dtype=bool)
-    size = np.bincount(labels[good]).astype(np.float64)
-    if keep == "largest":
-        return labels == size.argmax()
-    mass = np.bincount(labels[good], weights=np.asarray(weights, np.float64)[good])
-    best = np.lexsort((size, mass))[-1]  # the most similarity; ties go to the larger
-    return labels == best
+    out = np.zeros(len(points), dtype=bool)
+    ranked = rank_clusters(dbscan_labels(points, eps, min_samples), keep, weights)
+    if ranked:
+        out[ranked[0]] = True
+    return out
 
 
 # --- scenes and their text encoders -----------------------------------------------------
@@ -311,7 +394,7 @@ class SceneQuery:
         self.object("object")  # the selection path once, result unused
         # That query may stop before its DBSCAN (no Gaussian resembles "object" enough), and
         # the first DBSCAN imports scikit-learn: about 0.7 s, seen on the operator's first query.
-        dbscan_keep(np.zeros((4, 3)), 0.01, 2)
+        dbscan_labels(np.zeros((4, 3)), 0.01, 2)
 
     def texts(self, positive: str, negatives: Sequence[str]) -> torch.Tensor:  # -> [T,C]
         key = (positive, *self.config.negatives, *negatives)
@@ -364,6 +447,7 @@ class SceneQuery:
         threshold: float,
         eps: float,
         min_samples: int,
+        instance: int | None,
     ) -> Selection:
         t0 = time.perf_counter()
         level = head
@@ -420,16 +504,18 @@ class SceneQuery:
         pts = self.scene.means.detach()[sel].cpu().numpy()
         eps = max(eps, cfg.eps_spacing * self.spacing())
         ms = max(1, min(min_samples, len(sel) // 3))
-        # How far above the floor each kept Gaussian is: the "similar" cluster's weight.
-        margin = (cos[:, 0][keep] - floor).clamp(min=0).cpu().numpy()
-        ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep, margin)).to(sel.device)
-        if not bool(ok.any()) and ms > 3:
+        # How far above the floor each kept Gaussian is: what ranks the clusters.
+        cos_kept = cos[:, 0][keep].cpu()
+        margin = (cos_kept - floor).clamp(min=0).numpy()
+        labels = dbscan_labels(pts, eps, ms)
+        if not (labels >= 0).any() and ms > 3:
             # A thin part (a handle: about one Gaussian across at ~1 cm spacing) has few
             # neighbours within eps even where it is solid; density fitted to surfaces
             # would drop it whole, so try once more at a third of the density.
             ms = max(3, ms // 3)
-            ok = torch.from_numpy(dbscan_keep(pts, eps, ms, cfg.keep, margin)).to(sel.device)
-        if not bool(ok.any()):
+            labels = dbscan_labels(pts, eps, ms)
+        ranked = rank_clusters(labels, cfg.keep, margin)
+        if not ranked:
             return Selection.nothing(
                 f"{int(keep.sum())} Gaussian(s) scored above τ={threshold} for {text!r} but "
                 f"DBSCAN (eps {eps * 100:.1f} cm, {ms} samples) found no cluster among them",
@@ -437,27 +523,75 @@ class SceneQuery:
                 level,
                 best_score=best,
             )
+        masses = [float(margin[c].sum()) for c in ranked]
+        if head == "object":
+            keep_k = distinct_instances(
+                masses, [len(c) for c in ranked], cfg.instance_mass_ratio, cfg.instance_margin_ratio
+            )
+        else:  # a part is searched within one instance already: its best cluster
+            keep_k = [0]
+        sel_cpu, score_cpu = sel.cpu(), score.float().cpu()
+        instances = tuple(
+            Instance(
+                indices=sel_cpu[ranked[k]],
+                scores=score_cpu[ranked[k]],
+                centroid_m=tuple(float(v) for v in pts[ranked[k]].mean(0)),
+                similarity=float(cos_kept[ranked[k]].median()),
+                mass=masses[k],
+            )
+            for k in keep_k
+        )
+        info = {
+            "candidates": len(idx),
+            "above_threshold": int(keep.sum()),
+            "eps_m": eps,
+            "min_samples": ms,
+            "best_score": best,
+            "best_similarity": best_cos,
+            "min_similarity": floor,
+            "instances": len(instances),
+        }
+        n = len(instances)
+        if instance is None and n > 1:
+            return Selection(
+                torch.zeros(0, dtype=torch.long),
+                torch.zeros(0),
+                f"{n} instances of {text!r}: choose one",
+                text,
+                level,
+                time.perf_counter() - t0,
+                info,
+                instances,
+            )
+        k = 0 if instance is None else instance
+        if not 0 <= k < n:
+            raise QueryError(
+                f"instance {k} of {text!r}: the query found {n} instance(s), numbered "
+                f"0..{n - 1}; choose one of those"
+            )
+        chosen = instances[k]
         return Selection(
-            indices=sel[ok].cpu(),
-            scores=score[ok].float().cpu(),
+            indices=chosen.indices,
+            scores=chosen.scores,
             reason=None,
             text=text,
             level=level,
             seconds=time.perf_counter() - t0,
-            info={
-                "candidates": len(idx),
-                "above_threshold": int(keep.sum()),
-                "eps_m": eps,
-                "min_samples": ms,
-                "best_score": best,
-                "similarity": float(cos[:, 0][keep][ok.to(keep.device)].median()),
-                "best_similarity": best_cos,
-                "min_similarity": floor,
-            },
+            info={**info, "instance": k, "similarity": chosen.similarity},
+            instances=instances,
         )
 
-    def object(self, text: str, negatives: Sequence[str] = ()) -> Selection:
-        """The Gaussians of the object ``text`` (empty Selection with a reason if none)."""
+    def object(
+        self, text: str, negatives: Sequence[str] = (), instance: int | None = None
+    ) -> Selection:
+        """The Gaussians of the object ``text`` (empty Selection with a reason if none).
+
+        Every separate instance is listed in the result (best first). With one instance it
+        is selected; with several, ``instance=K`` selects the K-th and None selects none
+        (:attr:`Selection.ambiguous`). A K that is not one of them is a QueryError; with
+        no instance at all, the result is the empty selection and its reason."""
+        if instance is not None and type(instance) is not int:
+            raise QueryError(f"instance must be an integer index, got {instance!r}")
         c = self.config
         return self._select(
             text,
@@ -467,6 +601,7 @@ class SceneQuery:
             c.object_threshold,
             c.object_eps_m,
             c.object_min_samples,
+            instance,
         )
 
     def part(self, text: str, within: Selection, negatives: Sequence[str] = ()) -> Selection:
@@ -485,6 +620,7 @@ class SceneQuery:
             c.part_threshold,
             c.part_eps_m,
             c.part_min_samples,
+            0,
         )
 
 

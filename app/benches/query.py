@@ -146,7 +146,7 @@ def _evaluate(scene, report, frames, splat_cfg, qcfg, *, part_head: bool = True)
         pm, om = gt.part_mask(f"{obj}/{part}"), gt.object_mask(obj)
         if pm is None or om is None or int(pm.sum()) < MIN_PART_GAUSSIANS:
             continue
-        so = q.object(obj)
+        so = q.object(obj, instance=0)
         sp = q.part(part, so) if part_head else so
         rows.append(
             {
@@ -200,10 +200,10 @@ def _floor(scene, qcfg) -> dict[str, Any]:
         )
 
     for w in (*ABSENT_OBJECTS, *present):
-        row(w, "object", w in present, q.object(w), loose.object(w))
+        row(w, "object", w in present, q.object(w, instance=0), loose.object(w, instance=0))
     parts = {p.partition("/")[::2] for p in gt.part_names}
     for obj in present:
-        so = q.object(obj)
+        so = q.object(obj, instance=0)
         for w in (*ABSENT_PARTS, *sorted(p for o, p in parts if o == obj)):
             row(w, "part", (obj, w) in parts, q.part(w, so), loose.part(w, so), obj)
     ok = [(r["count"] == 0) != r["present"] for r in rows]
@@ -225,12 +225,12 @@ def _latency(scene, qcfg, n: int = 100_000, repeats: int = 20) -> dict[str, Any]
     q.texts("mug", []), q.texts("handle", [])  # encodings cached, as in the UI
     q.spacing()
     t0 = time.perf_counter()
-    q.object("mug")  # first query decodes every Gaussian once (cached until latents change)
+    q.object("mug", instance=0)  # the first query decodes every Gaussian (cached until they change)
     first_ms = (time.perf_counter() - t0) * 1000
     times, obj_t, part_t, counts = [], [], [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        so = q.object("mug")
+        so = q.object("mug", instance=0)
         sp = q.part("handle", so)
         times.append(time.perf_counter() - t0)
         obj_t.append(so.seconds)

@@ -470,7 +470,7 @@ def segmentation_rows(ss: SeedScene, pairs, config, with_baseline: bool) -> list
         om = gt.object_mask(obj)
         if om is None:
             continue
-        so = q.object(obj)
+        so = q.object(obj, instance=0)
         row = {
             "seed": ss.seed,
             "pair": f"{obj}/{part}" if part else obj,

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from app.dataset_args import finite_float
+from app.dataset_args import finite_float, int_at_least
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -19,8 +19,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description=(
             "Decode every Gaussian's features, compare them with the object text against "
             "negatives, keep the confident ones and drop outliers; the part is searched "
-            "among the object's Gaussians only. Without --object, lists the geometric "
-            "object proposals (no language model)."
+            "among the object's Gaussians only. When the object text matches several "
+            "separate instances (two mugs), all are listed and none is selected unless "
+            "--instance K picks one (0 = the best ranked). Without --object, lists the "
+            "geometric object proposals (no language model)."
         ),
     )
     p.add_argument("scene", type=Path, help="scene folder written by graspsplats build")
@@ -46,6 +48,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="absolute cosine floor to the object/part text (default: the feature backend's "
         "measured value; -1 turns it off)",
     )
+    p.add_argument(
+        "--instance",
+        type=int_at_least(0),
+        default=None,
+        metavar="K",
+        help="when the object matches several instances, select the K-th of the listed ones "
+        "(the part is then searched in it)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
     return p
@@ -59,6 +69,9 @@ def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[s
         out["score_mean"] = round(float(sel.scores.mean()), 4)
     if sel.info.get("similarity") is not None:
         out["similarity"] = round(float(sel.info["similarity"]), 4)
+    if not is_part:  # every instance the object text matched; which one is selected
+        out["instances"] = [i.summary() for i in sel.instances]
+        out["instance"] = sel.info.get("instance")
     if sel.reason:
         out["reason"] = sel.reason
     if gt is not None and truth_name is not None:
@@ -83,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
     if args.object is None:
         if args.part is not None:
             raise ValueError("query: --part needs --object (a part is searched in an object)")
+        if args.instance is not None:
+            raise ValueError("query: --instance needs --object (it picks one of its instances)")
         props = propose_objects(scene)
         result["proposals"] = [
             {"count": len(s), **s.info, "seconds": round(s.seconds, 4)} for s in props
@@ -101,16 +116,18 @@ def run(args: argparse.Namespace) -> int:
         q = SceneQuery(scene, config=QueryConfig(**kw))
         result["load_text_model_s"] = round(time.perf_counter() - t0, 3)
         q.texts(args.object, args.negatives)  # encode once: the timings are the query's
-        obj = q.object(args.object, args.negatives)
+        obj = q.object(args.object, args.negatives, args.instance)
         name = " ".join(args.object.split())
         result["object"] = _summary(obj, gt, name, False)
-        if args.part is not None:
+        if obj.ambiguous:
+            result["reason"] = f"{obj.reason} with --instance K (0..{len(obj.instances) - 1})"
+        elif args.part is not None:
             q.texts(args.part, args.negatives)
             part = q.part(args.part, obj, args.negatives)
             result["part"] = _summary(part, gt, f"{name}/{' '.join(args.part.split())}", True)
             if part.reason:
                 result["reason"] = part.reason
-        if obj.reason:
+        if obj.reason and not obj.ambiguous:
             result["reason"] = obj.reason
     if args.json:
         print(json.dumps(result))
@@ -123,6 +140,14 @@ def run(args: argparse.Namespace) -> int:
                     f"{key} {r['text']!r}: {r['count']} Gaussians in "
                     f"{r['seconds'] * 1000:.1f} ms{iou}"
                 )
+        obj_out = result.get("object", {})
+        instances = obj_out.get("instances", [])
+        for i, inst in enumerate(instances if len(instances) > 1 else []):
+            mark = " (selected)" if obj_out.get("instance") == i else ""
+            print(
+                f"instance {i}: {inst['count']} Gaussians at {inst['centroid_m']}, "
+                f"similarity {inst['similarity']:.3f}{mark}"
+            )
         for i, pr in enumerate(result.get("proposals", [])):
             print(f"proposal {i}: {pr['count']} Gaussians at {pr['centroid_m']}")
         if "reason" in result:

@@ -66,14 +66,19 @@ def toy_scene(encode, dim: int, seed: int = 0):
     lat = torch.zeros(len(pts), dim)
     for k, (o, p) in words.items():
         lat[seg == k] = encode([o])[0] + encode([p])[0]
+    return passthrough_scene(pts, lat), seg
+
+
+def passthrough_scene(pts: np.ndarray, lat: torch.Tensor) -> GaussianScene:
+    """Opaque Gaussians at ``pts [N,3]`` whose decoded features are ``lat [N,D]`` as given."""
     scene = GaussianScene(
         torch.tensor(pts, dtype=torch.float32),
         latents=lat,
         opacity_logits=torch.full((len(pts),), 3.0),
     )
-    dec = passthrough_decoder(dim)
+    dec = passthrough_decoder(lat.shape[1])
     scene.set_decoder(dec, **decoder_kwargs(dec))
-    return scene, seg
+    return scene
 
 
 @pytest.fixture()
@@ -157,9 +162,10 @@ def test_empty_results_and_bad_input_have_reasons(toy) -> None:
 def test_absent_word_is_stopped_by_the_similarity_floor(toy) -> None:
     scene, _, enc = toy
     # An unknown word is equally near every word (cosine ~0.47 to every Gaussian here) and
-    # still beats "object" / "things" (cosine 0) in the softmax: without a floor it selects.
+    # still beats "object" / "things" (cosine 0) in the softmax: without a floor it matches
+    # the mug and the pan alike, two instances.
     loose = SceneQuery(scene, enc, QueryConfig(min_similarity=-1.0, part_min_similarity=-1.0))
-    assert len(loose.object("teapot")) > 100
+    assert sum(map(len, loose.object("teapot").instances)) > 100
     q = SceneQuery(scene, enc)  # no features metadata: the sim-labels default floors
     assert q.floors == {"object": MIN_SIMILARITY["sim"][0], "part": MIN_SIMILARITY["sim"][1]}
     teapot = q.object("teapot")
@@ -303,8 +309,8 @@ def test_warm_up_runs_the_clustering_even_when_its_query_finds_nothing(toy, monk
 
     scene, _, enc = toy
     calls = []
-    real = sq.dbscan_keep
-    monkeypatch.setattr(sq, "dbscan_keep", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = sq.dbscan_labels
+    monkeypatch.setattr(sq, "dbscan_labels", lambda *a, **k: calls.append(1) or real(*a, **k))
     q = SceneQuery(scene, enc)
     assert len(q.object("object")) == 0  # the warm-up's own query stops before DBSCAN here
     calls.clear()
@@ -335,7 +341,7 @@ def test_the_kept_cluster_is_the_most_similar_one_not_the_largest() -> None:
     picked = set(SceneQuery(big, enc, cfg).object("mug").indices.tolist())
     assert len(picked & set(mug_rows.tolist())) >= 0.9 * len(mug_rows) and not picked & arm_rows
     largest = QueryConfig(min_similarity=0.65, eps_spacing=0.0, keep="largest")
-    by_size = set(SceneQuery(big, enc, largest).object("mug").indices.tolist())
+    by_size = set(SceneQuery(big, enc, largest).object("mug", instance=0).indices.tolist())
     assert len(by_size) > 0.9 * len(arm_rows) and by_size <= arm_rows  # the released rule
     with pytest.raises(ValueError, match="keep"):
         QueryConfig(keep="best")
