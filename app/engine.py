@@ -62,6 +62,7 @@ from robot_io.plans import Plan, PlanConfig
 from splat.config import SplatConfig
 from splat.query import QueryConfig, Selection
 from splat.scene import GaussianScene
+from splat.scene_objects import listed
 from track.config import TrackConfig
 
 if TYPE_CHECKING:
@@ -811,6 +812,9 @@ class Engine:
             part_sel = q.part(part, obj, negatives) if part and not obj.empty else None
             if part and obj.empty:
                 part_sel = Selection.nothing("no object selected", text=part, level="part")
+            if not obj.empty:  # the instance the operator picked joins the object list
+                s = self.scene
+                s.objects = listed(s.objects, obj.indices, object, s.means)
         result = QueryResult(object, part, obj, part_sel, tuple(negatives), self.scene_version)
         with self._lock:
             self.query_result = result
@@ -1940,6 +1944,9 @@ class Engine:
         if not 0 <= index < len(props):
             raise VerbRefusedError(f"select_proposal: no proposal {index}; propose objects first")
         result = QueryResult(f"proposal {index}", "", props[index], None, (), self.scene_version)
+        with self.scene_lock:  # an accepted proposal joins the object list
+            s = self.scene
+            s.objects = listed(s.objects, props[index].indices, "", s.means, "proposal")
         with self._lock:
             self.query_result = result
             self.grasps = None

@@ -202,9 +202,11 @@ def build_scene(
         scene.metadata["features"] = {k: v for k, v in feat_report.items() if "cache" not in k}
     if any(f.labels is not None for f in frames):
         from splat.ground_truth import label_gaussians
+        from splat.scene_objects import truth_objects
 
         gt = label_gaussians(scene.means, [frames[i] for i in train])
         scene.metadata["gt_labels"] = gt.to_metadata()
+        scene.objects = truth_objects(gt.object_names, gt.object_ids, scene.means)
     return BuildResult(scene=scene, report=report, optimisation=result)
 
 

@@ -8,6 +8,8 @@ A scene directory holds:
   Other splat viewers open it and ignore the latents.
 - ``scene.json``: format name, version, latent dimension, decoder config, metadata.
 - ``decoder.pt``: the decoder's ``state_dict`` when the scene has one.
+- ``objects.json``: the object list (:mod:`splat.scene_objects`) when it is not empty; a
+  folder without it (written before lists existed) loads with an empty list.
 - ``.graspsplats``: the marker that says this program wrote the folder (format tag, version).
 
 Files are data: ``scene.json`` names its decoder by one of :data:`splat.decoders.DECODERS`
@@ -50,18 +52,20 @@ from splat.decoders import (
     check_decoder_config,
 )
 from splat.scene import GaussianScene
-from splat.scene_folder import JSON_NAME, PLY_NAME
+from splat.scene_folder import JSON_NAME, OBJECTS_NAME, PLY_NAME
 from splat.scene_folder import is_saved_scene as is_saved_scene  # its home: no torch there
+from splat.scene_objects import objects_from_json, objects_to_json
 
 FORMAT = "graspsplats-scene"
 VERSION = 1
-SCENE_FILES = frozenset({PLY_NAME, JSON_NAME, DECODER_NAME})
+SCENE_FILES = frozenset({PLY_NAME, JSON_NAME, DECODER_NAME, OBJECTS_NAME})
 
 # Files larger than these are refused before they are read. A .ply of 30 M Gaussians with 16
 # latents is ~4 GB; scene.json holds the ground-truth labels (~5.3 bytes per Gaussian) and so
 # grows with the scene: 64 MiB is ~12 M labelled Gaussians.
 MAX_PLY_BYTES = 4 * 2**30
 MAX_JSON_BYTES = 64 * 2**20
+MAX_OBJECTS_BYTES = 64 * 2**20  # ~7 bytes per listed Gaussian index: ~9 M of them
 
 _BASE = (
     ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity"]
@@ -228,7 +232,14 @@ def scene_files(scene: GaussianScene) -> dict[str, bytes]:
         torch.save({k: v.detach().cpu() for k, v in scene.decoder.state_dict().items()}, buf)
         files[DECODER_NAME] = buf.getvalue()
     files[JSON_NAME] = json.dumps(meta, indent=2).encode()
-    limits = {PLY_NAME: MAX_PLY_BYTES, JSON_NAME: MAX_JSON_BYTES, DECODER_NAME: MAX_DECODER_BYTES}
+    if scene.objects:
+        files[OBJECTS_NAME] = objects_to_json(scene.objects, len(scene))
+    limits = {
+        PLY_NAME: MAX_PLY_BYTES,
+        JSON_NAME: MAX_JSON_BYTES,
+        DECODER_NAME: MAX_DECODER_BYTES,
+        OBJECTS_NAME: MAX_OBJECTS_BYTES,
+    }
     for name, data in files.items():
         if len(data) > limits[name]:  # it could be written but never read back
             raise ValueError(
@@ -350,4 +361,7 @@ def load_scene(path: str | os.PathLike[str]) -> GaussianScene:
         scene.decoder = build_decoder(sidecar, dec_cfg, d_ply, sidecar.with_name(DECODER_NAME))
         name = DECODERS[dec_cfg["class"]].name
         scene.decoder_config = {"class": name, "kwargs": dec_cfg.get("kwargs", {})}
+    listing = ply.with_name(OBJECTS_NAME)
+    if meta is not None and os.path.lexists(listing):  # only a scene folder has a list
+        scene.objects = objects_from_json(read_json_file(listing, MAX_OBJECTS_BYTES), listing, n)
     return scene

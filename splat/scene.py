@@ -14,7 +14,9 @@ Parameterisation (what is stored, and so what is optimised and saved):
 - ``decoder`` an ``nn.Module`` or None, with ``decoder_config`` = ``{"class": name,
   "kwargs": {...}}`` so that it can be rebuilt when loaded: a scene file may name only the
   decoders of ``splat.decoders.DECODERS`` (by short name, never a code path), so only those save;
-- ``metadata`` a JSON-serialisable dict (provenance, build report, ...).
+- ``metadata`` a JSON-serialisable dict (provenance, build report, ...);
+- ``objects`` the object list (:mod:`splat.scene_objects`), a tuple of frozen values
+  whose indices point into this scene's Gaussians (a :meth:`GaussianScene.subset` has none).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import math
 from typing import Any
 
 import torch
+
+from splat.scene_objects import SceneObject
 
 SH_C0 = 0.28209479177387814  # Y_0^0 = 1 / (2 sqrt(pi)), as in 3DGS
 
@@ -61,6 +65,7 @@ class GaussianScene:
         decoder: torch.nn.Module | None = None,
         decoder_config: dict[str, Any] | None = None,
         metadata: dict[str, Any] | None = None,
+        objects: tuple[SceneObject, ...] = (),
     ) -> None:
         means = torch.as_tensor(means, dtype=torch.float32)
         if means.ndim != 2 or means.shape[1] != 3:
@@ -86,6 +91,7 @@ class GaussianScene:
         self.decoder = decoder
         self.decoder_config = decoder_config
         self.metadata: dict[str, Any] = dict(metadata or {})
+        self.objects: tuple[SceneObject, ...] = tuple(objects)
         self.validate()
 
     # --- shape checks -------------------------------------------------------------------
@@ -154,20 +160,26 @@ class GaussianScene:
         self.validate()
 
     # --- copies -------------------------------------------------------------------------
-    def _with_params(self, params: dict[str, torch.Tensor], decoder: torch.nn.Module | None):
+    def _with_params(
+        self,
+        params: dict[str, torch.Tensor],
+        decoder: torch.nn.Module | None,
+        objects: tuple[SceneObject, ...],
+    ):
         out = GaussianScene.__new__(GaussianScene)
         for name, t in params.items():
             setattr(out, name, t)
         out.decoder = decoder
         out.decoder_config = copy.deepcopy(self.decoder_config)
         out.metadata = copy.deepcopy(self.metadata)
+        out.objects = objects  # frozen values: shared, not copied
         out.validate()
         return out
 
     def clone(self) -> GaussianScene:
         """A deep copy (tensors detached and cloned, decoder deep-copied)."""
         params = {k: v.detach().clone() for k, v in self.params().items()}
-        return self._with_params(params, copy.deepcopy(self.decoder))
+        return self._with_params(params, copy.deepcopy(self.decoder), self.objects)
 
     def subset(self, mask: torch.Tensor) -> GaussianScene:
         """The Gaussians selected by a bool mask [N] or an index tensor [M] (copies; the
@@ -176,13 +188,13 @@ class GaussianScene:
         if mask.dtype == torch.bool and mask.shape != (len(self),):
             raise ValueError(f"subset: bool mask must be [{len(self)}], got {tuple(mask.shape)}")
         params = {k: v.detach()[mask].clone() for k, v in self.params().items()}
-        return self._with_params(params, self.decoder)
+        return self._with_params(params, self.decoder, ())  # its indices name other Gaussians
 
     def to(self, device: str | torch.device) -> GaussianScene:
         """A copy on ``device`` (the decoder is moved, not copied)."""
         params = {k: v.detach().to(device) for k, v in self.params().items()}
         decoder = self.decoder.to(device) if self.decoder is not None else None
-        return self._with_params(params, decoder)
+        return self._with_params(params, decoder, self.objects)
 
     # --- decoder ------------------------------------------------------------------------
     def set_decoder(self, decoder: torch.nn.Module | None, **kwargs: Any) -> None:

@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 PLY_NAME, JSON_NAME = "scene.ply", "scene.json"
+OBJECTS_NAME = "objects.json"  # the object list (splat.scene_objects); absent = none listed
 
 
 def is_saved_scene(path: str | os.PathLike[str], *, or_file_in_one: bool = False) -> bool:
