@@ -5,9 +5,12 @@
 Query (paper §3.4, released code's working values): decode every Gaussian's latent with the
 object head, take the cosine similarity to the positive text and the negatives ("object",
 "things", plus the user's), softmax over them with a temperature, keep the Gaussians whose
-positive probability exceeds τ, and drop spatial outliers with DBSCAN. A part query does the
-same with the part head, restricted to the object's Gaussians. Nothing here mutates the
-scene: everything runs under ``no_grad`` on read-only views of its tensors.
+positive probability exceeds τ, and drop spatial outliers with DBSCAN. Each separate cluster
+that is not a fragment is an instance (two mugs): all are returned, ranked, and one is
+selected only when it is alone or the caller names it. A part query does the same with the
+part head, restricted to the object's (instance's) Gaussians, and keeps its best cluster.
+Nothing here mutates the scene: everything runs under ``no_grad`` on read-only views of its
+tensors.
 
 Speed: for the two-layer :class:`~splat.features.distill.FeatureDecoder` the cosines are
 computed without materialising the C-dimensional features: with hidden ``h``, head
@@ -91,7 +94,8 @@ class QueryConfig:
     instance_mass_ratio: float = 0.3
     """A cluster after the first is another instance of the word (not a fragment) when its
     similarity mass is at least this share of the first's: two copies of one object give
-    ~1; a DBSCAN-split mug handle is ~20 % of the mug's Gaussians at the same cosine; a
+    ~1 (0.97 on a simulated two-mug table); a DBSCAN-split mug handle holds 8-20 % of the
+    mug's Gaussians at the same cosine (sim mug: 34-45 of ~460; the test toy: 60 of 310); a
     smaller object of the same word (a 6 cm cup beside an 8 cm mug) has ~(6/8)² = 56 % of
     its surface. Lesser clusters are dropped, as before instances existed."""
     instance_margin_ratio: float = 0.5
