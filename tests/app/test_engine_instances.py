@@ -90,3 +90,20 @@ def test_the_ui_draws_each_instance_and_passes_the_chosen_one() -> None:
     finally:
         eng.close()
         server.stop()
+
+
+def test_an_accepted_proposal_joins_the_object_list() -> None:
+    from splat.proposals import propose_objects
+
+    enc = TableTextEncoder(WORDS)
+    scene, seg, _ = two_mug_scene(enc.encode, enc.dim)
+    with _engine() as eng:
+        eng.scene = scene
+        eng.proposals = propose_objects(scene)
+        assert len(eng.proposals) == 3  # two mugs and the pan stand on the table
+        eng.submit("select_proposal", index=0).result()
+        eng.submit("select_proposal", index=0).result()  # accepted twice: listed once
+        (obj,) = scene.objects
+        assert obj.source == "proposal" and obj.id == "object-1"
+        assert np.array_equal(obj.indices, np.sort(eng.proposals[0].indices.numpy()))
+        assert len(set(seg[obj.indices])) == 1  # one object's Gaussians

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -95,3 +96,11 @@ def test_build_with_sim_features_fills_report_and_labels(tmp_path) -> None:
     gt = scene_ground_truth(r.scene)
     assert gt is not None and "mug" in gt.object_names and gt.known.mean() > 0.5
     assert r.scene.decoder is not None and r.scene.metadata["features"]["backend"] == "sim"
+    # The simulator's names fill the object list (the setting, such as the table, is not
+    # an object), each on the Gaussians labelled with it.
+    listed = {o.words: o for o in r.scene.objects}
+    assert "mug" in listed and "table" not in listed
+    for name, o in listed.items():
+        assert o.source == "truth" and np.array_equal(
+            o.indices, np.nonzero(gt.object_mask(name))[0]
+        )
