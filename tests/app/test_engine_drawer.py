@@ -42,7 +42,7 @@ class _LabelQuery:
             return Selection.nothing(f"no Gaussian labelled {text!r}", text=text, level=level)
         return Selection(idx, torch.ones(len(idx)), None, text, level)
 
-    def object(self, text: str, negatives=()):
+    def object(self, text: str, negatives=(), instance=None):
         obj = np.array([p.split("/")[0] for p in self.parts])
         return self._sel(obj == text, text, "object")
 

@@ -108,7 +108,7 @@ def test_engine_plan_place_on_puts_the_mug_in_the_pan_and_keeps_the_selection(
     pan_idx = torch.arange(n0, len(grown))
 
     class PanQuery:
-        def object(self, text, negatives=()):
+        def object(self, text, negatives=(), instance=None):
             if text != "pan":
                 return Selection.nothing("nothing scored above the threshold", text=text)
             return Selection(pan_idx, torch.ones(len(pan_idx)), text=text)
