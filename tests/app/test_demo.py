@@ -93,7 +93,9 @@ def test_demo_cli_serves_scans_and_exits() -> None:
         [*cmd, *fast, "--no-browser-hint", "--exit-after", "0"],
         capture_output=True,
         text=True,
-        timeout=80,
+        # A hang guard, not a speed target: 32-38 s idle, 80 s was passed with 4-8 jobs on
+        # the 2 cores.
+        timeout=400,
         env=env,
         cwd=Path(__file__).resolve().parents[2],
     )

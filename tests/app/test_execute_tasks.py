@@ -35,6 +35,7 @@ def test_pick_place_home_is_planned_approved_once_and_lands_on_target(
 
     rc = main([*args, "--approve", token])
     out = capsys.readouterr().out
+    assert "{\n" in out, out[-3000:]  # the run's JSON, or what it said instead
     result = json.loads(out[out.index("{\n") :])
     assert [e["kind"] for e in result["executions"]] == ["grasp", "place", "home"], result
     assert result["ok"] and rc == 0, result
