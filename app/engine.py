@@ -62,6 +62,7 @@ from robot_io.plans import Plan, PlanConfig
 from splat.config import SplatConfig
 from splat.query import QueryConfig, Selection
 from splat.scene import GaussianScene
+from splat.scene_objects import listed
 from track.config import TrackConfig
 
 if TYPE_CHECKING:
@@ -159,6 +160,8 @@ class QueryResult:
 
     @property
     def reason(self) -> str | None:
+        if self.object.ambiguous:  # "2 instances of 'mug': choose one"
+            return self.object.reason
         if self.object.empty:
             return f"object {self.object_text!r}: {self.object.reason}"
         if self.part is not None and self.part.empty:
@@ -175,6 +178,9 @@ class QueryResult:
                 self.object.seconds + (self.part.seconds if self.part is not None else 0.0), 4
             ),
         }
+        if len(self.object.instances) > 1:
+            out["instances"] = [i.summary() for i in self.object.instances]
+            out["instance"] = self.object.info.get("instance")
         if self.reason:
             out["reason"] = self.reason
         return out
@@ -587,8 +593,19 @@ class Engine:
     def build(self) -> GaussianScene:
         return self._call("build")
 
-    def query(self, object: str, part: str = "", negatives: Sequence[str] = ()) -> QueryResult:
-        return self._call("query", object=object, part=part, negatives=tuple(negatives))
+    def query(
+        self,
+        object: str,
+        part: str = "",
+        negatives: Sequence[str] = (),
+        instance: int | None = None,
+    ) -> QueryResult:
+        """Select ``object`` (and ``part`` in it). When the object text matches several
+        instances, none is selected unless ``instance`` names one (0 = the best ranked);
+        the result lists them all."""
+        return self._call(
+            "query", object=object, part=part, negatives=tuple(negatives), instance=instance
+        )
 
     def propose_grasps(self) -> GraspResult:
         return self._call("propose_grasps")
@@ -781,6 +798,7 @@ class Engine:
         part: str = "",
         negatives: tuple[str, ...] = (),
         thresholds: tuple[float, float] | None = None,  # object, part; None: the config's
+        instance: int | None = None,
     ) -> QueryResult:
         object, part = (object or "").strip(), (part or "").strip()
         if not object:
@@ -791,10 +809,13 @@ class Engine:
             if thresholds is not None:
                 cfg = replace(cfg, object_threshold=thresholds[0], part_threshold=thresholds[1])
             q.config = cfg
-            obj = q.object(object, negatives)
+            obj = q.object(object, negatives, instance)
             part_sel = q.part(part, obj, negatives) if part and not obj.empty else None
             if part and obj.empty:
                 part_sel = Selection.nothing("no object selected", text=part, level="part")
+            if not obj.empty:  # the instance the operator picked joins the object list
+                s = self.scene
+                s.objects = listed(s.objects, obj.indices, object, s.means)
         result = QueryResult(object, part, obj, part_sel, tuple(negatives), self.scene_version)
         with self._lock:
             self.query_result = result
@@ -1937,6 +1958,9 @@ class Engine:
         if not 0 <= index < len(props):
             raise VerbRefusedError(f"select_proposal: no proposal {index}; propose objects first")
         result = QueryResult(f"proposal {index}", "", props[index], None, (), self.scene_version)
+        with self.scene_lock:  # an accepted proposal joins the object list
+            s = self.scene
+            s.objects = listed(s.objects, props[index].indices, "", s.means, "proposal")
         with self._lock:
             self.query_result = result
             self.grasps = None
@@ -2188,7 +2212,8 @@ def _done_message(verb: str, result: Any) -> str:
         if result.reason:
             return f"query: {result.reason}"
         part = f", part {s['part_count']}" if s["part_count"] is not None else ""
-        return f"selected {s['object_count']} Gaussians of {s['object']!r}{part}"
+        which = f" (instance {s['instance']} of {len(s['instances'])})" if "instances" in s else ""
+        return f"selected {s['object_count']} Gaussians of {s['object']!r}{which}{part}"
     if verb == "propose_grasps" and isinstance(result, GraspResult):
         return f"{len(result.grasps)} grasps" if result.grasps else f"no grasp: {result.reason}"
     if verb.startswith("plan_") and isinstance(result, PreparedPlan):

@@ -24,6 +24,7 @@ names the words it runs and is made anew when they change (:class:`QueryPress`).
 
 from __future__ import annotations
 
+import colorsys
 import logging
 import threading
 import time
@@ -262,13 +263,15 @@ class QueryPress:
     part: str
     negatives: str  # as typed: comma-separated
     thresholds: tuple[float, float]  # (object, part)
+    instance: int | None = None  # which of several instances; None: ask
 
     def label(self) -> str:
         """The Query button's label: the words it runs."""
         if not self.object.strip():
             return "Query (type an object)"
         words = f"Query '{self.object}'" + (f" / '{self.part}'" if self.part else "")
-        return words + (f", not '{self.negatives}'" if self.negatives.strip() else "")
+        words += f", not '{self.negatives}'" if self.negatives.strip() else ""
+        return words + (f" (instance {self.instance})" if self.instance is not None else "")
 
 
 @dataclass
@@ -359,6 +362,9 @@ class OperatorUI:
                 "Object threshold", 0.0, 1.0, 0.01, q.object_threshold
             )
             self.part_threshold = gui.add_slider("Part threshold", 0.0, 1.0, 0.01, q.part_threshold)
+            self.instance_number = gui.add_number(
+                "Instance", -1, min=-1, step=1, hint="-1: ask when the object matches several"
+            )
             self._query_at = self._query_fields()  # the words the Query button runs
             self.query_button = gui.add_button(self._query_at.label(), icon=viser.Icon.SEARCH)
             self.proposals_button = gui.add_button("Object proposals (click one)")
@@ -923,6 +929,7 @@ class OperatorUI:
             self.part_text.value,
             self.negatives_text.value,
             (float(self.object_threshold.value), float(self.part_threshold.value)),
+            None if self.instance_number.value < 0 else int(self.instance_number.value),
         )
 
     def _query_inputs(self) -> tuple[Any, ...]:
@@ -932,6 +939,7 @@ class OperatorUI:
             self.negatives_text,
             self.object_threshold,
             self.part_threshold,
+            self.instance_number,
         )
 
     def _on_gui_message(self, client_id: int, uuid: str, handle: Any) -> None:
@@ -974,7 +982,8 @@ class OperatorUI:
 
     def _send_query_fields(self, client: Any, press: QueryPress) -> None:
         """Show ``client`` the query's fields as ``press`` holds them."""
-        values = (press.object, press.part, press.negatives, *press.thresholds)
+        instance = -1 if press.instance is None else press.instance
+        values = (press.object, press.part, press.negatives, *press.thresholds, instance)
         for handle, value in zip(self._query_inputs(), values, strict=True):
             send_value(client, handle, value)
 
@@ -994,6 +1003,7 @@ class OperatorUI:
             part=press.part,
             negatives=negatives,
             thresholds=press.thresholds,
+            instance=press.instance,
         ):
             with self._lock:
                 self._query_ran = before
@@ -1315,7 +1325,7 @@ class OperatorUI:
                     f" (the fields changed since Query was pressed: now '{now.object}' / "
                     f"'{now.part}'; press Query to run them)"
                 )
-            self.selection_md.content = text
+            self.selection_md.content = text + _instances_text(result)
         self._draw_selection_nodes()
 
     def _draw_selection_nodes(self) -> None:
@@ -1357,6 +1367,28 @@ class OperatorUI:
                         f"{root}/{name}", p, colors, point_size=size, point_shading="flat"
                     )
                 )
+        self._draw_instance_nodes(result, means)
+
+    def _draw_instance_nodes(self, result: Any, means: np.ndarray) -> None:
+        """Several instances of the object: each drawn in its own colour with its number, so
+        the operator can pick one with "Instance" (listed by :func:`_instances_text`)."""
+        instances = result.object.instances
+        if len(instances) < 2:
+            return
+        for k, inst in enumerate(instances):
+            idx = inst.indices.cpu().numpy()
+            rgb = (255 * np.array(colorsys.hsv_to_rgb(k / len(instances), 0.8, 1.0))).astype(
+                np.uint8
+            )
+            name = f"/world/selection/instance_{k}"
+            self._selection_nodes += [
+                self.server.scene.add_point_cloud(
+                    name, means[idx], np.tile(rgb, (len(idx), 1)), point_size=0.006
+                ),
+                self.server.scene.add_label(
+                    f"{name}_label", f"instance {k}", position=inst.centroid_m
+                ),
+            ]
 
     def _overlay_note(self, text: str) -> None:
         """The page's line on what the 3-D view dropped or moved, and why."""
@@ -1563,6 +1595,20 @@ class OperatorUI:
         self._closed = True
         if self.joints is not None:
             self.joints.stop()
+
+
+def _instances_text(result: Any) -> str:
+    """The selection's list of instances, when the object matched several."""
+    instances = result.object.instances
+    if len(instances) < 2:
+        return ""
+    lines = []
+    for k, inst in enumerate(instances):
+        c = ", ".join(f"{v:.3f}" for v in inst.centroid_m)
+        lines.append(
+            f"- instance {k}: {len(inst)} Gaussians at ({c}), similarity {inst.similarity:.2f}"
+        )
+    return "\n\n" + "\n".join(lines)
 
 
 def _node_name(text: str) -> str:
