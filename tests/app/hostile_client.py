@@ -77,8 +77,9 @@ class HostileClient:
         self.ws.close()
 
 
-def settle(condition, timeout_s: float = 5.0, what: str = "the server") -> None:
-    """Wait until ``condition()`` holds (the server handles messages on its own loop)."""
+def settle(condition, timeout_s: float = 30.0, what: str = "the server") -> None:
+    """Wait until ``condition()`` holds (the server handles messages on its own loop); the
+    timeout guards a hang, and a loaded machine may take seconds."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         if condition():

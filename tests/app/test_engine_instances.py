@@ -72,20 +72,7 @@ def test_the_ui_draws_each_instance_and_passes_the_chosen_one() -> None:
         assert "2 instances of 'mug': choose one" in md
         assert "- instance 0:" in md and "- instance 1:" in md
         assert len(ui._selection_nodes) == 4  # a cloud and a label per instance
-
-        class Ev:
-            client = None
-            client_id = 7
-
-        sent = []
-        ui._submit = lambda event, verb, **kw: sent.append((verb, kw))
-        ui.object_text.value = "mug"
-        ui.instance_number.value = 1
-        ui._on_query(Ev())
-        assert sent[-1][0] == "query" and sent[-1][1]["instance"] == 1
-        ui.instance_number.value = -1
-        ui._on_query(Ev())
-        assert sent[-1][1]["instance"] is None
+        # (The Instance field is one of the query's fields: tests/app/test_ui_query.py.)
         ui.close()
     finally:
         eng.close()

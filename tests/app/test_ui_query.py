@@ -92,3 +92,20 @@ def test_a_query_reads_the_fields_as_they_were_at_the_press(page, sent) -> None:
     assert asked["object"] == "mug" and asked["part"] == "handle", asked
     assert ("Part", "handle") in sent  # the page shows what ran
     assert ui.query_button.label == "Query 'mug' / 'rim'"  # ... and what a press runs now
+
+
+def test_the_instance_is_one_of_the_fields_its_button_names(page) -> None:  # noqa: F811
+    ui, _, submitted = page
+    op = ui.connect()
+    assert _unlock(ui, op) == "operator controls unlocked"
+    op.update(ui.object_text, {"value": "mug"})
+    op.update(ui.instance_number, {"value": 1})
+    settle(lambda: ui.query_button.label == "Query 'mug' (instance 1)", what="the label")
+    op.press(ui.query_button)
+    settle(lambda: _queries(submitted), what="the query")
+    assert _queries(submitted)[-1]["instance"] == 1
+    op.update(ui.instance_number, {"value": -1})  # -1: ask when it matches several
+    settle(lambda: ui.query_button.label == "Query 'mug'", what="the label")
+    op.press(ui.query_button)
+    settle(lambda: len(_queries(submitted)) == 2, what="the second query")
+    assert _queries(submitted)[-1]["instance"] is None
