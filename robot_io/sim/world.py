@@ -1,9 +1,12 @@
 """The simulated FR3 tabletop: franky-sim's MuJoCo FR3, a table, library objects, cameras.
 
-The arm runs in franky-sim's real-time loop on a background thread and speaks the libfranka
-protocol on a loopback address, so the same franky code that drives a real FR3 drives it.
-Rendering reads a copy of the physics state taken under a lock, so renders never see a
-half-stepped world and always carry the exact camera pose they were rendered from.
+The arm runs in franky-sim's real-time loop and speaks the libfranka protocol on a loopback
+address, so the same franky code that drives a real FR3 drives it. The loop runs in a
+process of its own (:mod:`robot_io.sim.physics`, ``SimConfig.process="own"``) that publishes
+each step's state; this process keeps a copy of the same model for rendering and queries.
+With ``process="in"`` it runs on a background thread here instead. Rendering reads a copy of
+the physics state taken under a lock, so renders never see a half-stepped world and always
+carry the exact camera pose they were rendered from.
 """
 
 from __future__ import annotations
@@ -100,12 +103,23 @@ class SimConfig:
     # this [N] (franky's default collision threshold is 30 N). None: no reflex, as in
     # franky-sim; off by default, as the simulated tasks were tuned without it.
     reflex_force_n: float | None = None
+    # Where franky-sim's 1 kHz physics and server loop runs. "own": a process of its own
+    # (robot_io.sim.physics), so this process's GIL and CPU load (builds, numba, torch,
+    # rendering) cannot stall it into a lost UDP link (issues 23, 26); "in": a thread of
+    # this process, as before (the fallback, and the twin to compare against).
+    process: str = "own"
+    # Nice value of the physics process relative to this one ("own" only). -5 gives it about
+    # 3× the CPU share of a nice-0 process when the cores are contended; it sleeps most of
+    # each 1 ms step, so it cannot starve the rest. Needs root; without it, it is ignored.
+    physics_nice: int = -5
 
     def __post_init__(self) -> None:
         if self.depth_pass not in ("shared", "separate"):
             raise ValueError(
                 f"SimConfig.depth_pass must be 'shared' or 'separate', got {self.depth_pass!r}"
             )
+        if self.process not in ("own", "in"):
+            raise ValueError(f"SimConfig.process must be 'own' or 'in', got {self.process!r}")
 
 
 @dataclass
@@ -224,6 +238,8 @@ class SimWorld:
         self._render_data = None
         self._render_worker: _RenderWorker | None = None
         self._reflex = None  # robot_io.sim.reflex.ContactReflex when config.reflex_force_n
+        self._physics = None  # robot_io.sim.physics.PhysicsProcess when config.process == "own"
+        self._scene_xml = ""  # the MJCF that was compiled
         self._started = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -231,7 +247,45 @@ class SimWorld:
         if self._started:
             return self
         _require_gl()
-        import franky_sim
+        if self.config.process == "in":
+            sim, self._robot = self._new_simulator()
+            server = self._serve(sim)
+            self._prepare_rendering(sim.model)
+            server.run_async(realtime=self._realtime)
+        else:
+            self._start_physics_process()
+        self._started = True
+        return self
+
+    @property
+    def _realtime(self) -> bool | float:
+        return self.config.realtime if self.config.realtime > 0 else False
+
+    def _start_physics_process(self) -> None:
+        from robot_io.sim.physics import PhysicsProcess
+
+        # The child builds its world while this process builds its copy of the model.
+        physics = PhysicsProcess(self.spec, self.config)
+        sim = None
+        try:
+            sim, self._robot = self._new_simulator()
+            sim.start()  # compiles the model; this copy is never stepped
+            self._sim = sim
+            physics.attach(sim.model, self._scene_xml)
+            self._prepare_rendering(sim.model)
+            self._physics = physics
+            with self._lock:
+                self._data()
+        except BaseException:
+            self._physics = None
+            physics.close()
+            if sim is not None:
+                sim.cleanup()
+            self._sim = None
+            raise
+
+    def _new_simulator(self):
+        """franky-sim's MuJoCo simulator with this world's MJCF, not started: (sim, robot)."""
         import mujoco
         from franky_sim.mujoco_simulator import MujocoSimulator
 
@@ -246,15 +300,24 @@ class SimWorld:
 
         sim = _LockedSimulator()
         sim.init()
-        self._robot = sim.add_robot(position=(0.0, 0.0, self.spec.table.height_m))
+        robot = sim.add_robot(position=(0.0, 0.0, self.spec.table.height_m))
         if self.config.finger_kp_n_per_m is not None:
-            if not hasattr(self._robot, "_kp_hand"):
+            if not hasattr(robot, "_kp_hand"):
                 raise RuntimeError(
                     "SimConfig.finger_kp_n_per_m: this franky-sim's robot has no finger gain "
                     "(_kp_hand); set finger_kp_n_per_m=None"
                 )
-            self._robot._kp_hand = np.full(2, float(self.config.finger_kp_n_per_m))
+            robot._kp_hand = np.full(2, float(self.config.finger_kp_n_per_m))
         self._build_mjcf(sim)
+        self._scene_xml = ET.tostring(sim.scene, encoding="unicode")
+        return sim, robot
+
+    def _serve(self, sim):
+        """Bind franky-sim's server for ``sim``'s robot (this starts ``sim``), arm the reflex
+        and let objects settle; returns the server, its loop not yet running."""
+        import franky_sim
+        import mujoco
+
         # Fall back to the next free loopback address when another simulator holds this one.
         candidates = itertools.chain(
             [self.config.hostname],
@@ -271,14 +334,9 @@ class SimWorld:
             rs = server.robot_servers[0]
             rs._get_state_bytes = lambda: reflex.state_bytes(rs)  # names the reflex
             self._reflex = reflex
-        model.vis.quality.offsamples = self.config.offsamples
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.config.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.config.height)
-        self._tables = self._label_tables(model)
-        self._render_data = mujoco.MjData(model)
         # Let objects settle before the control loop (and anyone watching) starts; the arm is
         # held where franky-sim put it, as its controller is not running yet.
-        robot = self._robot
+        robot = sim.robots[0]
         arm = [*robot._qpos_addrs, *robot._finger_qpos_addrs]
         arm_v = [*robot._dof_addrs, *robot._finger_dof_addrs]
         with self._lock:
@@ -289,9 +347,35 @@ class SimWorld:
                 d.qpos[arm] = q_arm
                 d.qvel[arm_v] = 0.0
             mujoco.mj_forward(model, d)
-        server.run_async(realtime=self.config.realtime if self.config.realtime > 0 else False)
-        self._started = True
-        return self
+        return server
+
+    def _prepare_rendering(self, model) -> None:
+        import mujoco
+
+        model.vis.quality.offsamples = self.config.offsamples
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.config.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.config.height)
+        self._tables = self._label_tables(model)
+        self._render_data = mujoco.MjData(model)
+
+    def _data(self):
+        """The physics state to read (MjData), with ``self._lock`` held: in-process the live
+        one; else this process's copy, brought to the physics process's last step."""
+        if self._physics is not None:
+            self._physics.read_into(self._sim.model, self._sim.data)
+        return self._sim.data
+
+    def _set_state(self, qpos_idx: list[int], qpos_val: list[float], dof_idx: list[int]) -> None:
+        """Teleport joints between two physics steps; the next read sees the change."""
+        from robot_io.sim.physics import apply_set
+
+        if self._physics is not None:
+            self._physics.call(
+                "set", qpos_idx=qpos_idx, qpos_val=[float(v) for v in qpos_val], dof_idx=dof_idx
+            )
+            return
+        with self._lock:
+            apply_set(self.model, self._sim.data, qpos_idx, qpos_val, dof_idx)
 
     def stop(self) -> None:
         if not self._started:
@@ -300,6 +384,13 @@ class SimWorld:
         if self._render_worker is not None:
             self._render_worker.close()
             self._render_worker = None
+        if self._physics is not None:
+            physics, self._physics = self._physics, None
+            try:
+                physics.close()
+            finally:
+                self._sim.cleanup()
+            return
         try:
             self._server.cleanup()
         finally:
@@ -518,7 +609,7 @@ class SimWorld:
     def hostname(self) -> str:
         """Where franky connects to the simulated FR3 (and its gripper)."""
         self._require_started()
-        return self._robot.hostname
+        return self._physics.hostname if self._physics is not None else self._robot.hostname
 
     @property
     def model(self):
@@ -566,6 +657,8 @@ class SimWorld:
 
     @property
     def sim_time_s(self) -> float:
+        if self._physics is not None:
+            return self._physics.time_s()
         return float(self._sim.data.time)
 
     def intrinsics(self) -> np.ndarray:
@@ -579,13 +672,14 @@ class SimWorld:
         """Arm joint angles q [7] and finger positions [2] straight from the physics [rad, m]."""
         self._require_started()
         with self._lock:
-            q = [self._sim.data.qpos[a] for a in self._robot._qpos_addrs]
-            f = [self._sim.data.qpos[a] for a in self._robot._finger_qpos_addrs]
+            d = self._data()
+            q = [d.qpos[a] for a in self._robot._qpos_addrs]
+            f = [d.qpos[a] for a in self._robot._finger_qpos_addrs]
         return np.array(q + f)
 
     def body_pose(self, body_id: int) -> np.ndarray:
         with self._lock:
-            d = self._sim.data
+            d = self._data()
             T = np.eye(4)
             T[:3, :3] = d.xmat[body_id].reshape(3, 3)
             T[:3, 3] = d.xpos[body_id]
@@ -623,12 +717,8 @@ class SimWorld:
         jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}free")
         qadr, vadr = self.model.jnt_qposadr[jid], self.model.jnt_dofadr[jid]
         xyzw = Rotation.from_matrix(np.asarray(T_world_obj)[:3, :3]).as_quat()
-        with self._lock:
-            d = self._sim.data
-            d.qpos[qadr : qadr + 3] = T_world_obj[:3, 3]
-            d.qpos[qadr + 3 : qadr + 7] = [xyzw[3], xyzw[0], xyzw[1], xyzw[2]]
-            d.qvel[vadr : vadr + 6] = 0.0
-            mujoco.mj_forward(self.model, d)
+        q = [*np.asarray(T_world_obj)[:3, 3], xyzw[3], xyzw[0], xyzw[1], xyzw[2]]
+        self._set_state(list(range(qadr, qadr + 7)), q, list(range(vadr, vadr + 6)))
 
     def perturb(self, name: str, T: np.ndarray) -> np.ndarray:
         """Push object ``name`` by ``T`` [4, 4] as an outside hand would; returns the new pose.
@@ -653,17 +743,16 @@ class SimWorld:
         if jid < 0:
             raise ValueError(f"{name!r} has no drawer")
         lo, hi = self.model.jnt_range[jid]
-        with self._lock:
-            self._sim.data.qpos[self.model.jnt_qposadr[jid]] = float(np.clip(opening_m, lo, hi))
-            self._sim.data.qvel[self.model.jnt_dofadr[jid]] = 0.0
-            mujoco.mj_forward(self.model, self._sim.data)
+        m = self.model
+        q = [float(np.clip(opening_m, lo, hi))]
+        self._set_state([int(m.jnt_qposadr[jid])], q, [int(m.jnt_dofadr[jid])])
 
     def drawer_opening(self, name: str) -> float:
         import mujoco
 
         jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}{GEOM_SEP}slide")
         with self._lock:
-            return float(self._sim.data.qpos[self.model.jnt_qposadr[jid]])
+            return float(self._data().qpos[self.model.jnt_qposadr[jid]])
 
     def object_boxes(self, name: str) -> np.ndarray:
         """World-axis bounding boxes of object ``name``'s geoms, ``[G, 2, 3]`` (low, high
@@ -676,7 +765,7 @@ class SimWorld:
         corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
         out = []
         with self._lock:
-            d = self._sim.data
+            d = self._data()
             for g in geoms:
                 c, h = self.model.geom_aabb[g, :3], self.model.geom_aabb[g, 3:]
                 R = d.geom_xmat[g].reshape(3, 3)
@@ -699,7 +788,7 @@ class SimWorld:
         hit = np.array([-1], dtype=np.int32)
         with self._lock:
             dist = mujoco.mj_ray(
-                self.model, self._sim.data, start, np.array([0.0, 0.0, -1.0]), None, 1,
+                self.model, self._data(), start, np.array([0.0, 0.0, -1.0]), None, 1,
                 t.body_of[name], hit,
             )  # fmt: skip
         g = int(hit[0])
@@ -730,7 +819,7 @@ class SimWorld:
         t = self._tables
         out: set[str] = set()
         with self._lock:
-            d = self._sim.data
+            d = self._data()
             for c in d.contact[: d.ncon]:
                 g1, g2 = int(c.geom1), int(c.geom2)
                 for a, b in ((g1, g2), (g2, g1)):
@@ -741,11 +830,16 @@ class SimWorld:
     @property
     def reflexes(self) -> list[tuple[float, float]]:
         """Every contact reflex so far: (simulated time [s], force [N]); ground truth."""
+        if self._physics is not None:
+            return [tuple(e) for e in self._physics.call("reflexes")["events"]]
         return [] if self._reflex is None else list(self._reflex.events)
 
     def pause_server(self) -> None:
         """Stop franky-sim's control loop (the arm goes silent, as if its cable were pulled)."""
         self._require_started()
+        if self._physics is not None:
+            self._physics.call("pause")
+            return
         server = self._server
         server.running = False
         if server.async_thread is not None:
@@ -754,10 +848,10 @@ class SimWorld:
     def resume_server(self) -> None:
         """Restart the control loop after :meth:`pause_server`; clients must reconnect."""
         self._require_started()
-        if not self._server.running:
-            self._server.run_async(
-                realtime=self.config.realtime if self.config.realtime > 0 else False
-            )
+        if self._physics is not None:
+            self._physics.call("resume")
+        elif not self._server.running:
+            self._server.run_async(realtime=self._realtime)
 
     def wait_sim(self, seconds: float, timeout_s: float | None = None) -> None:
         """Block until ``seconds`` of simulated time have passed, within ``timeout_s`` wall time."""
@@ -791,7 +885,7 @@ class SimWorld:
 
         m, rd = self.model, self._render_data
         with self._lock:
-            d = self._sim.data
+            d = self._data()
             rd.qpos[:] = d.qpos
             rd.time = d.time
         mujoco.mj_kinematics(m, rd)
