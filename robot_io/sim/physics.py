@@ -11,12 +11,12 @@ socket; the child applies them between steps and answers once the new state is p
 
 Messages are JSON (no pickles); the state is a memfd (an anonymous file, gone when its last
 user closes it or dies, so no segment can outlive a SIGKILL) mapped by both processes.
-The child runs as ``python -m robot_io.sim.physics FD PARENT_PID``.
+The child runs as ``python -m robot_io.sim.physics_main FD MEMFD PARENT_PID``
+(:mod:`robot_io.sim.physics_main`); this module is what both sides share, and the parent's.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import mmap
@@ -115,30 +115,11 @@ def config_to_json(config) -> dict:
     return asdict(config)
 
 
-def config_from_json(d: dict):
-    """The :class:`~robot_io.sim.world.SimConfig` that :func:`config_to_json` wrote."""
-    from robot_io.sim.world import BoardSpec, FixedCameraSpec, SimConfig
-
-    d = dict(d)
-    d["wrist_offset_m"] = tuple(d["wrist_offset_m"])
-    d["fixed_cameras"] = tuple(
-        FixedCameraSpec(c["name"], tuple(c["eye_m"]), tuple(c["target_m"]))
-        for c in d["fixed_cameras"]
-    )
-    if d["board"] is not None:
-        b = d["board"]
-        d["board"] = BoardSpec(
-            b["image_path"], tuple(b["size_m"]), tuple(b["center_xy_m"]), b["yaw_deg"],
-            b["thickness_m"],
-        )  # fmt: skip
-    return SimConfig(**d)
-
-
-def _send(conn: Connection, msg: dict) -> None:
+def send_msg(conn: Connection, msg: dict) -> None:
     conn.send_bytes(json.dumps(msg).encode())
 
 
-def _recv(conn: Connection) -> dict:
+def recv_msg(conn: Connection) -> dict:
     return json.loads(conn.recv_bytes())
 
 
@@ -168,7 +149,7 @@ class PhysicsProcess:
         }
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "robot_io.sim.physics", str(theirs.fileno()),
+                [sys.executable, "-m", "robot_io.sim.physics_main", str(theirs.fileno()),
                  str(self._memfd), str(os.getpid())],
                 pass_fds=(theirs.fileno(), self._memfd),
                 env=env,
@@ -189,7 +170,7 @@ class PhysicsProcess:
         self.niceness: int | None = None  # the child's nice value, as it reported it
         self._buf: np.ndarray | None = None
         self._seen = -1
-        _send(self._conn, {"spec": spec.to_json(), "config": config_to_json(config)})
+        send_msg(self._conn, {"spec": spec.to_json(), "config": config_to_json(config)})
 
     @property
     def pid(self) -> int:
@@ -209,7 +190,7 @@ class PhysicsProcess:
             self.check_alive()
             try:
                 if self._conn.poll(0.2):
-                    msg = _recv(self._conn)
+                    msg = recv_msg(self._conn)
                     break
             except (EOFError, OSError) as e:
                 self._proc.wait(timeout=5)  # it closed its end: it is exiting
@@ -243,7 +224,7 @@ class PhysicsProcess:
         self._buf = np.empty(1 + nq + nv)
         self.hostname, self.niceness = hello["hostname"], hello["nice"]
         with self._call_lock:
-            _send(self._conn, {"op": "map"})
+            send_msg(self._conn, {"op": "map"})
             self._wait_reply(START_TIMEOUT_S, "the state mapping")
 
     def call(self, op: str, **kwargs) -> dict:
@@ -252,7 +233,7 @@ class PhysicsProcess:
         with self._call_lock:
             self.check_alive()
             try:
-                _send(self._conn, {"op": op, **kwargs})
+                send_msg(self._conn, {"op": op, **kwargs})
             except OSError:
                 self._proc.wait(timeout=5)
                 self.check_alive()
@@ -283,7 +264,7 @@ class PhysicsProcess:
         if self._proc.poll() is None:
             try:
                 with self._call_lock:
-                    _send(self._conn, {"op": "stop"})
+                    send_msg(self._conn, {"op": "stop"})
                 self._proc.wait(timeout=10)
             except (OSError, subprocess.TimeoutExpired):
                 self._proc.kill()
@@ -298,96 +279,3 @@ class PhysicsProcess:
         if self._memfd >= 0:
             os.close(self._memfd)
             self._memfd = -1
-
-
-# ---------------------------------------------------------------------- the child's side
-def _set_niceness(increment: int) -> int:
-    # Lowering the nice value needs root (CAP_SYS_NICE); without it the loop runs at the
-    # parent's. Nice, not SCHED_FIFO: a real-time loop that overran could starve the machine.
-    with contextlib.suppress(PermissionError):
-        os.nice(increment)
-    return os.nice(0)
-
-
-def _serve(conn: Connection, memfd: int, parent_pid: int) -> None:
-    from robot_io.sim.spec import parse_spec
-    from robot_io.sim.world import SimWorld
-
-    first = _recv(conn)
-    config = config_from_json(first["config"])
-    nice = _set_niceness(config.physics_nice)  # before any thread exists: they inherit it
-    world = SimWorld(parse_spec(first["spec"], source="physics process"), config)
-    sim, robot = world._new_simulator()
-    server = world._serve(sim)
-    model, data = sim.model, sim.data
-    state_map = None
-    state = None
-    try:
-        _send(conn, {
-            "signature": model_signature(model, world._scene_xml),
-            "hostname": robot.hostname,
-            "nice": nice,
-        })  # fmt: skip
-        realtime = config.realtime if config.realtime > 0 else False
-        running, tick = True, 0
-        while True:
-            while conn.poll():  # commands, between two steps
-                msg = _recv(conn)  # EOFError: the parent is gone
-                op = msg["op"]
-                reply: dict = {}
-                if op == "stop":
-                    return
-                if op == "map":
-                    state_map = mmap.mmap(memfd, SharedState.nbytes(model.nq, model.nv))
-                    state = SharedState(state_map, model.nq, model.nv)
-                elif op == "set":
-                    apply_set(model, data, msg["qpos_idx"], msg["qpos_val"], msg["dof_idx"])
-                elif op == "pause":
-                    running = False
-                elif op == "resume":
-                    running = True
-                elif op == "reflexes":
-                    reflex = world._reflex
-                    reply["events"] = [] if reflex is None else [list(e) for e in reflex.events]
-                else:
-                    reply["error"] = f"unknown command {op!r}"
-                if state is not None:
-                    reply["seq"] = state.publish(data)
-                _send(conn, reply)
-            if state is None:  # nothing runs until the parent reads the state
-                time.sleep(0.001)
-                continue
-            if running:
-                server.run_once(realtime)
-                state.publish(data)
-            else:  # paused: the arm is silent, and the world stands still, as in-process
-                time.sleep(0.001)
-            tick += 1
-            if tick % PARENT_CHECK_TICKS == 0 and os.getppid() != parent_pid:
-                return  # orphaned (the parent was killed before it could close the socket)
-    except (EOFError, ConnectionError):
-        return  # the parent closed the socket or died
-    finally:
-        server.cleanup()
-        sim.cleanup()
-        if state is not None:
-            state.release()
-        if state_map is not None:
-            state_map.close()
-
-
-def main(argv: list[str] | None = None) -> None:
-    fd, memfd, parent_pid = (int(a) for a in (argv or sys.argv[1:]))
-    conn = Connection(fd)
-    try:
-        _serve(conn, memfd, parent_pid)
-    except Exception as e:  # tell the parent what went wrong, then fail
-        with contextlib.suppress(OSError):
-            _send(conn, {"error": f"{type(e).__name__}: {e}"})
-        raise
-    finally:
-        conn.close()
-
-
-if __name__ == "__main__":
-    main()

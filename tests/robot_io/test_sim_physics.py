@@ -16,12 +16,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from robot_io.sim.physics import (
-    MEMFD_NAME,
-    SharedState,
-    config_from_json,
-    config_to_json,
-)
+from robot_io.sim.physics import MEMFD_NAME, SharedState, config_to_json
+from robot_io.sim.physics_main import config_from_json
 from robot_io.sim.spec import ObjectSpec, SceneSpec
 
 SPEC = SceneSpec(
@@ -65,15 +61,17 @@ def test_a_reader_waits_out_a_write_in_progress():
     """While the counter is odd (the writer is mid-state), a reader never returns."""
     mem, state = _state()
     state.publish(SimpleNamespace(time=1.0, qpos=np.ones(3), qvel=np.ones(2)))
-    seq = np.ndarray((1,), np.int64, mem, 0)
-    body = np.ndarray((6,), np.float64, mem, SharedState.HEADER_BYTES)
-    seq[0] += 1  # a write begins: half of the new state is in
-    body[:3] = 7.0
+    views = {  # the writer's side, by hand
+        "seq": np.ndarray((1,), np.int64, mem, 0),
+        "body": np.ndarray((6,), np.float64, mem, SharedState.HEADER_BYTES),
+    }
+    views["seq"][0] += 1  # a write begins: half of the new state is in
+    views["body"][:3] = 7.0
 
     def finish() -> None:
         time.sleep(0.1)
-        body[3:] = 7.0
-        seq[0] += 1
+        views["body"][3:] = 7.0
+        views["seq"][0] += 1
 
     writer = threading.Thread(target=finish)
     writer.start()
@@ -81,7 +79,7 @@ def test_a_reader_waits_out_a_write_in_progress():
     assert state.read(out) == 4
     writer.join()
     np.testing.assert_array_equal(out, 7.0)  # the whole new state, not the half
-    del seq, body
+    views.clear()
     state.release()
     mem.close()
 
