@@ -1153,13 +1153,10 @@ class Engine:
             self._ride_T = T
             self._emit("ride", None, "", object=name, T=T)
 
-        # The pose of the measured joints, as the FR3 reports it: franky-sim 1.0.4 reports
-        # the desired pose as O_T_EE, up to 12 mm ahead of its arm at a motion's end.
-        fk = self._executor_for(robot).reach.fk
         return HandRider(
             scene,
             mask,
-            lambda: T_world_base @ fk(robot.state().q),
+            lambda: T_world_base @ robot.state().T_base_ee,
             axis=axis,
             rate_hz=self.config.follow.ride_rate_hz,
             lock=self.scene_lock,
