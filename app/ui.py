@@ -1315,11 +1315,7 @@ class OperatorUI:
             if (
                 verb == "query"
                 and ran is not None
-                and (ran.object, ran.part)
-                != (
-                    now.object,
-                    now.part,
-                )
+                and (ran.object, ran.part) != (now.object, now.part)
             ):
                 text += (
                     f" (the fields changed since Query was pressed: now '{now.object}' / "

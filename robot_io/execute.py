@@ -170,7 +170,7 @@ class Executor:
                 res.failed_step = step.label
                 res.log.append(f"{step.label}: {res.reason}")
                 if res.error_kind == "blocked":
-                    self._back_off(plan.steps[:i], res)
+                    self._back_off(plan.steps[:i], last_move, res)
                 break
             res.steps_done = i + 1
             if on_step is not None:
@@ -182,13 +182,12 @@ class Executor:
         res.seconds = time.perf_counter() - t0
         return res
 
-    def _back_off(self, before: list, res: ExecutionResult) -> None:
-        """Retrace the approved path to the last pose before a blocked move (the pre-grasp),
+    def _back_off(self, before: list, blocked: Move, res: ExecutionResult) -> None:
+        """Retrace the approved path to the pose before the ``blocked`` move (the pre-grasp),
         so the open hand does not rest on what stopped it."""
-        moves = [s for s in before if isinstance(s, Move)]
-        if len(moves) < 2:
+        back = next((s for s in reversed(before) if isinstance(s, Move) and s is not blocked), None)
+        if back is None:
             return
-        back = moves[-2]  # moves[-1] is the blocked one
         try:
             self.robot.move(back.T_base_ee, dynamics=back.dynamics)
             res.log.append(f"{back.label}: backed off to it")
@@ -209,7 +208,7 @@ class Executor:
         return False
 
     def _step(
-        self, step, res: ExecutionResult, z0: float | None, last_move: Move | None = None
+        self, step, res: ExecutionResult, z0: float | None, last_move: Move | None
     ) -> tuple[str, str] | None:
         """Run one step; a ``(kind, reason)`` pair when it failed without an exception.
         ``last_move``: the move before this step, where a close must find the hand."""
