@@ -438,8 +438,12 @@ class _Truth:
     def __init__(self, source):
         self.source = source
         self.start = {n: source.object_pose(n) for n in source.object_names}
+        self.start_ee = source.world.ee_pose()  # the hand, as the physics has it
 
-    def report(self, plans, execute_config) -> dict:
+    def report(self, plans, execute_config, carried_from: _Truth | None = None) -> dict:
+        """``carried_from``: the truth taken when a carry (place, put-back) began with the
+        object already in the hand; its landing is then also judged against where the hand's
+        plan carries the object as it sat in the hand (``carry_error_m``)."""
         from robot_io.franky_robot import RobotConfig
 
         world, robot = self.source.world, self.source.robot
@@ -468,6 +472,19 @@ class _Truth:
                 target = (np.asarray(motion) @ self.start[name])[:2, 3]
                 out["target_xy_m"] = np.round(target, 4).tolist()
                 out["xy_error_m"] = round(float(np.linalg.norm(T[:2, 3] - target)), 4)
+            carry = next((p for p in reversed(plans) if p.kind in ("place", "reset")), None)
+            if carried_from is not None and carry is not None:
+                # The plan puts the object, as it was seen in the hand, where it was asked:
+                # an object pushed in the hand by the close lands off its pre-grasp target
+                # by that push (``xy_error_m``), not off this one.
+                put = next(s for s in carry.steps if getattr(s, "label", "") == "place")
+                T_release = carry.T_world_base @ put.T_base_ee
+                in_hand = np.linalg.inv(carried_from.start_ee) @ carried_from.start[name]
+                aim = (T_release @ in_hand)[:2, 3]
+                out["carry_target_xy_m"] = np.round(aim, 4).tolist()
+                out["carry_error_m"] = round(float(np.linalg.norm(T[:2, 3] - aim)), 4)
+                shift = carried_from.start[name][:2, 3] - self.start[name][:2, 3]
+                out["moved_before_carry_m"] = round(float(np.linalg.norm(shift)), 4)
             on = next((p.meta["receptacle"] for p in plans if "receptacle" in p.meta), None)
             if on in self.start:  # a place on another object: does it rest on it?
                 rest = world.rests_on(name, on)

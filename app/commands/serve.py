@@ -286,6 +286,7 @@ class _TaskTruth:
         self._truth_of, self.engine = _Truth, engine
         self.plans: dict[str, object] = {}  # plan hash -> plan, as planned
         self.before = self.task = _Truth(engine.source)  # poses before a motion / the task
+        self.carried_from = None  # poses when a motion began with the hand holding something
         self.done: list = []  # the task's executed plans
 
     def _remember(self, prepared) -> None:
@@ -303,13 +304,15 @@ class _TaskTruth:
         elif ev.kind == "started" and ev.verb in self.MOTION_VERBS:
             if not self.engine.state().hand.get("holding"):  # an empty hand: a task may start
                 self.before = self._truth_of(self.engine.source)
+            else:
+                self.carried_from = self._truth_of(self.engine.source)
         elif ev.kind == "executed":
             plan = self.plans.get(ev.data.get("plan_hash"))
             if plan is not None and plan.kind == "grasp":
-                self.task, self.done = self.before, []
+                self.task, self.done, self.carried_from = self.before, [], None
             if plan is not None:
                 self.done.append(plan)
-            return self.task.report(self.done, self.engine.config.execute)
+            return self.task.report(self.done, self.engine.config.execute, self.carried_from)
         return None
 
 

@@ -413,7 +413,10 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
             home_truth=homed["truth"],
         )
         assert math.dist(mug_xy, clicked) <= PLACE_TOLERANCE_M, (mug_xy, clicked, truth)
-        assert truth["xy_error_m"] <= PLACE_TOLERANCE_M, truth  # where its plan put it
+        # Where its plan put it. The place is planned after the pick, from the mug as the
+        # cameras saw it in the hand: judged against the mug's truth pose in the hand when the
+        # carry began, not before the grasp (one CI run landed 20.7 mm off the latter).
+        assert truth["carry_error_m"] <= PLACE_TOLERANCE_M, truth
         assert truth["tilt_deg"] <= 10.0, truth
         assert truth["gripper_empty"], truth
         # ... and after Home, the arm is home with nothing in the hand, the mug still there.
