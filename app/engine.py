@@ -1193,6 +1193,8 @@ class Engine:
             drawer = _drawer_after(plan, drawer)
             if drawer is not None and plan.meta.get("distance_m", 0) > 0:
                 drawer = {**drawer, "mask": self._slide_masks.pop(plan.content_hash(), None)}
+        if result.ok and plan.meta.get("in_drawer") and follow.released is not None:
+            drawer = _drawer_holds(drawer, follow.released[0])
         if result.ok and plan.kind == "drawer" and plan.meta["distance_m"] < 0:
             self._slide_shut(plan)
         with self._lock:
@@ -1251,12 +1253,16 @@ class Engine:
             )
 
     def _slide_shut(self, plan: Plan) -> None:
-        """A push closed the drawer: its Gaussians slide in by the opening (a push to the
-        closed stop, ``push_press_m``: all of it; else it ends ``push_stop_m`` out)."""
+        """A push closed the drawer: its Gaussians, and those of what was put in it, slide
+        in by the opening (a push to the closed stop, ``push_press_m``: all of it; else it
+        ends ``push_stop_m`` out)."""
         import torch
 
         dr = self._drawer or {}
         mask = dr.get("mask")
+        inside = dr.get("contents")
+        if mask is not None and inside is not None and len(inside) == len(mask):
+            mask = mask | inside.to(mask.device)
         d = -float(plan.meta["distance_m"])
         if dr.get("face_m") is None:
             d -= self.config.plan.push_stop_m
@@ -1342,8 +1348,9 @@ class Engine:
         if added:  # the new Gaussians are appended: masks of the old ones grow
             self._reset_selection()
             dr = self._drawer
-            if dr is not None and dr.get("mask") is not None:
-                dr["mask"] = _grown(dr["mask"], added)
+            for key in ("mask", "contents"):
+                if dr is not None and dr.get(key) is not None:
+                    dr[key] = _grown(dr[key], added)
             self._slide_masks = {k: _grown(m, added) for k, m in self._slide_masks.items()}
         msg = f"re-optimised the region {what} left and came to (+{report.added} Gaussians)"
         self._emit("scene", "refine", msg, refine=report.seconds)
@@ -2172,6 +2179,17 @@ def _drawer_after(plan: Plan, drawer: dict | None) -> dict | None:
         "face_m": plan.meta.get("face_m"),  # the bar's outer face beyond the grasp, or None
         "plan": plan.content_hash(),  # the pull (its sliding Gaussians: Engine._slide_masks)
     }
+
+
+def _drawer_holds(drawer: dict | None, mask: Any) -> dict | None:
+    """The opened ``drawer`` after an object (``mask`` [N] bool, its Gaussians) was put in
+    it: what is inside slides with the drawer when it is pushed shut."""
+    if drawer is None or mask is None:
+        return drawer
+    inside = drawer.get("contents")
+    if inside is not None and len(inside) == len(mask):
+        mask = inside | mask.to(inside.device)
+    return {**drawer, "contents": mask}
 
 
 def _step_no(value: Any) -> str:

@@ -234,3 +234,43 @@ def test_a_chain_runs_to_its_end_on_franky_sim(tmp_path):
         assert end[2, 2] > 0.97 and not world.finger_contacts()
         home = np.asarray(src.robot.config.home_q_rad)
         assert np.max(np.abs(src.robot.state().q - home)) < 0.02
+
+
+def test_what_was_put_in_the_opened_drawer_slides_in_with_it_when_pushed_shut(engine):
+    """A place into the opened drawer (its plan says ``in_drawer``) puts the mug among what
+    the drawer holds: the push that shuts the drawer slides the mug's Gaussians in with the
+    drawer's, and the table's stay. (The drawer's state is set as a pull leaves it: the pull
+    needs a drawer query, which test_engine_drawer runs on franky-sim.)"""
+    from robot_io.plans import Plan
+
+    eng = engine
+    n = len(eng.scene)
+    drawer = torch.zeros(n, dtype=torch.bool)
+    drawer[n - 300 :] = True  # the scene's box stands in for the drawer
+    res = eng.execute(eng.plan_grasp(0).plan_hash)
+    assert res.ok, res.reason
+    T_handle = _top_down_grasp((0.55, -0.12)).T_world_grasp
+    eng._drawer = {
+        "T_world_grasp": T_handle,
+        "width_m": 0.02,
+        "n_world": np.array([-1.0, 0.0, 0.0]),  # it opens towards the robot
+        "opening_m": 0.1,
+        "face_m": None,
+        "plan": "a pull",
+        "mask": drawer,
+    }
+    placed = eng.plan_place(0.6, -0.22).plan
+    into = Plan(placed.kind, placed.target, placed.steps, placed.T_world_base)
+    into.meta.update(placed.meta, in_drawer=True)
+    res = eng.execute(eng.submit("adopt_plan", plan=into).result().plan_hash)
+    assert res.ok, res.reason
+    mug0, box0 = _mug_xy(eng), eng.scene.means[drawer].mean(0).numpy()[:2]
+    table0 = eng.scene.means[: n - 600].clone()
+    res = eng.execute(eng.plan_close_drawer().plan_hash)
+    assert res.ok, res.reason
+    slid = 0.1 - eng.config.plan.push_stop_m  # a push short of the closed stop
+    np.testing.assert_allclose(_mug_xy(eng) - mug0, [slid, 0.0], atol=1e-5)
+    np.testing.assert_allclose(
+        eng.scene.means[drawer].mean(0).numpy()[:2] - box0, [slid, 0.0], atol=1e-5
+    )
+    assert torch.equal(eng.scene.means[: n - 600], table0)
