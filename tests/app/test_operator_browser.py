@@ -85,11 +85,21 @@ class _Server:
             cwd=ROOT,
         )
         self.lines: list[str] = []
+        self.t0, self.stamps = time.monotonic(), []  # when each line came [s since start]
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         for line in self.proc.stdout:
+            self.stamps.append(time.monotonic() - self.t0)
             self.lines.append(line.rstrip("\n"))
+
+    def save_log(self, path: Path, marks: list[tuple[float, str]] = ()) -> None:
+        """Every line with its time, and the test's ``marks`` (monotonic time, what), for
+        reading a slow or failed run afterwards."""
+        rows = list(zip(list(self.stamps), list(self.lines)))
+        rows += [(t - self.t0, f"---- test: {what}") for t, what in marks]
+        rows.sort(key=lambda r: r[0])
+        path.write_text("".join(f"{t:8.1f} s  {ln}\n" for t, ln in rows))
 
     def said(self, n: int = 40) -> str:
         return "\n".join(self.lines[-n:])
@@ -135,12 +145,14 @@ class _Phases:
     def __init__(self) -> None:
         self.t0 = self.t = time.monotonic()
         self.rows: list[tuple[str, float]] = []
+        self.ends: list[tuple[float, str]] = []  # when each phase ended (monotonic)
         self.notes: dict[str, object] = {}
 
     def __call__(self, name: str) -> None:
         now = time.monotonic()
         self.rows.append((name, round(now - self.t, 1)))
         self.t = now
+        self.ends.append((now, name))
 
     def write(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -426,3 +438,4 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
     finally:
         server.stop()
         phase.write(ARTIFACTS / "operator_browser_phases.json")
+        server.save_log(ARTIFACTS / "operator_browser_server.log", phase.ends)
