@@ -393,11 +393,15 @@ def _open_close(eng, src, t: Trial, args) -> None:
     if opened < 0.8 * args.open_m:
         raise _TrialFailedError(f"the drawer opened {opened:.3f} m of the asked {args.open_m:g} m")
     t.stage = "plan close"
-    _execute(eng, t, eng.plan_close_drawer(), "close")
+    closing = eng.plan_close_drawer()
+    res = _execute(eng, t, closing, "close")
     shut = src.world.drawer_opening("drawer")
     t.truth["after_close_m"] = round(shut, 4)
     t.stage = "done"
-    if shut > SHUT_M:
+    if shut > SHUT_M:  # what ran, and where the hand really stood after it, for the reader
+        t.truth["failed_plan"] = closing.description
+        t.truth["failed_log"] = res.log
+        t.truth["hand_after_m"] = np.round(src.world.ee_pose()[:3, 3], 4).tolist()
         raise _TrialFailedError(f"the drawer stayed {shut:.3f} m open after the push")
 
 
