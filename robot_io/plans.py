@@ -551,6 +551,10 @@ def push_plan(
         # The arm trails its moving target by ~7 mm in franky-sim (the drawer was left at the
         # trail, 6 mm open, on seed 0): held at the end, it gets there.
         Wait("settle", config.settle_s),
+        # The shut fingertips meet where they press the bar: pressed, the bar can wedge
+        # between them, and they pinch it as the press eases; opened, they let it go
+        # before the retreat (one that did not dragged the drawer 2.7 cm open again).
+        Open("let go", config.open_width_m),
         Move("retreat", T_base_world @ back, config.transit_dynamics),
     )
     meta = {

@@ -159,9 +159,10 @@ def test_a_joint_move_is_reach_checked_along_its_way():
 def test_closing_a_drawer_pushes_its_handle_with_the_fingers_shut():
     T = _top_down((0.55, -0.4, 0.1))
     plan = push_plan(T, (-2.0, 0.0, 0.0), 0.10, np.eye(4), target="drawer")
-    labels = ["shut fingers", "pre-push", "push", "settle", "retreat"]
-    assert [s.label for s in plan.steps] == labels  # held at the push's end, then back
+    labels = ["shut fingers", "pre-push", "push", "settle", "let go", "retreat"]
+    assert [s.label for s in plan.steps] == labels  # held at the push's end, opened, back
     assert plan.steps[0].width_m == 0.0 and plan.meta["distance_m"] == -0.10
+    assert plan.steps[4].width_m == PlanConfig().open_width_m  # no bar pinched on the way
     front, push, back = (m.T_base_ee[:3, 3] for m in plan.moves)
     np.testing.assert_allclose(front, T[:3, 3] + [-0.15, 0, 0])  # in front of the open handle
     np.testing.assert_allclose(push, T[:3, 3] + [-0.015, 0, 0])  # short of the closed one
