@@ -132,8 +132,9 @@ class VerbCancelledError(RuntimeError):
 
 @dataclass(frozen=True)
 class Event:
-    """What listeners hear. ``kind``: started, progress, finished, failed, cancelled, scene,
-    selection, grasps, plan, executed, track, log."""
+    """What listeners hear. ``kind``: started, progress, finished, failed (``error``: the
+    exception's class name), cancelled, scene, selection, grasps, plan, approved (the gate
+    issued the approval of ``plan_hash``, just before its motion), executed, track, log."""
 
     kind: str
     verb: str | None = None
@@ -555,7 +556,7 @@ class Engine:
             msg = f"{verb} failed: {type(e).__name__}: {e}"
             with self._lock:
                 self._status, self._error = msg, msg
-            self._emit("failed", verb, msg)
+            self._emit("failed", verb, msg, error=type(e).__name__)
             raise
         finally:
             with self._lock:
@@ -1027,6 +1028,15 @@ class Engine:
             if approval.token in self._used_tokens:
                 raise VerbRefusedError("execute: this plan was already executed; plan again")
             self._used_tokens.add(approval.token)
+        chain = self.chain if self._busy == "execute_chain" else None
+        self._emit(
+            "approved",
+            "execute",
+            f"approved plan {prepared.plan_hash[:12]}",
+            prepared=prepared,
+            plan_hash=prepared.plan_hash,
+            chain_hash=None if chain is None else chain.chain_hash,
+        )
         follow = self._follower(prepared.plan)
         try:
             result = self._executor_for(robot).execute(

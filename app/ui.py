@@ -39,6 +39,7 @@ import viser
 from app.command_lock import CommandLock
 from app.engine import Engine, Event, VerbRefusedError
 from app.gui_guard import NOT_YOURS, guard_gui_updates, send_value
+from app.history import HistoryLog, RefusalBudget, history_md
 from app.operator_words import (
     count_words,
     plan_duration_s,
@@ -77,6 +78,7 @@ class UIConfig:
     splat_opacity_min: float = 0.02  # Gaussians fainter than this are not sent
     joint_rate_hz: float = 15.0  # robot pose updates [Hz]
     track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
+    history_shown: int = 15  # the History panel's last entries
     scenes_dir: Path = DEFAULT_ROOT  # Save and Load stay inside this folder
     unlock: UnlockLimitConfig = field(default_factory=UnlockLimitConfig)  # passcode back-off
 
@@ -295,10 +297,19 @@ class _Split:
 class OperatorUI:
     """The operator page for ``engine`` on ``server``; see the module docstring."""
 
-    def __init__(self, server: viser.ViserServer, engine: Engine, config: UIConfig = UIConfig()):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        engine: Engine,
+        config: UIConfig = UIConfig(),
+        *,
+        history: HistoryLog | None = None,  # the run's log (None: no History panel)
+    ):
         self.server = server
         self.engine = engine
         self.config = config
+        self.history = history
+        self._refusal_budget = RefusalBudget()  # a client's refusals in the log, at most
         self.store = SceneStore(Path(config.scenes_dir))
         self._lock = threading.RLock()
         self._command = CommandLock()  # the one client that holds the operator controls
@@ -424,6 +435,15 @@ class OperatorUI:
                 self.move_object = gui.add_dropdown("Object to move (sim)", names)
                 self.move_button = gui.add_button("Move it like a person would (sim)")
                 self.move_button.on_click(self._on_move)
+        self.history_folder = gui.add_folder("History")
+        with self.history_folder:
+            self.history_md = gui.add_markdown("history: not kept (no run folder)")
+            if history is not None:
+                self.export_button = gui.add_button(
+                    "Export run (save the scene beside the log)", icon=viser.Icon.DOWNLOAD
+                )
+                self.export_button.on_click(self._on_export)
+        self._history_lock = threading.Lock()  # the panel shows the log's latest state last
 
         self._wire()
         # Shared inputs are the operator's: a viewer's change never reaches viser.
@@ -455,6 +475,9 @@ class OperatorUI:
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         engine.add_listener(self._on_event)
+        if history is not None:
+            history.add_listener(lambda _entry: self._show_history())
+            self._show_history()
         self.status.set("idle")
 
     # ------------------------------------------------------------------ roles
@@ -570,27 +593,27 @@ class OperatorUI:
             return
         send_value(client, handle)  # its field shows what the server holds again
         label = getattr(handle, "label", "this input")
+        title, body = "Refused", f"{label!r}: {why}"
         if not self.is_operator(client_id) and why == NOT_YOURS:
-            self._notify(
-                client,
+            title, body = (
                 "Not allowed",
                 f"{label!r}: only the operator may change the shared controls; unlock "
                 "operator controls with the passcode",
             )
-        else:
-            self._notify(client, "Refused", f"{label!r}: {why}")
+        self._record_refusal(client_id, "change_input", body, "input")
+        self._notify(client, title, body)
 
     def _on_unknown_input(self, client_id: int, uuid: str) -> None:
         with self._lock:
             named = self._retired_approvals.get(uuid)
         client = self._client(client_id)
         if named is not None and client is not None:
-            self._notify(
-                client,
-                "Refused",
+            why = (
                 f"the plan changed since you looked: {named} is no longer the plan; look at "
-                "the plan on screen and approve again",
+                "the plan on screen and approve again"
             )
+            self._record_refusal(client_id, "execute", why, "approval")
+            self._notify(client, "Refused", why)
 
     # ------------------------------------------------------------------ approval
     def _refresh_approval(self, client: viser.ClientHandle, prepared: Any) -> None:
@@ -683,7 +706,7 @@ class OperatorUI:
         if event.client_id != owner_id:
             return  # only the client whose page drew the button can press it
         if plan_hash is None:
-            self._tell(client, "Refused", "no plan to approve: pick a grasp")
+            self._tell(client, "Refused", "no plan to approve: pick a grasp", verb="execute")
             return
         with self._lock:  # before the submit: the motion's "started" may come back at once
             before, self._running_goal = self._running_goal, self._plan_goals.get(plan_hash)
@@ -788,7 +811,7 @@ class OperatorUI:
         try:
             self.engine.submit(verb, **kwargs)
         except (VerbRefusedError, ValueError) as e:
-            self._tell(client, "Refused", str(e))
+            self._tell(client, "Refused", str(e), verb=verb)
             return False
         return True
 
@@ -800,14 +823,62 @@ class OperatorUI:
             getattr(event, "client", None),
             "Not allowed",
             f"{verb}: only the operator may do this; unlock operator controls with the passcode",
+            verb=verb,
         )
         return False
 
-    def _tell(self, client: Any, title: str, body: str) -> None:
+    def _tell(self, client: Any, title: str, body: str, *, verb: str | None = None) -> None:
+        """A refusal for the client that asked (the status line for the server's own);
+        one naming ``verb`` goes in the history."""
+        if verb is not None:
+            self._record_refusal(getattr(client, "client_id", None), verb, body)
         if client is None:
             self.status.set(body)
             return
         self._notify(client, title, body)
+
+    def _role(self, client_id: int | None) -> str:
+        return "operator" if client_id is None or self.is_operator(client_id) else "viewer"
+
+    def _record_refusal(
+        self, client_id: int | None, verb: str, why: str, what: str | None = None
+    ) -> None:
+        """A refusal in the history, with the client's role; a client that is refused over
+        and over gets a few lines a minute, the next one counting those left out."""
+        if self.history is None:
+            return
+        allowed, left_out = self._refusal_budget.take(client_id)
+        if not allowed:
+            return
+        from app.operator_words import reason_words
+
+        extras = {"left_out": left_out} if left_out else {}
+        self.history.record(
+            verb,
+            "refused",
+            role=self._role(client_id),
+            what=what,
+            reason=reason_words(verb, why),
+            **extras,
+        )
+
+    def _show_history(self) -> None:
+        """The History panel: the log's last entries, newest first (shared, read-only)."""
+        if self.history is None or self._closed:
+            return
+        with self._history_lock:
+            self.history_md.content = history_md(self.history.recent(self.config.history_shown))
+
+    def _on_export(self, event: Any) -> None:
+        """Export run: the scene saved as ``scene`` in the run's folder, beside its log."""
+        if not self._operator_only(event, "export the run"):
+            return
+        path = self.history.path.parent / "scene"
+        with self._lock:  # before the submit: the verb's "started" may come back at once
+            before, self._saved_path = self._saved_path, str(path)
+        if not self._submit(event, "save", path=str(path)):
+            with self._lock:
+                self._saved_path = before
 
     def _notify(self, client: Any, title: str, body: str, *, color: str = "red") -> None:
         """A note to one client (the shared status line is everyone's: not for refusals)."""
@@ -883,6 +954,10 @@ class OperatorUI:
             else f"Stop robot pressed by {who}: no motion was running; the robot stays still"
         )
         self.status.set(text)
+        if self.history is not None:
+            self.history.record(
+                "stop_robot", "done", role=self._role(event.client_id), what="stop", reason=text
+            )
         for c in self.server.get_clients().values():
             self._notify(c, "Stop robot", text, color="orange")
 

@@ -7,7 +7,9 @@
 The page binds 127.0.0.1 unless ``--host`` says otherwise. Moving the robot needs the
 operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or an 80-bit one generated and
 printed at start-up); ``--no-passcode`` lets every client operate and is refused off loopback.
-The page saves and loads scenes only inside ``--scenes-dir``. Each motion prints one line,
+The page saves and loads scenes only inside ``--scenes-dir``. Each run keeps its history
+(every verb, approval, motion and refusal; ``graspsplats log``) in a new folder under
+``--runs-dir``, whose path it prints at start-up. Each motion prints one line,
 ``executed {JSON}`` (ok, kind, target, lift, hold, reason, plan hash); on the simulator it
 carries the simulator's ground truth under ``truth``, as ``graspsplats execute`` does.
 """
@@ -31,6 +33,7 @@ from app.scene_store import DEFAULT_ROOT as DEFAULT_SCENES_DIR
 LOOPBACK = "127.0.0.1"
 PASSCODE_ENV = "GRASPSPLATS_PASSCODE"
 MIN_PASSCODE_CHARS = 8  # shorter ones are accepted, with a warning
+DEFAULT_RUNS_DIR = Path("graspsplats-runs")
 
 
 def is_loopback(host: str) -> bool:
@@ -68,6 +71,13 @@ def add_app_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=DEFAULT_SCENES_DIR,
         help=f"the folder the page saves scenes in and loads them from ({DEFAULT_SCENES_DIR})",
+    )
+    p.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=DEFAULT_RUNS_DIR,
+        help=f"each run writes its history log in a new folder here ({DEFAULT_RUNS_DIR}/"
+        "YYYYmmdd-HHMMSS/history.jsonl; read it with graspsplats log)",
     )
     p.add_argument("--frames", type=int, default=30, help="wrist frames per simulated scan (30)")
     p.add_argument(
@@ -200,13 +210,20 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
             file=sys.stderr,
         )
     from app.engine import Engine
+    from app.history import HISTORY_NAME, EventHistory, HistoryLog, new_run_folder
     from app.terminal import terminal_progress
     from app.ui import OperatorUI, UIConfig
     from app.viewer import make_server, server_url
 
+    run_dir = new_run_folder(args.runs_dir)
+    history = HistoryLog(run_dir / HISTORY_NAME)
     print("starting the engine...", file=sys.stderr, flush=True)
-    source = source_factory()
-    engine = Engine(source, app_config(args))
+    try:
+        source = source_factory()
+        engine = Engine(source, app_config(args), listeners=[EventHistory(history)])
+    except BaseException:
+        history.close()
+        raise
     bar = terminal_progress()
     done = threading.Event()
     errors: list[str] = []
@@ -234,9 +251,15 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
     server = ui = None
     try:
         server = make_server(args.host, args.port)
-        ui = OperatorUI(server, engine, UIConfig(passcode=passcode, scenes_dir=args.scenes_dir))
+        ui = OperatorUI(
+            server,
+            engine,
+            UIConfig(passcode=passcode, scenes_dir=args.scenes_dir),
+            history=history,
+        )
         url = server_url(server)
         print(f"serving {url}", flush=True)
+        print(f"history: {history.path}", flush=True)
         if generated:
             print(f"operator passcode: {passcode}", flush=True)
         if not args.no_browser_hint:
@@ -268,6 +291,7 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         if ui is not None:
             ui.close()
         engine.close()
+        history.close()
         if server is not None:
             server.stop()
 

@@ -45,10 +45,11 @@ def page(tmp_path):
 
 
 @contextlib.contextmanager
-def open_page(tmp_path, eng):
+def open_page(tmp_path, eng, history=None):
     """The operator page with a passcode over ``eng`` on a real viser server (closed with
-    the engine after); ``ui.connect()`` opens a hostile client and ``ui.notes`` records
-    (client id, title, body) of each note the page sent one client."""
+    the engine after), keeping ``history`` (app.history.HistoryLog) if given;
+    ``ui.connect()`` opens a hostile client and ``ui.notes`` records (client id, title,
+    body) of each note the page sent one client."""
     from app.ui import OperatorUI, UIConfig
     from app.viewer import make_server
 
@@ -58,7 +59,7 @@ def open_page(tmp_path, eng):
         scenes_dir=tmp_path / "scenes",
         unlock=UnlockLimitConfig(free_attempts=2, first_wait_s=30.0),
     )
-    ui = OperatorUI(server, eng, config)
+    ui = OperatorUI(server, eng, config, history=history)
     notes: list[tuple[int, str, str]] = []  # (client id, title, body) of each note to a client
     notify = ui._notify
     ui._notify = lambda client, title, body, **kw: (
