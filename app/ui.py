@@ -440,7 +440,8 @@ class OperatorUI:
             self.history_md = gui.add_markdown("history: not kept (no run folder)")
             if history is not None:
                 self.export_button = gui.add_button(
-                    "Export run (save the scene beside the log)", icon=viser.Icon.DOWNLOAD
+                    "Export run (the scene, beside the log and the plans' pictures)",
+                    icon=viser.Icon.DOWNLOAD,
                 )
                 self.export_button.on_click(self._on_export)
         self._history_lock = threading.Lock()  # the panel shows the log's latest state last

@@ -8,8 +8,9 @@ The page binds 127.0.0.1 unless ``--host`` says otherwise. Moving the robot need
 operator passcode (``--passcode``, ``$GRASPSPLATS_PASSCODE``, or an 80-bit one generated and
 printed at start-up); ``--no-passcode`` lets every client operate and is refused off loopback.
 The page saves and loads scenes only inside ``--scenes-dir``. Each run keeps its history
-(every verb, approval, motion and refusal; ``graspsplats log``) in a new folder under
-``--runs-dir``, whose path it prints at start-up. Each motion prints one line,
+(every verb, approval, motion and refusal; ``graspsplats log``) and a picture of each
+approved plan in a new folder under ``--runs-dir``, whose path it prints at start-up; the
+page's Export run saves the scene there too. Each motion prints one line,
 ``executed {JSON}`` (ok, kind, target, lift, hold, reason, plan hash); on the simulator it
 carries the simulator's ground truth under ``truth``, as ``graspsplats execute`` does.
 """
@@ -77,7 +78,13 @@ def add_app_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=DEFAULT_RUNS_DIR,
         help=f"each run writes its history log in a new folder here ({DEFAULT_RUNS_DIR}/"
-        "YYYYmmdd-HHMMSS/history.jsonl; read it with graspsplats log)",
+        "YYYYmmdd-HHMMSS/history.jsonl; read it with graspsplats log), with a picture of "
+        "each approved plan (plans/HASH.png)",
+    )
+    p.add_argument(
+        "--no-plan-pictures",
+        action="store_true",
+        help="no picture of each approved plan (each is a CPU render beside the motion)",
     )
     p.add_argument("--frames", type=int, default=30, help="wrist frames per simulated scan (30)")
     p.add_argument(
@@ -211,6 +218,7 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         )
     from app.engine import Engine
     from app.history import HISTORY_NAME, EventHistory, HistoryLog, new_run_folder
+    from app.plan_picture import PlanPictures
     from app.terminal import terminal_progress
     from app.ui import OperatorUI, UIConfig
     from app.viewer import make_server, server_url
@@ -224,6 +232,9 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
     except BaseException:
         history.close()
         raise
+    pictures = None if args.no_plan_pictures else PlanPictures(engine, run_dir / "plans")
+    if pictures is not None:
+        engine.add_listener(pictures)
     bar = terminal_progress()
     done = threading.Event()
     errors: list[str] = []
@@ -291,6 +302,8 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
         if ui is not None:
             ui.close()
         engine.close()
+        if pictures is not None:
+            pictures.close()
         history.close()
         if server is not None:
             server.stop()
