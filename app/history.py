@@ -317,11 +317,13 @@ def read_history(path: str | os.PathLike[str]) -> list[dict]:
     """The lines of a history log (a run folder or its ``history.jsonl``), oldest first.
     Raises :class:`HistoryError` naming the file and line for a line that is not a JSON
     object with ``time``, ``role``, ``what``, ``verb`` and ``result`` as written."""
+    from robot_io.files import read_bounded
+
     log = history_path(path)
-    size = log.stat().st_size
-    if size > MAX_HISTORY_BYTES:
-        raise HistoryError(f"{log}: {size:,} bytes, more than a history log holds")
-    raw = log.read_bytes()
+    try:
+        raw = read_bounded(log, MAX_HISTORY_BYTES)
+    except (OSError, ValueError) as e:
+        raise HistoryError(str(e)) from None
     out = []
     for n, line in enumerate(raw.splitlines(), 1):
         if not line.strip():
@@ -332,6 +334,8 @@ def read_history(path: str | os.PathLike[str]) -> list[dict]:
             raise HistoryError(f"{log}, line {n}: not UTF-8 text ({e.reason})") from None
         except json.JSONDecodeError as e:
             raise HistoryError(f"{log}, line {n}: not JSON ({e.msg} at column {e.colno})") from None
+        except RecursionError:
+            raise HistoryError(f"{log}, line {n}: JSON nested too deeply") from None
         why = _bad_entry(entry)
         if why:
             raise HistoryError(f"{log}, line {n}: {why}")

@@ -10,7 +10,6 @@ motion never waits for it.
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import threading
 from dataclasses import dataclass
@@ -144,13 +143,12 @@ def write_png(image: np.ndarray, path: Path) -> Path:  # [H, W, 3] uint8 RGB
     """``image`` as the PNG ``path``, written beside it and renamed over it."""
     import cv2
 
+    from robot_io.files import write_file_atomic
+
     ok, data = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
     if not ok:
         raise ValueError(f"{path}: the picture could not be encoded as PNG")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, path)
-    return path
+    return write_file_atomic(path, data.tobytes())
 
 
 class PlanPictures:

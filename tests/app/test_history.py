@@ -70,6 +70,7 @@ def test_concurrent_appends_never_interleave(tmp_path) -> None:
         (b'{"time": "t", "role": "root", "what": "scan", "verb": "s", "result": "done"}', "role"),
         (b'{"time": "t", "role": "viewer", "what": "scan", "verb": "scan"}', "'result' is missing"),
         (b"\xff\xfe", "not UTF-8"),
+        (b"[" * 100_000, "nested too deeply"),
     ],
 )
 def test_a_bad_line_is_an_error_naming_the_file_and_line(tmp_path, text, why) -> None:
