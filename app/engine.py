@@ -2248,6 +2248,8 @@ def _done_message(verb: str, result: Any) -> str:
         return f"{result.plan.kind} plan {result.plan_hash[:12]} ready: approve to execute"
     if verb == "plan_chain" and isinstance(result, list):
         return f"{len(result)} plans ready: approve the chain, or each step on its own"
+    if verb == "save" and isinstance(result, Path):  # the scene's .ply in its folder
+        return f"saved the scene to {result.parent}"
     if verb == "execute_chain" and isinstance(result, ChainResult):
         if result.ok:
             return f"chain {result.chain_hash[:12]}: every step executed"

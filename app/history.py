@@ -198,6 +198,8 @@ class EventHistory:
                 self._extras = {k: s[k] for k in keys if s.get(k) not in (None, "")}
         elif kind == "grasps" and verb == "propose_grasps" and data.get("result") is not None:
             self._extras = {"count": len(data["result"].grasps)}
+        elif kind == "scene" and verb == "load":
+            self._extras = {"loaded": ev.message}
         elif kind == "proposals":
             self._extras = {"count": len(data.get("proposals") or [])}
         elif kind == "approved":
@@ -215,10 +217,13 @@ class EventHistory:
             )
         elif kind == "executed":
             r = data["result"]
+            done = f"executed the {r.kind} plan"
+            if r.ok and r.kind == "grasp" and r.lift_m is not None:
+                done = f"lifted the object {r.lift_m:.3f} m and held it {r.held_s:.1f} s"
             self.log.record(
                 "execute",
                 "done" if r.ok else "failed",
-                reason=r.reason or f"executed the {r.kind} plan",
+                reason=r.reason or done,
                 plan_hash=data.get("plan_hash"),
                 kind=r.kind,
                 target=r.target,
@@ -243,7 +248,7 @@ class EventHistory:
         if kind == "finished" and verb == "execute":
             return  # its "executed" line says how the motion ended
         if kind == "finished":
-            result, reason = "done", _planned(extras) or ev.message
+            result, reason = "done", _planned(extras) or extras.pop("loaded", ev.message)
         elif kind == "cancelled":
             result, reason = "cancelled", "cancelled by the operator"
         else:

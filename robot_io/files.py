@@ -319,12 +319,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def write_file_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
-    """``data`` as the file ``path``: written to a temporary file beside it, synced and
-    renamed over it, so that a reader finds the old file or the new one, never half."""
+def write_file_atomic(path: str | os.PathLike[str], data: bytes, mode: int = 0o644) -> Path:
+    """``data`` as the file ``path`` (permissions ``mode``): written to a temporary file
+    beside it, synced and renamed over it, so that a reader finds the old file or the new
+    one, never half."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, mode)  # mkstemp's file is the owner's alone
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -45,6 +45,7 @@ def test_each_approved_plan_gets_its_picture(tmp_path) -> None:
     (path,) = pictures.written  # the home plan was shown, never approved: no picture
     assert path == tmp_path / "plans" / f"{prepared.plan_hash[:12]}.png"
     assert not list((tmp_path / "plans").glob(".*"))  # no temporary file left
+    assert path.stat().st_mode & 0o777 == 0o644
     img = cv2.imread(str(path))[..., ::-1]
     assert img.shape == (240, 320, 3)
     # The path is drawn through the image's centre (the camera looks at its middle).

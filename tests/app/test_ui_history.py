@@ -86,5 +86,6 @@ def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
     settle(lambda: _lines(log, what="save"), what="the export's save")
     (save,) = _lines(log, what="save")
     assert save["result"] == "done" and save["role"] == "operator"
+    assert save["reason"] == f"saved the scene to {log.path.parent / 'scene'}"
     assert (log.path.parent / "scene" / "scene.json").is_file()
     assert ui.status.text == f"Saved the scene to {log.path.parent / 'scene'}"
