@@ -189,7 +189,9 @@ class EventHistory:
             self._extras = {"plan_hash": p.plan_hash, "kind": _kind(p), "goal": _goal(p)}
         elif kind == "chain" and data.get("chain") is not None:  # planned, or a step ran
             ch = data["chain"]
-            self._extras = {"plan_hash": ch.chain_hash, "steps": [_kind(s) for s in ch.steps]}
+            self._extras = {"plan_hash": ch.chain_hash}
+            if verb == "plan_chain":
+                self._extras["steps"] = [_kind(s) for s in ch.steps]
         elif kind == "selection" and verb in ("query", "select_proposal"):
             r = data.get("result")
             if r is not None:

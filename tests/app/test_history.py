@@ -137,3 +137,37 @@ def test_a_client_refused_over_and_over_gets_a_few_lines_a_minute() -> None:
     t[0] = 60.0
     assert budget.take("viewer") == (True, 2)  # the next line counts the two left out
     assert budget.take("viewer") == (True, 0)
+
+
+def test_each_end_of_a_verb_is_one_line(tmp_path) -> None:
+    """Events as the engine sends them: a cancelled build, a failure that is not a refusal,
+    a chain's end under its hash, tracking's end; progress and the running verb's own
+    events make no line of their own."""
+    from types import SimpleNamespace
+
+    from app.engine import Event
+
+    log = HistoryLog(tmp_path / HISTORY_NAME)
+    listen = EventHistory(log)
+    chain = SimpleNamespace(chain_hash="c" * 64, steps=(SimpleNamespace(plan=None),) * 2)
+    for ev in (
+        Event("started", "build"),
+        Event("progress", "build", "optimise 3/10", {"stage": "optimise", "done": 3, "total": 10}),
+        Event("cancelled", "build", "build cancelled"),
+        Event("started", "scan"),
+        Event("failed", "scan", "scan failed: OSError: the camera is gone", {"error": "OSError"}),
+        Event("started", "execute_chain"),
+        Event("chain", "execute", "chain step 2/2 done", {"chain": chain}),
+        Event("finished", "execute_chain", f"chain {'c' * 12}: every step executed"),
+        Event("track", None, "ok", {"info": {"status": "ok"}}),
+        Event("track", None, "tracking stopped", {"info": {"status": "stopped", "object": "mug"}}),
+    ):
+        listen(ev)
+    log.close()
+    got = [(e["what"], e["result"], e["reason"], e["plan_hash"]) for e in read_history(log.path)]
+    assert got == [
+        ("build", "cancelled", "cancelled by the operator", None),
+        ("scan", "failed", "the camera is gone", None),
+        ("execution", "done", f"chain {'c' * 12}: every step executed", "c" * 64),
+        ("track", "done", "tracking stopped", None),
+    ]
