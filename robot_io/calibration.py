@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -24,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_io.files import write_file_atomic
 from robot_io.geometry import is_rigid, nearest_rotation
 
 CALIBRATION_VERSION = 1
@@ -215,18 +214,8 @@ def save_calibration(path: str | Path, calibration: Calibration) -> Path:
     """Write ``calibration`` as JSON, atomically (a crash never leaves half a file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(calibration.to_json(), f, indent=1)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    text = json.dumps(calibration.to_json(), indent=1) + "\n"
+    return write_file_atomic(path, text.encode())
 
 
 def _pose(value, where: str) -> np.ndarray:
