@@ -75,6 +75,7 @@ class HistoryLog:
         self._clock = clock
         self._lock = threading.Lock()
         self._recent: deque[dict] = deque(maxlen=keep)
+        self.count = 0  # lines this log wrote
         self._listeners: list[Callable[[dict], None]] = []
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
@@ -119,6 +120,7 @@ class HistoryLog:
             while view:  # a regular file takes it in one write; a short one is finished
                 view = view[os.write(self._fd, view) :]
             self._recent.append(entry)
+            self.count += 1
         for fn in list(self._listeners):
             fn(entry)
         return entry
@@ -256,8 +258,11 @@ class EventHistory:
         else:
             result = "refused" if data.get("error") in _REFUSALS else "failed"
             reason = reason_words(verb, ev.message)
+        if result == "refused" and verb in ("execute", "execute_chain"):
+            extras["what"] = "approval"  # refused before any motion: the approval was
         plan_hash = extras.pop("plan_hash", None)
-        self.log.record(verb, result, reason=reason, plan_hash=plan_hash, **extras)
+        what = extras.pop("what", None)
+        self.log.record(verb, result, what=what, reason=reason, plan_hash=plan_hash, **extras)
 
 
 def _planned(extras: dict) -> str | None:
@@ -379,11 +384,14 @@ def entry_words(entry: dict) -> str:
     return out
 
 
-def history_md(entries: list[dict]) -> str:
-    """The History panel: the newest entry first."""
+def history_md(entries: list[dict], total: int, folder: Path) -> str:
+    """The History panel: the newest of ``entries`` first, under a line that says how many
+    of the ``total`` these are and how to print the whole log."""
+    head = f"history of this run ({folder}): "
     if not entries:
-        return "history: nothing yet"
-    return "\n\n".join(entry_words(e) for e in reversed(entries))
+        return head + "nothing yet"
+    head += f"the last {len(entries)} of {total}; `graspsplats log {folder}` prints them all"
+    return "\n\n".join([head, *(entry_words(e) for e in reversed(entries))])
 
 
 def history_table(entries: list[dict]) -> str:

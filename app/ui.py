@@ -832,7 +832,8 @@ class OperatorUI:
         """A refusal for the client that asked (the status line for the server's own);
         one naming ``verb`` goes in the history."""
         if verb is not None:
-            self._record_refusal(getattr(client, "client_id", None), verb, body)
+            what = "approval" if verb in ("execute", "execute_chain") else None
+            self._record_refusal(getattr(client, "client_id", None), verb, body, what)
         if client is None:
             self.status.set(body)
             return
@@ -868,7 +869,9 @@ class OperatorUI:
         if self.history is None or self._closed:
             return
         with self._history_lock:
-            self.history_md.content = history_md(self.history.recent(self.config.history_shown))
+            log = self.history
+            shown = log.recent(self.config.history_shown)
+            self.history_md.content = history_md(shown, log.count, log.path.parent)
 
     def _on_export(self, event: Any) -> None:
         """Export run: the scene saved as ``scene`` in the run's folder, beside its log."""

@@ -101,6 +101,8 @@ def test_an_approved_and_executed_grasp_is_in_the_history(tmp_path) -> None:
         prepared = eng.plan_grasp(0)
         result = eng.execute(prepared.plan_hash)
         assert result.ok, result.reason
+        with pytest.raises(VerbRefusedError, match="no plan is prepared"):
+            eng.execute(prepared.plan_hash)  # again: refused on the worker, before any motion
     finally:
         eng.close()
         log.close()
@@ -112,9 +114,11 @@ def test_an_approved_and_executed_grasp_is_in_the_history(tmp_path) -> None:
         ("plan", "plan_grasp", "done", h),
         ("approval", "execute", "done", h),
         ("execution", "execute", "done", h),
+        ("approval", "execute", "refused", None),
     ]
     assert {e["role"] for e in lines} == {"operator"}
-    refusal, plan, approval, execution = lines
+    refusal, plan, approval, execution, again = lines
+    assert again["reason"].startswith("no plan is prepared")
     assert refusal["reason"] == "no proposal 4; propose objects first"
     assert plan["goal"] == approval["goal"] == "pick the mug" and plan["kind"] == "grasp"
     assert plan["reason"] == "planned: pick the mug"

@@ -32,7 +32,8 @@ def _lines(log, **match) -> list[dict]:
 
 def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
     ui, eng, log = page
-    assert ui.history_md.content == "history: nothing yet"
+    run = log.path.parent
+    assert ui.history_md.content == f"history of this run ({run}): nothing yet"
     viewer = ui.connect()
     viewer.press(ui.scan_button)
     viewer.update(ui.object_text, {"value": "screwdriver"})
@@ -54,6 +55,10 @@ def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
 
     op = ui.connect()
     assert _unlock(ui, op) == "operator controls unlocked"
+    op.press(op.own_input("Approve & execute"))  # no plan yet: its button is disabled
+    _wait_notes(ui, op, 1, "Refused")
+    (no_plan,) = _lines(log, what="approval", result="refused")
+    assert (no_plan["role"], no_plan["reason"]) == ("operator", "no plan to approve: pick a grasp")
     prepared = eng.plan_grasp(0)
     approve = op.own_input("Approve & execute")  # drawn by the plan's event, before it returned
     assert approve.label.endswith(prepared.plan_hash[:12]) and not approve.disabled
@@ -61,13 +66,17 @@ def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
     drain(ui.server, op)
     settle(lambda: _lines(log, what="execution"), what="the execution's line")
     h = prepared.plan_hash
-    (approval,) = _lines(log, what="approval")
+    (approval,) = _lines(log, what="approval", result="done")
     assert (approval["role"], approval["result"], approval["plan_hash"]) == ("operator", "done", h)
     (execution,) = _lines(log, what="execution")
     assert (execution["result"], execution["plan_hash"]) == ("done", h)
     # The panel: newest first, the approval as the log has it.
     settle(lambda: entry_words(execution) in ui.history_md.content, what="the panel")
-    shown = ui.history_md.content.split("\n\n")
+    head, *shown = ui.history_md.content.split("\n\n")
+    assert head == (
+        f"history of this run ({run}): the last {len(shown)} of {log.count}; "
+        f"`graspsplats log {run}` prints them all"
+    )
     assert shown[:3] == [entry_words(e) for e in (execution, approval, _lines(log, what="plan")[0])]
     assert shown[1] == (
         f"`{approval['time'][11:19]}` operator · **approval** done · plan `{h[:12]}` · "
