@@ -337,7 +337,8 @@ def read_history(path: str | os.PathLike[str]) -> list[dict]:
     except (OSError, ValueError) as e:
         raise HistoryError(str(e)) from None
     out = []
-    for n, line in enumerate(raw.splitlines(), 1):
+    lines = raw.splitlines()
+    for n, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
@@ -345,6 +346,11 @@ def read_history(path: str | os.PathLike[str]) -> list[dict]:
         except UnicodeDecodeError as e:
             raise HistoryError(f"{log}, line {n}: not UTF-8 text ({e.reason})") from None
         except json.JSONDecodeError as e:
+            if n == len(lines) and not raw.endswith(b"\n"):
+                raise HistoryError(
+                    f"{log}, line {n}: cut off mid-line (the app may be writing it, or stopped "
+                    "while it did); the lines before it are whole"
+                ) from None
             raise HistoryError(f"{log}, line {n}: not JSON ({e.msg} at column {e.colno})") from None
         except RecursionError:
             raise HistoryError(f"{log}, line {n}: JSON nested too deeply") from None

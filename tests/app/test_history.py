@@ -84,6 +84,16 @@ def test_a_bad_line_is_an_error_naming_the_file_and_line(tmp_path, text, why) ->
     assert str(e.value).startswith(f"{path}, line 3: ")
 
 
+def test_a_last_line_cut_off_is_named_so(tmp_path) -> None:
+    path = tmp_path / HISTORY_NAME
+    with HistoryLog(path) as log:
+        log.record("scan", "done")
+        log.record("build", "done")
+    path.write_bytes(path.read_bytes()[:-10])  # the app stopped while it wrote line 2
+    with pytest.raises(HistoryError, match=r"line 2: cut off mid-line"):
+        read_history(path)
+
+
 def test_a_missing_log_is_named(tmp_path) -> None:
     with pytest.raises(HistoryError, match=f"{tmp_path}: no {HISTORY_NAME} in this folder"):
         read_history(tmp_path)
