@@ -852,8 +852,6 @@ class OperatorUI:
         allowed, left_out = self._refusal_budget.take(client_id)
         if not allowed:
             return
-        from app.operator_words import reason_words
-
         extras = {"left_out": left_out} if left_out else {}
         self.history.record(
             verb,
@@ -875,14 +873,7 @@ class OperatorUI:
 
     def _on_export(self, event: Any) -> None:
         """Export run: the scene saved as ``scene`` in the run's folder, beside its log."""
-        if not self._operator_only(event, "export the run"):
-            return
-        path = self.history.path.parent / "scene"
-        with self._lock:  # before the submit: the verb's "started" may come back at once
-            before, self._saved_path = self._saved_path, str(path)
-        if not self._submit(event, "save", path=str(path)):
-            with self._lock:
-                self._saved_path = before
+        self._scene_file_verb(event, "save", lambda: self.history.path.parent / "scene")
 
     def _notify(self, client: Any, title: str, body: str, *, color: str = "red") -> None:
         """A note to one client (the shared status line is everyone's: not for refusals)."""

@@ -42,8 +42,8 @@ def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
     # A press runs on viser's thread pool, a refused update on its event loop: any order.
     refused = {e["what"]: e for e in _lines(log, role="viewer", result="refused")}
     assert sorted((e["what"], e["verb"]) for e in refused.values()) == [
-        ("export the run", "export the run"),
         ("input", "change_input"),
+        ("save", "save"),  # Export run saves the scene
         ("scan", "scan"),
     ]
     assert refused["scan"]["reason"] == (
@@ -92,8 +92,8 @@ def test_the_history_shows_who_was_refused_and_what_was_approved(page) -> None:
 
     # Export run: the scene is saved in the run's folder, beside the log.
     op.press(ui.export_button)
-    settle(lambda: _lines(log, what="save"), what="the export's save")
-    (save,) = _lines(log, what="save")
+    settle(lambda: _lines(log, what="save", result="done"), what="the export's save")
+    (save,) = _lines(log, what="save", result="done")
     assert save["result"] == "done" and save["role"] == "operator"
     assert save["reason"] == f"saved the scene to {log.path.parent / 'scene'}"
     assert (log.path.parent / "scene" / "scene.json").is_file()
