@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from robot_io.geometry import median_spacing
+from robot_io.suggestion import Suggestion, round_down, round_up
 from splat.features.distill import FeatureDecoder, head_gram, head_norm_sq
 from splat.features.protocols import TextEncoder
 from splat.scene import GaussianScene
@@ -161,6 +162,11 @@ class Selection:
     """Gaussians chosen by a query: ``indices [M]`` into the scene and their ``scores [M]``.
 
     ``reason`` is None for a normal non-empty answer, else why it is empty (or a note).
+    An empty answer's ``info`` says which ``stage`` dropped everything ("similarity floor",
+    "object threshold" / "part threshold", "DBSCAN clustering", "object"), its numbers
+    (``candidates``, ``above_threshold``, ``above_floor``, ``best_score``, ...), and a
+    ``suggestion`` (:class:`~robot_io.suggestion.Suggestion` or None): the setting's value
+    to try, computed from the scores so that the query then keeps a cluster.
     ``instances``: every separate copy an object query matched, best first; the selection
     is one of them, or none (empty, :attr:`ambiguous`) when there are several and the
     caller did not say which.
@@ -308,6 +314,101 @@ def dbscan_keep(
     if ranked:
         out[ranked[0]] = True
     return out
+
+
+# The settings an empty query names, per head (operator words say what they are).
+_SETTINGS = {
+    "object": {
+        "threshold": "QueryConfig.object_threshold",
+        "floor": "QueryConfig.min_similarity",
+        "eps": "QueryConfig.object_eps_m",
+    },
+    "part": {
+        "threshold": "QueryConfig.part_threshold",
+        "floor": "QueryConfig.part_min_similarity",
+        "eps": "QueryConfig.part_eps_m",
+    },
+}
+
+
+def _clusters(
+    points: np.ndarray,  # [M,3]
+    eps: float,
+    min_samples: int,
+    keep: str,
+    weights: np.ndarray,  # [M] similarity margins
+) -> tuple[list[np.ndarray], int]:  # ranked clusters (rank_clusters), the core size used
+    """The query's DBSCAN: the core size is at most a third of the points, and retried once
+    at a third of it when nothing clusters."""
+    ms = max(1, min(min_samples, len(points) // 3))
+    labels = dbscan_labels(points, eps, ms)
+    if not (labels >= 0).any() and ms > 3:
+        # A thin part (a handle: about one Gaussian across at ~1 cm spacing) has few
+        # neighbours within eps even where it is solid; density fitted to surfaces
+        # would drop it whole, so try once more at a third of the density.
+        ms = max(3, ms // 3)
+        labels = dbscan_labels(points, eps, ms)
+    return rank_clusters(labels, keep, weights), ms
+
+
+def _best_size(ranked: list[np.ndarray]) -> int:
+    return len(ranked[0]) if ranked else 0
+
+
+def _cluster_radius(points: np.ndarray, min_samples: int) -> float:  # points [M,3]
+    """The smallest DBSCAN radius at which some point is a core point (has ``min_samples``
+    points, itself included, within it): the least distance to a (min_samples-1)-th
+    neighbour."""
+    if min_samples <= 1 or len(points) < min_samples:
+        return 0.0 if min_samples <= 1 else float("inf")
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(points).query(points, k=min_samples)
+    return float(d[:, min_samples - 1].min())
+
+
+def _suggest(
+    stage: str,
+    setting: str,
+    current: float,
+    values: torch.Tensor,  # [K] what the threshold is applied to, of the Gaussians it may keep
+    min_samples: int,
+    clustered_at: Any,  # threshold -> Gaussians in the best cluster the query would then keep
+    lower_bound: float,
+    strict: bool,  # kept: value > threshold (else >=)
+) -> Suggestion | None:
+    """A lower threshold that keeps the fewest best Gaussians that still form a cluster:
+    the ``min_samples`` best, else twice as many, ... up to all (None: not even all do)."""
+    v = torch.sort(values.float().cpu(), descending=True).values
+    if not len(v):
+        return None
+    k = max(1, min(len(v), min_samples))
+    while True:
+        x = max(lower_bound, round_down(float(v[k - 1]), 0.01))
+        for t in (x, max(lower_bound, round(x - 0.01, 10))):  # float32 ties: a step lower
+            n = int((v > t).sum() if strict else (v >= t).sum())
+            if n and clustered_at(t):
+                return Suggestion(stage, setting, current, t, n, "Gaussians")
+        if k == len(v):
+            return None
+        k = min(len(v), 2 * k)
+
+
+def _suggest_radius(
+    setting: str,
+    current: float,
+    radius: float,  # the least radius at which a core point exists
+    cluster_at: Any,  # radius -> Gaussians in the best cluster
+) -> Suggestion | None:
+    """The DBSCAN radius, in whole millimetres, at which the kept Gaussians form a cluster."""
+    if not np.isfinite(radius):
+        return None
+    x = round_up(radius, 0.001)
+    for t in (x, round(x + 0.001, 10)):  # float ties at the rounded radius: a step more
+        n = cluster_at(t)
+        if n:
+            return Suggestion("DBSCAN clustering", setting, current, t, n, "Gaussians")
+    return None
 
 
 # --- scenes and their text encoders -----------------------------------------------------
@@ -479,53 +580,128 @@ class SceneQuery:
         # resemble the text in absolute terms.
         floor = self.floors[head]
         similar = cos[:, 0] >= floor
-        keep = (p > threshold) & similar
+        beats = p > threshold
+        keep = beats & similar
         best = float(p.max()) if len(p) else 0.0
         best_cos = float(cos[:, 0].max()) if len(p) else -1.0
-        if not bool(keep.any()) and (not bool(similar.any()) or bool((p > threshold).any())):
+        names = _SETTINGS[head]
+        numbers = {
+            "candidates": len(idx),
+            "above_threshold": int(beats.sum()),
+            "above_floor": int(similar.sum()),
+            "best_score": best,
+            "similarity": best_cos,
+            "min_similarity": floor,
+            "threshold": threshold,
+        }
+        eps_setting, eps = eps, max(eps, cfg.eps_spacing * self.spacing())
+
+        def clustered(mask: torch.Tensor) -> int:  # mask [M] bool
+            """Gaussians in the best cluster of those ``mask`` keeps (0: none), as below."""
+            pts_m = self.scene.means.detach()[idx[mask]].cpu().numpy()
+            w = (cos[:, 0][mask].cpu() - floor).clamp(min=0).numpy()
+            return _best_size(_clusters(pts_m, eps, min_samples, cfg.keep, w)[0])
+
+        if not bool(keep.any()) and (not bool(similar.any()) or bool(beats.any())):
+            if not bool(beats.any()):
+                why = (
+                    f"no Gaussian has a {head} cosine to it at the similarity floor {floor:.2f} "
+                    f"({names['floor']}; best cosine {best_cos:.2f}) nor beats the negatives "
+                    f"(best score {best:.2f} <= τ={threshold}), so the word is probably not in "
+                    "the scene"
+                )
+                tip = None
+            else:
+                best_in = float(cos[:, 0][beats].max())
+                why = (
+                    f"the {int(beats.sum())} Gaussian(s) that beat the negatives have a {head} "
+                    f"cosine of at most {best_in:.2f} to it, below the similarity floor "
+                    f"{floor:.2f} ({names['floor']}), so the word is probably not in the scene"
+                )
+                tip = _suggest(
+                    "similarity floor",
+                    names["floor"],
+                    floor,
+                    cos[:, 0][beats],
+                    min_samples,
+                    lambda v: clustered(beats & (cos[:, 0] >= v)),
+                    lower_bound=-1.0,
+                    strict=False,
+                )
+                if tip is not None:
+                    why += (
+                        f"; if it is, lower the floor to {tip.suggested:.2f} to keep the "
+                        f"{tip.keeps} Gaussians that resemble it most"
+                    )
             return Selection.nothing(
-                f"nothing in the scene resembles {text!r}: no Gaussian that beats the "
-                f"negatives has a {head} cosine to it at the floor {floor:.2f} "
-                f"(QueryConfig.min_similarity; best cosine {best_cos:.2f}), so the word is "
-                "probably not in the scene",
+                f"nothing in the scene resembles {text!r}: {why}",
                 text,
                 level,
-                best_score=best,
-                similarity=best_cos,
+                **numbers,
+                stage="similarity floor",
+                suggestion=tip,
                 seconds=time.perf_counter() - t0,
             )
         if not bool(keep.any()):
+            tip = _suggest(
+                f"{head} threshold",
+                names["threshold"],
+                threshold,
+                p[similar],
+                min_samples,
+                lambda v: clustered(similar & (p > v)),
+                lower_bound=0.0,
+                strict=True,
+            )
+            how = "try another word or fewer negatives"
+            if tip is not None:
+                how = (
+                    f"lower the {head} threshold to {tip.suggested:.2f} to keep the {tip.keeps} "
+                    f"Gaussians that scored above it, or {how}"
+                )
             return Selection.nothing(
-                f"no Gaussian matches {text!r}: best {head} score {best:.2f} <= τ={threshold} "
-                "(against the negatives); try another word, fewer negatives or a lower "
-                "threshold",
+                f"no Gaussian matches {text!r} against the negatives: the best {head} score is "
+                f"{best:.2f}, at or below the {head} threshold τ={threshold} "
+                f"({names['threshold']}); {how}",
                 text,
                 level,
-                best_score=best,
+                **numbers,
+                stage=f"{head} threshold",
+                suggestion=tip,
                 seconds=time.perf_counter() - t0,
             )
         sel, score = idx[keep], p[keep]
         pts = self.scene.means.detach()[sel].cpu().numpy()
-        eps = max(eps, cfg.eps_spacing * self.spacing())
-        ms = max(1, min(min_samples, len(sel) // 3))
         # How far above the floor each kept Gaussian is: what ranks the clusters.
         cos_kept = cos[:, 0][keep].cpu()
         margin = (cos_kept - floor).clamp(min=0).numpy()
-        labels = dbscan_labels(pts, eps, ms)
-        if not (labels >= 0).any() and ms > 3:
-            # A thin part (a handle: about one Gaussian across at ~1 cm spacing) has few
-            # neighbours within eps even where it is solid; density fitted to surfaces
-            # would drop it whole, so try once more at a third of the density.
-            ms = max(3, ms // 3)
-            labels = dbscan_labels(pts, eps, ms)
-        ranked = rank_clusters(labels, cfg.keep, margin)
+        ranked, ms = _clusters(pts, eps, min_samples, cfg.keep, margin)
         if not ranked:
+            tip = _suggest_radius(
+                names["eps"],
+                eps_setting,
+                _cluster_radius(pts, ms),
+                lambda v: _best_size(_clusters(pts, v, min_samples, cfg.keep, margin)[0]),
+            )
+            how = ""
+            if tip is not None:
+                how = (
+                    f"; raise the {head} clustering radius to {tip.suggested * 100:.1f} cm to keep "
+                    f"a cluster of {tip.keeps} of them"
+                )
             return Selection.nothing(
                 f"{int(keep.sum())} Gaussian(s) scored above τ={threshold} for {text!r} but "
-                f"DBSCAN (eps {eps * 100:.1f} cm, {ms} samples) found no cluster among them",
+                f"they are scattered: DBSCAN (radius {eps * 100:.1f} cm ({names['eps']}), "
+                f"{ms} neighbours) found no cluster among them{how}",
                 text,
                 level,
-                best_score=best,
+                **numbers,
+                stage="DBSCAN clustering",
+                suggestion=tip,
+                eps_m=eps,
+                min_samples=ms,
+                kept=int(keep.sum()),
+                seconds=time.perf_counter() - t0,
             )
         masses = [float(margin[c].sum()) for c in ranked]
         if head == "object":
@@ -614,7 +790,11 @@ class SceneQuery:
         if within.empty:
             text = _clean_text(text, "part")
             return Selection.nothing(
-                f"no part {text!r}: the object selection is empty ({within.reason})", text, "part"
+                f"no part {text!r}: the object selection is empty ({within.reason})",
+                text,
+                "part",
+                stage="object",
+                suggestion=within.info.get("suggestion"),
             )
         return self._select(
             text,

@@ -74,6 +74,10 @@ def _summary(sel: Any, gt: Any, truth_name: str | None, is_part: bool) -> dict[s
         out["instance"] = sel.info.get("instance")
     if sel.reason:
         out["reason"] = sel.reason
+    if sel.info.get("stage"):  # an empty answer: the stage that dropped all, the value to try
+        out["stage"] = sel.info["stage"]
+        tip = sel.info.get("suggestion")
+        out["suggestion"] = None if tip is None else tip.to_dict()
     if gt is not None and truth_name is not None:
         truth = gt.part_mask(truth_name) if is_part else gt.object_mask(truth_name)
         if truth is not None:
