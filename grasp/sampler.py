@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from grasp.config import GraspConfig
+from grasp.explain import Try, checked, too_wide
 from grasp.frames import (
     canonical_frames,
     hand_axes,
@@ -38,6 +39,7 @@ from grasp.kernels import closing_tier, pair_starts, push_tier, tier_entries
 from grasp.normals import compute_normals, orient_normals
 from grasp.types import STAGES, Grasp, GraspResult
 from robot_io.geometry import unit, voxel_groups, voxel_means
+from robot_io.suggestion import round_down, round_up
 
 
 @dataclass
@@ -564,6 +566,111 @@ def _nms(T: np.ndarray, order: np.ndarray, config: GraspConfig) -> list[int]:
     return keep
 
 
+@dataclass(frozen=True)
+class _Filter:
+    """One closing-region setting: what each hand has (``have [H]``) against it."""
+
+    setting: str  # "GraspConfig.min_points"
+    current: float
+    have: np.ndarray  # [H]
+    at_least: bool  # a hand passes when have >= value (else have <= limit(value))
+    limit: object = None  # value -> the bound on ``have`` (open clearance: the room left)
+    step: float = 0.01  # the suggested value's rounding
+    words: str = ""  # what passing means, with "{v}" for the setting's value
+
+    def bound(self, value: float) -> float:
+        return value if self.limit is None else self.limit(value)
+
+    def passes(self, value: float) -> np.ndarray:  # -> [H] bool
+        b = self.bound(value)
+        return self.have >= b if self.at_least else self.have <= b
+
+    def relaxed(self, among: np.ndarray, k: int = 10) -> float:
+        """The setting's value at which the ``k`` best of ``among`` [H] bool pass."""
+        have = np.sort(self.have[among])
+        if self.at_least:
+            best = float(have[::-1][min(k, len(have)) - 1])
+            if self.setting == "GraspConfig.min_points":
+                return float(max(1, int(best)))
+            return max(0.0, round_down(best, self.step))
+        need = float(have[min(k, len(have)) - 1])  # the k-th least width: room = opening - 2v
+        return max(0.0, round_down((self.limit(0.0) - need) / 2.0, self.step))
+
+
+def _closing_filters(st: HandStats, purity: np.ndarray, config: GraspConfig) -> list[_Filter]:
+    """The settings a hand's closing region must meet (those in use)."""
+    out = [
+        _Filter(
+            "GraspConfig.min_points",
+            config.min_points,
+            st.n_part,
+            True,
+            words="hold {v:g} part points between the pads",
+        ),
+        _Filter(
+            "GraspConfig.min_part_fraction",
+            config.min_part_fraction,
+            purity,
+            True,
+            words="have the part as at least {v:.0%} of what is between the pads",
+        ),
+    ]
+    if config.min_contact_part_fraction > 0:
+        out.append(
+            _Filter(
+                "GraspConfig.min_contact_part_fraction",
+                config.min_contact_part_fraction,
+                np.minimum(st.part_left, st.part_right),
+                True,
+                words="meet the part first with both pads ({v:.0%} of each pad's contacts)",
+            )
+        )
+    if config.open_clearance_m > 0:
+        opening = config.gripper.max_opening_m
+        out.append(
+            _Filter(
+                "GraspConfig.open_clearance_m",
+                config.open_clearance_m,
+                st.y_max - st.y_min,
+                False,
+                limit=lambda v: opening - 2.0 * v,
+                step=0.0005,
+                words="leave {mm} free beside what they hold at the full opening of "
+                f"{opening * 1000:g} mm",
+            )
+        )
+    return out
+
+
+def _closing_region_why(
+    filters: list[_Filter],
+    n_hands: int,
+    ok: np.ndarray | None,  # [H] bool: hands the later stages keep (the friction cone), or None
+) -> tuple[str, list[Try]]:
+    """Why no hand meets every closing-region setting: how many meet each, and for each
+    setting the value that lets hands meeting all the others (and the cone) past."""
+    said, tries = [], []
+    for f in filters:
+        n = int(f.passes(f.current).sum())
+        if f.setting == "GraspConfig.min_part_fraction" and f.current <= 0:
+            continue
+        v = f.current
+        said.append(f"{n} " + f.words.format(v=v, mm=f"{v * 1000:g} mm") + f" ({f.setting})")
+        others = np.logical_and.reduce([g.passes(g.current) for g in filters if g is not f])
+        for among in ([others & ok] if ok is not None else []) + [others]:
+            if among.any():
+                value = f.relaxed(among)
+                passes = int((others & f.passes(value)).sum())
+                if value != f.current and passes:
+                    tries.append(Try("closing region", f.setting, value, passes))
+                break
+    tries.sort(key=lambda t: -t.passes)
+    where = f"the {n_hands} collision-free hands above the table"
+    if len(said) == 1:
+        return f"none of {where} " + said[0].split(" ", 1)[1], tries
+    return f"of {where}, " + ", ".join(said) + ", but none does all", tries
+
+
 def evaluate(
     problem: Problem,
     counts: dict[str, int],
@@ -571,8 +678,9 @@ def evaluate(
     config: GraspConfig,
     evaluator_cls,
     table_plane: np.ndarray | None,
-) -> GraspResult:
-    """The shared back half: push + collision, filters, closing region, antipodal, rank."""
+) -> tuple[GraspResult, list[Try]]:
+    """The shared back half: push + collision, filters, closing region, antipodal, rank.
+    When it returns no grasp, also the settings to try (``grasp.explain``)."""
     pb = problem
     t = time.perf_counter()
     ev = evaluator_cls(pb)
@@ -582,7 +690,24 @@ def evaluate(
     counts["collision_free"] = len(hands)
     timings["collision"] = time.perf_counter() - t
     if len(hands) == 0:
-        return GraspResult([], "every hand collides with the scene", timings, counts)
+        tries = []
+        why = (
+            f"every one of the {counts['approach_ok']} hands tried collides with the scene "
+            "before it reaches the part"
+        )
+        wide = too_wide(pb.points[pb.is_part], config, "collision")
+        if wide is not None:
+            why = f"{wide[0]}; {why}"
+            tries.append(wide[1])
+        if config.collision_margin_m > 0:  # half the margin, else none (checked in turn)
+            why += (
+                f" (with a margin of {config.collision_margin_m * 1000:g} mm round the hand, "
+                "GraspConfig.collision_margin_m)"
+            )
+            half = round_down(config.collision_margin_m / 2.0, 0.0005)
+            for v in dict.fromkeys((half, 0.0)):
+                tries.append(Try("collision", "GraspConfig.collision_margin_m", v, 0))
+        return GraspResult([], why, timings, counts, stage="collision"), tries
 
     t = time.perf_counter()
     T = hand_poses(pb, hands, hadv)
@@ -600,15 +725,37 @@ def evaluate(
         keep &= ~low | ((down > 1e-3) & (back <= hadv))
         hadv = hadv - back
         T[:, :3, 3] -= back[:, None] * T[:, :3, 2]  # = hand_poses(pb, hands, hadv)
-    keep &= _inside_workspace(T, config)
+    above = int(keep.sum())
+    inside = _inside_workspace(T, config)
+    keep &= inside
     hands, hadv, T = hands[keep], hadv[keep], T[keep]
     counts["above_table"] = len(hands)
     if len(hands) == 0:
-        return GraspResult(
-            [],
-            "every collision-free hand leaves the workspace or goes below the table",
-            timings,
-            counts,
+        n_free = counts["collision_free"]
+        parts = []
+        if above < n_free:
+            parts.append(
+                f"{n_free - above} would go below the table (clearance "
+                f"{config.table_clearance_m * 1000:g} mm, GraspConfig.table_clearance_m)"
+            )
+        if int(inside.sum()) < n_free:
+            parts.append(
+                f"{n_free - int(inside.sum())} leave the workspace box "
+                "(GraspConfig.workspace_min_m .. workspace_max_m)"
+            )
+        tries = []
+        if above == 0 and config.table_clearance_m > 0:
+            tries.append(Try("table", "GraspConfig.table_clearance_m", 0.0, 0))
+        return (
+            GraspResult(
+                [],
+                f"every one of the {n_free} collision-free hands is dropped: "
+                + " and ".join(parts),
+                timings,
+                counts,
+                stage="table" if above == 0 else "workspace",
+            ),
+            tries,
         )
 
     st = ev.closing_stats(hands, hadv)
@@ -618,13 +765,8 @@ def evaluate(
 
     t = time.perf_counter()
     purity = st.n_part / np.maximum(st.n_all, 1)
-    enough = (st.n_part >= config.min_points) & (purity >= config.min_part_fraction)
-    if config.min_contact_part_fraction > 0:
-        pads_on_part = np.minimum(st.part_left, st.part_right)
-        enough &= pads_on_part >= config.min_contact_part_fraction
-    if config.open_clearance_m > 0:
-        room = config.gripper.max_opening_m - 2.0 * config.open_clearance_m
-        enough &= (st.y_max - st.y_min) <= room
+    filters = _closing_filters(st, purity, config)
+    enough = np.logical_and.reduce([f.passes(f.current) for f in filters])
     counts["enough_points"] = int(enough.sum())
     yw = T[:, :3, 1]
     d = st.c_left - st.c_right
@@ -639,38 +781,32 @@ def evaluate(
     counts["antipodal"] = int(antipodal.sum())
     if not enough.any():
         timings["score"] = time.perf_counter() - t
-        return GraspResult(
-            [],
-            f"no collision-free hand holds {config.min_points} part points between the pads"
-            + (
-                f" (at least {config.min_part_fraction:.0%} of what is there)"
-                if config.min_part_fraction > 0
-                else ""
-            )
-            + (
-                f" with both pads meeting the part first ({config.min_contact_part_fraction:.0%}"
-                " of each pad's contacts)"
-                if config.min_contact_part_fraction > 0
-                else ""
-            )
-            + (
-                f" and {config.open_clearance_m * 1000:g} mm free beside it on each side at"
-                " full opening"
-                if config.open_clearance_m > 0
-                else ""
-            ),
-            timings,
-            counts,
-        )
+        ok = None if config.non_antipodal_fallback else worst >= cos_f
+        why, tries = _closing_region_why(filters, len(hands), ok)
+        wide = too_wide(pb.points[pb.is_part], config, "closing region")
+        if wide is not None:
+            why = f"{wide[0]}; {why}"
+            tries.insert(0, wide[1])
+        return GraspResult([], why, timings, counts, stage="closing region"), tries
     fallback = not antipodal.any()
     if fallback and not config.non_antipodal_fallback:
         timings["score"] = time.perf_counter() - t
-        return GraspResult(
-            [],
-            f"no grasp is antipodal within the {config.friction_deg}° friction cone",
-            timings,
-            counts,
+        off_deg = float(np.degrees(np.arccos(np.clip(worst[enough].max(), -1.0, 1.0))))
+        why = (
+            f"no grasp is antipodal within the {config.friction_deg}° friction cone "
+            f"(GraspConfig.friction_deg): of the {int(enough.sum())} hands that hold the part, "
+            f"the best has a contact normal {off_deg:.1f}° off the line between the contacts"
         )
+        tries = []
+        wide = too_wide(pb.points[pb.is_part], config, "antipodal")
+        if wide is not None:
+            why = f"{wide[0]}, so the hands that fit close across an edge or a corner; {why}"
+            tries.append(wide[1])
+        v = round_up(off_deg, 1.0)
+        if v < 90.0:
+            inside = int((worst[enough] >= np.cos(np.deg2rad(v))).sum())
+            tries.append(Try("antipodal", "GraspConfig.friction_deg", v, inside))
+        return GraspResult([], why, timings, counts, stage="antipodal"), tries
     g = config.gripper
     # Inside the cone: how far inside. Outside it (the fallback's hands): how well aligned
     # the contact normals are, the cosine itself.
@@ -719,7 +855,7 @@ def evaluate(
     ]
     counts["returned"] = len(grasps)
     timings["score"] = time.perf_counter() - t
-    return GraspResult(grasps, None, timings, counts)
+    return GraspResult(grasps, None, timings, counts), []
 
 
 def propose_grasps(
@@ -736,10 +872,13 @@ def propose_grasps(
     rng: np.random.Generator | None = None,
     _evaluator=FastHands,
     _frames_fn=None,
+    _explain: bool = True,  # False: no reruns to check what an empty result suggests
 ) -> GraspResult:
     """Antipodal parallel-jaw grasps on a part; never raises on empty input or results.
 
-    Returns grasps sorted by score (best first); an empty list comes with ``reason``.
+    Returns grasps sorted by score (best first); an empty list comes with ``reason``, the
+    ``stage`` that dropped every hand and, when one setting changes that, its
+    ``suggestion`` (checked by proposing again with it: ``grasp.explain``).
     ``timings`` holds seconds per stage (and ``total``), ``counts`` the survivors per stage
     (``grasp.types.STAGES``). Bad input (shapes, NaN) raises ``ValueError`` naming it.
     """
@@ -764,12 +903,43 @@ def propose_grasps(
         timings=timings,
         frames_fn=_frames_fn,
     )
+    tries: list[Try] = []
     if reason is None:
-        result = evaluate(problem, counts, timings, config, _evaluator, table_plane)
-    else:
-        result = GraspResult([], reason, timings, counts)
+        result, tries = evaluate(problem, counts, timings, config, _evaluator, table_plane)
+    elif problem is None:
+        result = GraspResult([], reason, timings, counts, stage="part")
+    else:  # no sampled frame allows an approach near enough to 'down'
+        up = np.asarray(config.up, dtype=np.float64)
+        cos = hand_axes(problem.basis, problem.phis)[..., 2] @ (-up / np.linalg.norm(up))
+        deg = np.sort(np.degrees(np.arccos(np.clip(cos.ravel(), -1.0, 1.0))))  # [S*O]
+        reason += f" (GraspConfig.max_approach_angle_deg); the steepest is {deg[0]:.1f}°"
+        v = min(180.0, round_up(float(deg[min(10, len(deg)) - 1]), 1.0))  # lets 10 in
+        tries = [Try("approach", "GraspConfig.max_approach_angle_deg", v, 0)]
+        result = GraspResult([], reason, timings, counts, stage="approach")
     for k in STAGES:
         counts.setdefault(k, 0)
+    if tries and _explain:
+        t = time.perf_counter()
+        tip, words = checked(
+            tries,
+            config,
+            lambda cfg: propose_grasps(
+                means,
+                part_mask,
+                normals=normals,
+                normals_oriented=normals_oriented,
+                quats=quats,
+                log_scales=log_scales,
+                camera_positions=camera_positions,
+                table_plane=table_plane,
+                config=cfg,
+                _evaluator=_evaluator,
+                _frames_fn=_frames_fn,
+                _explain=False,
+            ),
+        )
+        result = replace(result, reason=result.reason + words, suggestion=tip)
+        timings["explain"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     return result
 

@@ -399,7 +399,9 @@ def propose_on_scene(
     counts = {k: 0 for k in STAGES}
     if len(idx) == 0:
         timings["total"] = time.perf_counter() - t_all
-        return GraspResult([], "no Gaussians in the part (empty selection)", timings, counts)
+        return GraspResult(
+            [], "no Gaussians in the part (empty selection)", timings, counts, stage="part"
+        )
     t = time.perf_counter()
     if table_plane is None:
         table_plane = estimate_table_plane(means, up) if estimate_table else None
@@ -447,11 +449,15 @@ def propose_on_scene(
     counts["part_points"] = len(idx)
     counts["surface_points"] = int(cloud.rendered.sum())
     counts["surface_part_points"] = int((cloud.rendered & cloud.is_part).sum())
-    reason = result.reason
+    reason, stage, tip = result.reason, result.stage, result.suggestion
     if reason is not None and counts["surface_part_points"] == 0:
-        reason = "the part's Gaussians render no surface (too faint or hidden in every view)"
+        reason = (
+            f"the part's {len(idx)} Gaussians render no surface (too faint or hidden in every "
+            f"view: a pixel needs an opacity of {surface.min_alpha:g}, SurfaceConfig.min_alpha)"
+        )
+        stage, tip = "surface", None
     timings["total"] = time.perf_counter() - t_all
-    return GraspResult(grasps, reason, timings, counts)
+    return GraspResult(grasps, reason, timings, counts, stage=stage, suggestion=tip)
 
 
 def _rescore_by_pad_sweep(

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robot_io.suggestion import Suggestion
+
 
 @dataclass(frozen=True)
 class Grasp:
@@ -60,12 +62,16 @@ STAGES: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class GraspResult:
-    """Grasps sorted by score (best first); when empty, ``reason`` says why."""
+    """Grasps sorted by score (best first); when empty, ``reason`` says why, ``stage`` names
+    the stage that dropped every hand and ``suggestion`` the setting to try (checked: the
+    proposal with it returns grasps; None when no single setting does)."""
 
     grasps: list[Grasp]
     reason: str | None = None
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds
     counts: dict[str, int] = field(default_factory=dict)  # stage -> survivors (see STAGES)
+    stage: str | None = None  # when empty: "part", "approach", "collision", "table", ...
+    suggestion: Suggestion | None = None
 
     @property
     def ok(self) -> bool:
@@ -79,4 +85,7 @@ class GraspResult:
         }
         if self.reason is not None:
             out["reason"] = self.reason
+        if self.stage is not None:
+            out["stage"] = self.stage
+            out["suggestion"] = None if self.suggestion is None else self.suggestion.to_dict()
         return out

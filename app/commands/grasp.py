@@ -229,15 +229,19 @@ def _scene_target(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dic
         part[part_sel.indices.cpu().numpy()] = True
         extra["object_indices"] = obj_sel.indices.cpu().numpy()
         extra["query"] = {
-            "object": {"count": len(obj_sel), "seconds": obj_sel.seconds, "reason": obj_sel.reason},
-            "part": {
-                "count": len(part_sel),
-                "seconds": part_sel.seconds,
-                "reason": part_sel.reason,
-            },
+            k: _selection_summary(sel) for k, sel in (("object", obj_sel), ("part", part_sel))
         }
     extra["up"] = tuple(args.up) if args.up else (0.0, 0.0, 1.0)
     return means, part, extra
+
+
+def _selection_summary(sel) -> dict:
+    """A query's count, time and, when empty, its reason, stage and suggestion."""
+    out = {"count": len(sel), "seconds": sel.seconds, "reason": sel.reason}
+    if sel.info.get("stage"):
+        tip = sel.info.get("suggestion")
+        out.update(stage=sel.info["stage"], suggestion=None if tip is None else tip.to_dict())
+    return out
 
 
 def _scene_cameras(scene_dir: Path) -> np.ndarray | None:
@@ -315,8 +319,10 @@ def run(args: argparse.Namespace) -> int:
     if query is not None:
         out["query"] = query
         why = query.get("part", {}).get("reason") if not part.any() else None
-        if why and not result.grasps:
+        if why and not result.grasps:  # the query dropped everything: its stage and tip
             out["reason"] = f"query: {why}"
+            out["stage"] = f"query: {query['part'].get('stage')}"
+            out["suggestion"] = query["part"].get("suggestion")
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -35,7 +35,9 @@ def test_too_wide_object_says_why():
     # Opposite faces are 12 cm apart: the hands that fit close across an edge or a corner,
     # where the two contacts' normals are far from opposed.
     friction_deg = GraspConfig().friction_deg
-    assert r.reason == f"no grasp is antipodal within the {friction_deg}° friction cone"
+    assert r.reason.startswith("the part is too wide for the hand: 120 mm across")
+    assert f"no grasp is antipodal within the {friction_deg}° friction cone" in r.reason
+    assert r.stage == "antipodal"  # the opening to try: tests/grasp/test_empty_reasons.py
 
 
 def test_no_allowed_approach():
