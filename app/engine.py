@@ -183,6 +183,11 @@ class QueryResult:
             out["instance"] = self.object.info.get("instance")
         if self.reason:
             out["reason"] = self.reason
+            empty = self.object if self.object.empty else self.part
+            if empty is not None and empty.info.get("stage"):  # the stage, the value to try
+                tip = empty.info.get("suggestion")
+                out["stage"] = empty.info["stage"]
+                out["suggestion"] = None if tip is None else tip.to_dict()
         return out
 
 
@@ -380,6 +385,8 @@ class Engine:
         self._status = "idle"
         self._error: str | None = None
         self._version = 0
+        self._changed_why = ""  # what made the scene's version change last
+        self._stale_plan: str | None = None  # why the plan shown went stale, until the next
         self.gate = ApprovalGate(self._version)
         self.frames: list[Frame] = []
         self.scene: GaussianScene | None = None
@@ -427,6 +434,9 @@ class Engine:
         """Every approval and prepared plan is stale from now on."""
         with self._lock:
             self._version += 1
+            self._changed_why = why
+            if self.prepared is not None:
+                self._stale_plan = why
             self.gate.scene_changed(self._version)
             self.prepared = None
             self._query_engine = None
@@ -830,10 +840,19 @@ class Engine:
         if qr is None:
             raise VerbRefusedError("propose_grasps: query an object (and part) first")
         if qr.scene_version != self.scene_version:
-            raise VerbRefusedError("propose_grasps: the scene changed since the query; query again")
+            raise VerbRefusedError(
+                f"propose_grasps: the scene changed since the query ({self._changed_why}); "
+                "query again"
+            )
         target = qr.target
-        if target.empty:
-            result = GraspResult([], reason=f"query: {qr.reason}")
+        if target.empty:  # the query's stage and suggestion (the object's, when it is empty)
+            sel = qr.object if qr.object.empty else target
+            result = GraspResult(
+                [],
+                reason=f"query: {qr.reason}",
+                stage=f"query: {sel.info.get('stage') or 'instances'}",
+                suggestion=sel.info.get("suggestion"),
+            )
         else:
             result = self._reachable_first(self._grasps_on(target, qr.object))
         with self._lock:
@@ -917,12 +936,14 @@ class Engine:
         t0 = time.perf_counter()
         keep, first_refusal = [], None
         checked = 0
+        kinds: dict[str, int] = {}
         for k in range(n):
             checked += 1
             try:
                 _, T_used = self._reachable_plan(k, result, robot)
             except PlanRefusedError as e:
                 first_refusal = first_refusal or str(e)
+                kinds[e.kind] = kinds.get(e.kind, 0) + 1
                 continue
             g = result.grasps[k]
             if T_used is not g.T_world_grasp:  # the twin: shown and planned as it will run
@@ -930,12 +951,32 @@ class Engine:
             keep.append(g)
             break
         grasps = keep + list(result.grasps[checked:])
-        counts = {**result.counts, "unreachable_dropped": checked - len(keep)}
+        counts = {
+            **result.counts,
+            "unreachable_dropped": checked - len(keep),
+            **{f"unreachable_{kind}": c for kind, c in kinds.items()},
+        }
         timings = {**result.timings, "reach": time.perf_counter() - t0}
-        reason = result.reason
-        if not grasps:
-            reason = f"all {n} grasps are out of the arm's reach; the first: {first_refusal}"
-        return dc_replace(result, grasps=grasps, reason=reason, counts=counts, timings=timings)
+        if grasps:
+            return dc_replace(result, grasps=grasps, counts=counts, timings=timings)
+        reason = self._unreachable_why(result.grasps[:n], kinds, first_refusal)
+        return dc_replace(
+            result, grasps=[], reason=reason, counts=counts, timings=timings, stage="reach"
+        )
+
+    def _unreachable_why(self, grasps: Sequence[Any], kinds: dict[str, int], first: Any) -> str:
+        """Why every grasp checked is out of the arm's reach: how many for each reason, and
+        how far the nearest is from the arm's base."""
+        from robot_io.reach import REFUSAL_KINDS
+
+        base = np.asarray(self.source.T_world_base, dtype=np.float64)[:3, 3]
+        near = min(float(np.linalg.norm(g.p_world - base)) for g in grasps)
+        said = ", ".join(f"{c} {REFUSAL_KINDS.get(k, k)}" for k, c in kinds.items())
+        return (
+            f"all {len(grasps)} grasps checked are out of the arm's reach (the nearest is "
+            f"{near:.2f} m from the arm's base): {said}; move the object nearer the arm or "
+            f"choose another part; the first: {first}"
+        )
 
     def _do_plan_grasp(self, index: int = 0) -> PreparedPlan:
         return self._prepare("plan_grasp", self._plan_grasp_at(self._start_now(), index), index)
@@ -962,6 +1003,7 @@ class Engine:
         )
         with self._lock:
             self.prepared = prepared
+            self._stale_plan = None
         self._emit("plan", verb, f"plan {prepared.plan_hash[:12]}", prepared=prepared)
         return prepared
 
@@ -1012,13 +1054,19 @@ class Engine:
     def _do_execute(self, plan_hash: str) -> ExecutionResult:
         robot = self.source.robot
         prepared = self.prepared
-        if prepared is None:
+        if prepared is None and self._stale_plan:
             raise VerbRefusedError(
-                "execute: no plan is prepared (or the scene changed); plan a grasp"
+                "execute: no plan is prepared: the plan shown went stale when the scene "
+                f"changed ({self._stale_plan}); plan again"
             )
+        if prepared is None:
+            raise VerbRefusedError("execute: no plan is prepared; plan a grasp")
         _check_approved_plan(prepared, plan_hash)
         if prepared.scene_version != self.scene_version:
-            raise VerbRefusedError("execute: the scene changed since the plan was made; plan again")
+            raise VerbRefusedError(
+                f"execute: the scene changed since the plan was made ({self._changed_why}); "
+                "plan again"
+            )
         why = _hand_refusal(_PLAN_VERB.get(prepared.plan.kind, ""), self.held, "execute")
         if why:
             raise VerbRefusedError(why)
@@ -1848,7 +1896,10 @@ class Engine:
                 f"next step now is {ch.done + 1}; look at the chain on screen and approve again"
             )
         if ch.scene_version != self.scene_version:
-            return f"execute_chain: the scene changed since chain {name} was planned; plan again"
+            return (
+                f"execute_chain: the scene changed since chain {name} was planned "
+                f"({self._changed_why}); plan again"
+            )
         if self.query_result is not ch.query:
             return (
                 f"execute_chain: the selection changed since chain {name} was planned; plan again"

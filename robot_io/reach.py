@@ -40,7 +40,22 @@ def T_flange_ee() -> np.ndarray:
 
 
 class PlanRefusedError(ValueError):
-    """A plan that must not run: out of the workspace, past a joint limit or out of reach."""
+    """A plan that must not run: out of the workspace, past a joint limit or out of reach.
+    ``kind`` says which (one of :data:`REFUSAL_KINDS`), for counting refusals."""
+
+    def __init__(self, message: str, kind: str = "refused") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+# What each kind of refusal means, in the operator's words (a plural subject before it).
+REFUSAL_KINDS = {
+    "workspace": "go outside the arm's workspace box (ReachConfig.workspace)",
+    "no_solution": "have no joint solution within the FR3's joint limits",
+    "flip": "would flip the arm's elbow or wrist on a straight move",
+    "joint_limit": "would set a joint past its limit",
+    "refused": "are refused",
+}
 
 
 @dataclass(frozen=True)
@@ -152,7 +167,8 @@ class ReachChecker:
                 raise PlanRefusedError(
                     f"{plan.kind} plan refused before any motion: move {i} ({m.label}) goes to "
                     f"{_fmt(p)} m in the base frame ({_fmt(p_world)} m in the world), outside "
-                    f"the workspace box {_fmt(box.min_m)} .. {_fmt(box.max_m)} m"
+                    f"the workspace box {_fmt(box.min_m)} .. {_fmt(box.max_m)} m",
+                    kind="workspace",
                 )
         T_prev = self.fk(q) if T_base_ee_start is None else np.asarray(T_base_ee_start)
         path = [q]
@@ -180,14 +196,16 @@ class ReachChecker:
                     f"{plan.kind} plan refused before any motion: move {i} ({m.label}) to "
                     f"{_fmt(m.T_base_ee[:3, 3])} m (base) is out of reach: no joint "
                     f"solution within the FR3's limits (less {cfg.joint_margin_rad:g} rad) "
-                    f"near {_fmt(T[:3, 3])} m"
+                    f"near {_fmt(T[:3, 3])} m",
+                    kind="no_solution",
                 )
             jump = float(np.max(np.abs(q_new - q)))
             if jump > cfg.max_joint_jump_rad:
                 raise PlanRefusedError(
                     f"{plan.kind} plan refused before any motion: move {i} ({m.label}) "
                     f"needs a joint to jump {jump:.2f} rad near {_fmt(T[:3, 3])} m (base): "
-                    "the arm would flip its elbow or wrist on a straight line"
+                    "the arm would flip its elbow or wrist on a straight line",
+                    kind="flip",
                 )
             q = q_new
             yield q
@@ -204,7 +222,8 @@ class ReachChecker:
             raise PlanRefusedError(
                 f"{plan.kind} plan refused before any motion: move {i} ({m.label}) sets joint "
                 f"{j + 1} to {target[j]:+.3f} rad, outside the FR3's limits "
-                f"{self.lower[j]:+.3f} .. {self.upper[j]:+.3f} rad (less {cfg.joint_margin_rad:g})"
+                f"{self.lower[j]:+.3f} .. {self.upper[j]:+.3f} rad (less {cfg.joint_margin_rad:g})",
+                kind="joint_limit",
             )
         n = max(1, math.ceil(float(np.max(np.abs(target - q))) / cfg.step_rad))
         for t in np.linspace(0, 1, n + 1)[1:]:
@@ -214,7 +233,8 @@ class ReachChecker:
                 raise PlanRefusedError(
                     f"{plan.kind} plan refused before any motion: move {i} ({m.label}) passes "
                     f"{_fmt(p)} m (base), outside the workspace box {_fmt(cfg.workspace.min_m)} "
-                    f".. {_fmt(cfg.workspace.max_m)} m"
+                    f".. {_fmt(cfg.workspace.max_m)} m",
+                    kind="workspace",
                 )
             yield q_t
 
