@@ -163,7 +163,7 @@ class Selection:
 
     ``reason`` is None for a normal non-empty answer, else why it is empty (or a note).
     An empty answer's ``info`` says which ``stage`` dropped everything ("similarity floor",
-    "object threshold" / "part threshold", "DBSCAN clustering", "object"), its numbers
+    "object threshold" / "part threshold", "DBSCAN clustering", "object", "candidates"), its numbers
     (``candidates``, ``above_threshold``, ``above_floor``, ``best_score``, ...), and a
     ``suggestion`` (:class:`~robot_io.suggestion.Suggestion` or None): the setting's value
     to try, computed from the scores so that the query then keeps a cluster.
@@ -565,7 +565,9 @@ class SceneQuery:
             else candidates.to(self.scene.device)
         )
         if len(idx) == 0:
-            return Selection.nothing(f"no {head} candidates to search for {text!r}", text, level)
+            return Selection.nothing(
+                f"no {head} candidates to search for {text!r}", text, level, stage="candidates"
+            )
         T = self.texts(text, negatives)
         hs, inv = self._decoded(head)
         lin = self.decoder.head(head)
@@ -585,6 +587,7 @@ class SceneQuery:
         best = float(p.max()) if len(p) else 0.0
         best_cos = float(cos[:, 0].max()) if len(p) else -1.0
         names = _SETTINGS[head]
+        an = "an" if head == "object" else "a"
         numbers = {
             "candidates": len(idx),
             "above_threshold": int(beats.sum()),
@@ -605,7 +608,7 @@ class SceneQuery:
         if not bool(keep.any()) and (not bool(similar.any()) or bool(beats.any())):
             if not bool(beats.any()):
                 why = (
-                    f"no Gaussian has a {head} cosine to it at the similarity floor {floor:.2f} "
+                    f"no Gaussian has {an} {head} cosine to it at the similarity floor {floor:.2f} "
                     f"({names['floor']}; best cosine {best_cos:.2f}) nor beats the negatives "
                     f"(best score {best:.2f} <= τ={threshold}), so the word is probably not in "
                     "the scene"
@@ -614,7 +617,7 @@ class SceneQuery:
             else:
                 best_in = float(cos[:, 0][beats].max())
                 why = (
-                    f"the {int(beats.sum())} Gaussian(s) that beat the negatives have a {head} "
+                    f"the {int(beats.sum())} Gaussian(s) that beat the negatives have {an} {head} "
                     f"cosine of at most {best_in:.2f} to it, below the similarity floor "
                     f"{floor:.2f} ({names['floor']}), so the word is probably not in the scene"
                 )
@@ -691,8 +694,8 @@ class SceneQuery:
                 )
             return Selection.nothing(
                 f"{int(keep.sum())} Gaussian(s) scored above τ={threshold} for {text!r} but "
-                f"they are scattered: DBSCAN (radius {eps * 100:.1f} cm ({names['eps']}), "
-                f"{ms} neighbours) found no cluster among them{how}",
+                f"they are scattered: DBSCAN found no cluster among them at a radius of "
+                f"{eps * 100:.1f} cm ({names['eps']}) with {ms} neighbours{how}",
                 text,
                 level,
                 **numbers,
