@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -574,7 +575,7 @@ class _Filter:
     current: float
     have: np.ndarray  # [H]
     at_least: bool  # a hand passes when have >= value (else have <= limit(value))
-    limit: object = None  # value -> the bound on ``have`` (open clearance: the room left)
+    limit: Callable[[float], float] | None = None  # value -> the bound on ``have`` (the room)
     step: float = 0.01  # the suggested value's rounding
     words: str = ""  # what passing means, with "{v}" for the setting's value
 
