@@ -22,13 +22,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from splat.raster.composite import composite
 from splat.raster.config import RasterConfig
 from splat.raster.gsplat_backend import gsplat_unavailable_reason, render_gsplat
-from splat.raster.numba_backend import composite_numba, numba_unavailable_reason, project_numba
+from splat.raster.numba_backend import (
+    composite_numba,
+    numba_unavailable_reason,
+    project_numba,
+    render_numba,
+)
 from splat.raster.pairs import build_pairs
 from splat.raster.project import (
     Projected,
@@ -103,6 +109,30 @@ def rasterize(
     )
     backend = choose_backend(backend, means.device)
     D = 0 if features is None else features.shape[1]
+    camera_grad = K.requires_grad or T_cam_world.requires_grad
+    if backend == "numba" and not camera_grad and means.dtype in (torch.float32, torch.float64):
+        rgb, depth, feats, alpha, radii = render_numba(
+            means,
+            quats,
+            log_scales,
+            opacities,
+            colors,
+            features,
+            background,
+            K,
+            T_cam_world,
+            width,
+            height,
+            config,
+        )
+        return RenderOutput(
+            rgb=rgb,
+            depth=depth,
+            features=feats if features is not None else None,
+            alpha=alpha,
+            radii=radii,
+            backend=backend,
+        )
     channels = colors if features is None else torch.cat([colors, features], dim=-1)
 
     if backend == "gsplat":
@@ -132,11 +162,7 @@ def rasterize(
         )
 
     # The compiled projection has no camera gradients: keep autograd's when they are needed.
-    project = (
-        project_numba
-        if backend == "numba" and not (K.requires_grad or T_cam_world.requires_grad)
-        else project_gaussians
-    )
+    project = project_numba if backend == "numba" and not camera_grad else project_gaussians
     proj = project(means, quats, log_scales, opacities, K, T_cam_world, width, height, config)
     # Depth is one more composited channel (as gsplat's RGB+ED), over a background of 0.
     channels = torch.cat([channels[:, :3], proj.depths[:, None], channels[:, 3:]], dim=-1)
@@ -307,13 +333,28 @@ def _check_inputs(
     named = {"means": means, "K": K, "T_cam_world": T_cam_world, "background": background}
     named.update({name: t for name, (t, _) in expected.items()})
     for name, t in named.items():
-        if t is not None and t.numel() and not bool(torch.isfinite(t).all()):
+        if t is not None and t.numel() and not _all_finite(t):
             raise ValueError(f"{name} contains non-finite values (nan or inf)")
-    if N and not bool(((opacities >= 0) & (opacities <= 1)).all()):
+    if N and not _all_within(opacities, 0.0, 1.0):
         raise ValueError("opacities must lie in [0, 1]; apply torch.sigmoid to logits first")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"K must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
     return K, T_cam_world, background
+
+
+# numpy for CPU checks: a torch reduction wakes its thread pool, which on busy cores costs
+# a scheduler tick per call, more than the check itself.
+def _all_finite(t: Tensor) -> bool:
+    if t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64):
+        return bool(np.isfinite(t.detach().numpy()).all())
+    return bool(torch.isfinite(t).all())
+
+
+def _all_within(t: Tensor, lo: float, hi: float) -> bool:
+    if t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64):
+        a = t.detach().numpy()
+        return bool(((a >= lo) & (a <= hi)).all())
+    return bool(((t >= lo) & (t <= hi)).all())
 
 
 def _shape(t: object) -> str:

@@ -58,6 +58,7 @@ _LOCK = threading.Lock()
 _MARGIN_PX = 1e-3  # as pairs._MARGIN_PX
 _DET_MIN = 1e-10  # as project_gaussians' det clamp
 _NORM_EPS = 1e-12  # F.normalize's eps
+_NP_DTYPE = {torch.float64: np.float64, torch.float32: np.float32, torch.float16: np.float16}
 
 
 def numba_unavailable_reason() -> str | None:
@@ -84,7 +85,20 @@ def _set_threads() -> int:
 
 
 def _np64(t: Tensor) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().to(torch.float64).numpy())
+    return np.ascontiguousarray(_np(t), dtype=np.float64)
+
+
+def _np(t: Tensor) -> np.ndarray:
+    # numpy's conversions run on the calling thread; torch's wake its pool, which on busy
+    # cores costs a scheduler tick per call (measured here: 5-20 ms per op, two threads,
+    # load 4).
+    return t.detach().numpy()
+
+
+def _torch(a: np.ndarray, dtype: torch.dtype) -> Tensor:
+    if dtype not in _NP_DTYPE:  # bfloat16: numpy has none
+        return torch.from_numpy(a).to(dtype)
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=_NP_DTYPE[dtype]))
 
 
 # --------------------------------------------------------------------------- projection
@@ -374,76 +388,58 @@ def _project_bwd(
             g_means[i, k] = Rv[0, k] * g_x + Rv[1, k] * g_y + Rv[2, k] * g_z
 
 
+def _project_arrays(m, q, ls, o, Kd, Td, width, height, config):
+    """The compiled projection on float64 arrays: (m2d [N,2], con [N,3], dep [N],
+    rad [N,2] int32, state for :func:`_project_grads`)."""
+    N = m.shape[0]
+    Rv, tv = np.ascontiguousarray(Td[:3, :3]), np.ascontiguousarray(Td[:3, 3])
+    cam = np.array([Kd[0, 0], Kd[1, 1], Kd[0, 2], Kd[1, 2]])
+    max_r = -1.0 if config.max_radius_px is None else float(math.ceil(config.max_radius_px))
+    cfg = np.array(
+        [config.eps2d, config.near, config.far, config.alpha_threshold, config.extent_sigmas, max_r]
+    )
+    m2d = np.empty((N, 2))
+    con = np.empty((N, 3))
+    dep = np.empty(N)
+    rad = np.empty((N, 2), dtype=np.int32)
+    _project_fwd(m, q, ls, o, Rv, tv, cam, width, height, cfg, m2d, con, dep, rad)
+    return m2d, con, dep, rad, (m, q, ls, Rv, tv, cam, width, height, cfg)
+
+
+def _project_grads(state, g_m2d, g_con, g_dep):
+    """Gradients (means [N,3], quats [N,4], log-scales [N,3]) from those of the
+    projection's outputs, all float64 arrays."""
+    m, q, ls, Rv, tv, cam, width, height, cfg = state
+    N = m.shape[0]
+    gm, gq, gl = np.empty((N, 3)), np.empty((N, 4)), np.empty((N, 3))
+    _project_bwd(m, q, ls, Rv, tv, cam, width, height, cfg, g_m2d, g_con, g_dep, gm, gq, gl)
+    return gm, gq, gl
+
+
 class _Project(torch.autograd.Function):
     @staticmethod
     @_locked
     def forward(ctx, means, quats, log_scales, opacities, K, T, width, height, config):
         _set_threads()
-        N = means.shape[0]
-        m, q, ls = _np64(means), _np64(quats), _np64(log_scales)
-        Kd, Td = _np64(K), _np64(T)
-        Rv, tv = np.ascontiguousarray(Td[:3, :3]), np.ascontiguousarray(Td[:3, 3])
-        cam = np.array([Kd[0, 0], Kd[1, 1], Kd[0, 2], Kd[1, 2]])
-        max_r = -1.0 if config.max_radius_px is None else float(math.ceil(config.max_radius_px))
-        cfg = np.array(
-            [
-                config.eps2d,
-                config.near,
-                config.far,
-                config.alpha_threshold,
-                config.extent_sigmas,
-                max_r,
-            ]
-        )
-        m2d = np.empty((N, 2))
-        con = np.empty((N, 3))
-        dep = np.empty(N)
-        rad = np.empty((N, 2), dtype=np.int32)
-        _project_fwd(
-            m, q, ls, _np64(opacities), Rv, tv, cam, width, height, cfg, m2d, con, dep, rad
-        )
-        ctx.arrays = (m, q, ls, Rv, tv, cam, width, height, cfg)
+        arrays = (_np64(t) for t in (means, quats, log_scales, opacities, K, T))
+        m2d, con, dep, rad, ctx.state = _project_arrays(*arrays, width, height, config)
         radii = torch.from_numpy(rad)
         ctx.mark_non_differentiable(radii)
         dt = means.dtype
-        return (
-            torch.from_numpy(m2d).to(dt),
-            torch.from_numpy(con).to(dt),
-            torch.from_numpy(dep).to(dt),
-            radii,
-        )
+        return _torch(m2d, dt), _torch(con, dt), _torch(dep, dt), radii
 
     @staticmethod
     @_locked
     def backward(ctx, g_m2d, g_con, g_dep, _g_radii):
         _set_threads()
-        m, q, ls, Rv, tv, cam, width, height, cfg = ctx.arrays
-        N = m.shape[0]
+        N = ctx.state[0].shape[0]
 
         def arr(g, shape):
             return np.zeros(shape) if g is None else _np64(g)
 
-        gm, gq, gl = np.empty((N, 3)), np.empty((N, 4)), np.empty((N, 3))
-        _project_bwd(
-            m,
-            q,
-            ls,
-            Rv,
-            tv,
-            cam,
-            width,
-            height,
-            cfg,
-            arr(g_m2d, (N, 2)),
-            arr(g_con, (N, 3)),
-            arr(g_dep, (N,)),
-            gm,
-            gq,
-            gl,
-        )
+        grads = _project_grads(ctx.state, arr(g_m2d, (N, 2)), arr(g_con, (N, 3)), arr(g_dep, (N,)))
         dt = g_m2d.dtype if g_m2d is not None else torch.float64
-        out = [torch.from_numpy(a).to(dt) for a in (gm, gq, gl)]
-        return (*out, None, None, None, None, None, None)
+        return (*(_torch(a, dt) for a in grads), None, None, None, None, None, None)
 
 
 def project_numba(
@@ -662,112 +658,117 @@ def _spatial_order(par: np.ndarray, width: int, height: int, tile: int = 8) -> n
     return np.argsort(ky * tw + kx, kind="stable")
 
 
+def _front_to_back(dep: np.ndarray, rad: np.ndarray) -> np.ndarray:
+    # The visible Gaussians' indices by depth (stable, as the torch backend sorts).
+    visible = np.flatnonzero(rad[:, 0] > 0)
+    return visible[np.argsort(dep[visible], kind="stable")]
+
+
+def _composite_arrays(ranked, rad, width, height, config):
+    """Pairs and front-to-back compositing of ``ranked`` [V, 6 + C] (means2d, conics,
+    opacity, channels; float64, front to back, V > 0) with radii ``rad`` [V, 2]:
+    (out [P, C] over black, acc [P], state for :func:`_composite_grads`)."""
+    n_threads = _set_threads()
+    n_pix = width * height
+    # The compositing table is laid out in screen-tile order, so the Gaussians that
+    # neighbouring pixels read sit close in memory (a depth-ordered table is scattered).
+    sp = _spatial_order(ranked, width, height)
+    slot = np.empty_like(sp, dtype=np.int32)
+    slot[sp] = np.arange(sp.shape[0], dtype=np.int32)
+    par = np.ascontiguousarray(ranked[sp])
+    n_bands = max(1, min(height, 8 * n_threads))
+    crow, ranks = _build_pairs(ranked, rad, slot, config.alpha_threshold, width, height, n_bands)
+    C = ranked.shape[1] - 6
+    n_blocks = n_threads if crow[-1] > 0 else 1
+    bounds = _balanced_blocks(crow, n_blocks)
+    out = np.zeros((n_pix, C))
+    acc = np.empty(n_pix)
+    last = np.empty(n_pix, dtype=np.int64)
+    gauss = np.empty(ranks.shape[0])
+    _composite_fwd(
+        par,
+        crow,
+        ranks,
+        width,
+        bounds,
+        config.alpha_threshold,
+        config.max_alpha,
+        config.transmittance_cutoff,
+        out,
+        acc,
+        last,
+        gauss,
+    )
+    return out, acc, (par, sp, crow, ranks, last, gauss, bounds, out, acc, width, config)
+
+
+def _composite_grads(state, g_out, g_sum):
+    """Gradients [V, 6 + C] of the ranked table from ``g_out`` [P, C] (of the composite
+    over black) and ``g_sum`` [P] (of the accumulated alpha), float64."""
+    par, sp, crow, ranks, last, gauss, bounds, out, acc, width, config = state
+    V, K = par.shape
+    n_blocks = bounds.shape[0] - 1
+    grads = np.zeros((n_blocks, V, K))
+    _composite_bwd(
+        par,
+        crow,
+        ranks,
+        last,
+        gauss,
+        width,
+        bounds,
+        config.alpha_threshold,
+        config.max_alpha,
+        out,
+        acc,
+        g_out,
+        g_sum,
+        grads,
+    )
+    if n_blocks > 1:
+        g_par = np.empty((V, K))
+        _reduce_blocks(grads, g_par)
+    else:
+        g_par = grads[0]
+    g_ranked = np.empty_like(g_par)
+    g_ranked[sp] = g_par
+    return g_ranked
+
+
 class _Composite(torch.autograd.Function):
     @staticmethod
     @_locked
     def forward(
         ctx, means2d, conics, opacities, channels, background, order, radii, width, height, config
     ):
-        n_threads = _set_threads()
-        n_pix = width * height
-        full = torch.cat([means2d, conics, opacities[:, None], channels], dim=-1)
-        ranked = _np64(full.index_select(0, order))  # [V, 6 + C] front to back
-        rad = _np64(radii.index_select(0, order))
-        # The compositing table is laid out in screen-tile order, so the Gaussians that
-        # neighbouring pixels read sit close in memory (a depth-ordered table is scattered).
-        sp = _spatial_order(ranked, width, height)
-        slot = np.empty_like(sp, dtype=np.int32)
-        slot[sp] = np.arange(sp.shape[0], dtype=np.int32)
-        par = np.ascontiguousarray(ranked[sp])
-        n_bands = max(1, min(height, 8 * n_threads))
-        crow, ranks = _build_pairs(
-            ranked, rad, slot, config.alpha_threshold, width, height, n_bands
-        )
-        order = order.index_select(0, torch.from_numpy(sp))
-        C = channels.shape[1]
-        n_blocks = n_threads if crow[-1] > 0 else 1
-        bounds = _balanced_blocks(crow, n_blocks)
-        out = np.zeros((n_pix, C))
-        acc = np.empty(n_pix)
-        last = np.empty(n_pix, dtype=np.int64)
-        gauss = np.empty(ranks.shape[0])
-        _composite_fwd(
-            par,
-            crow,
-            ranks,
-            width,
-            bounds,
-            config.alpha_threshold,
-            config.max_alpha,
-            config.transmittance_cutoff,
-            out,
-            acc,
-            last,
-            gauss,
-        )
-        ctx.arrays = (par, crow, ranks, last, gauss, bounds, out, acc)
-        ctx.meta = (width, config, order, means2d.shape[0])
+        o = order.numpy()
+        cols = (means2d, conics, opacities[:, None], channels)
+        ranked = np.concatenate([_np(t)[o] for t in cols], axis=1).astype(np.float64)
+        out, acc, ctx.state = _composite_arrays(ranked, radii.numpy()[o], width, height, config)
+        ctx.meta = (o, means2d.shape[0])
         ctx.save_for_backward(background)
         dt = means2d.dtype
-        out_t = torch.from_numpy(out).to(dt)
-        acc_t = torch.from_numpy(acc).to(dt)
         if background is not None:
-            out_t = out_t + (1.0 - acc_t)[:, None] * background
-        return out_t, acc_t
+            out = out + (1.0 - acc)[:, None] * _np(background)
+        return _torch(out, dt), _torch(acc, dt)
 
     @staticmethod
     @_locked
     def backward(ctx, g_out, g_acc):
-        n_threads = _set_threads()
+        _set_threads()
         (background,) = ctx.saved_tensors
-        par, crow, ranks, last, gauss, bounds, out, acc = ctx.arrays
-        width, config, order, N = ctx.meta
-        dt = g_out.dtype
-        g_sum = g_acc if background is None else g_acc - g_out @ background
-        go = _np64(g_out)
-        gs = _np64(g_sum)
-        V, K = par.shape
-        n_blocks = bounds.shape[0] - 1
-        grads = np.zeros((n_blocks, V, K))
-        _composite_bwd(
-            par,
-            crow,
-            ranks,
-            last,
-            gauss,
-            width,
-            bounds,
-            config.alpha_threshold,
-            config.max_alpha,
-            out,
-            acc,
-            go,
-            gs,
-            grads,
-        )
-        if n_blocks > 1:
-            g_rank = np.empty((V, K))
-            _reduce_blocks(grads, g_rank)
-        else:
-            g_rank = grads[0]
-        del n_threads
-        g_full = torch.zeros(N, K, dtype=dt)
-        g_full.index_copy_(0, order, torch.from_numpy(g_rank).to(dt))
+        o, N = ctx.meta
+        go, gs = _np64(g_out), _np64(g_acc)
+        if background is not None:
+            gs = gs - go @ _np64(background)
+        g_ranked = _composite_grads(ctx.state, go, gs)
+        g_full = np.zeros((N, g_ranked.shape[1]), dtype=_np(g_out).dtype)
+        g_full[o] = g_ranked
         g_bg = None
         if background is not None and ctx.needs_input_grad[4]:
-            g_bg = (1.0 - torch.from_numpy(acc).to(dt)) @ g_out
-        return (
-            g_full[:, 0:2],
-            g_full[:, 2:5],
-            g_full[:, 5],
-            g_full[:, 6:],
-            g_bg,
-            None,
-            None,
-            None,
-            None,
-            None,
-        )
+            g_bg = _torch((1.0 - ctx.state[8]) @ go, g_out.dtype)
+        g = torch.from_numpy(g_full)
+        return (g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], g_bg, None, None, None, None, None)
 
 
 def composite_numba(
@@ -780,9 +781,7 @@ def composite_numba(
     background: Tensor | None,  # [C]
 ) -> tuple[Tensor, Tensor]:  # [P, C], [P]
     """Pair building and compositing in one differentiable step (as ``_composite_torch``)."""
-    with torch.no_grad():
-        visible = (proj.radii[:, 0] > 0).nonzero().squeeze(-1)
-        order = visible[torch.argsort(proj.depths[visible], stable=True)]
+    order = torch.from_numpy(_front_to_back(_np(proj.depths), proj.radii.numpy()))
     if order.numel() == 0:
         n_pix = width * height
         out = channels.new_zeros(n_pix, channels.shape[1])
@@ -797,6 +796,123 @@ def composite_numba(
         background,
         order,
         proj.radii,
+        width,
+        height,
+        config,
+    )
+
+
+class _Render(torch.autograd.Function):
+    # Projection, compositing and the depth normalisation in one step, in numpy between
+    # the kernels: the torch ops this replaces (casts, concatenations, gathers and their
+    # backward) each woke torch's thread pool, which on busy cores cost more than the work.
+    @staticmethod
+    @_locked
+    def forward(
+        ctx, means, quats, log_scales, opacities, colors, features, background, K, T, w, h, cfg
+    ):
+        _set_threads()
+        dt = means.dtype
+        arrays = (_np64(t) for t in (means, quats, log_scales, opacities, K, T))
+        m2d, con, dep, rad, ctx.proj = _project_arrays(*arrays, w, h, cfg)
+        o = _front_to_back(_torch(dep, dt).numpy(), rad)
+        N, D, n_pix = means.shape[0], 0 if features is None else features.shape[1], w * h
+        ctx.meta = (o, N, D, dt)
+        if o.shape[0]:
+            # Cast through the input dtype as the torch backend's tensors are, then ranked.
+            cols = [m2d, con, opacities[:, None], colors, dep[:, None]]
+            cols += [] if features is None else [features]
+            cols = [_torch(c, dt).numpy() if isinstance(c, np.ndarray) else _np(c) for c in cols]
+            ranked = np.concatenate([c[o] for c in cols], axis=1).astype(np.float64)
+            out, acc, ctx.comp = _composite_arrays(ranked, rad[o], w, h, cfg)
+        else:
+            out, acc, ctx.comp = np.zeros((n_pix, 4 + D)), np.zeros(n_pix), None
+        depth = out[:, 3] / np.maximum(acc, 1e-10)
+        rgb = out[:, :3]
+        if background is not None:
+            rgb = rgb + (1.0 - acc)[:, None] * _np64(background)
+        ctx.out = (out[:, 3], acc)
+        ctx.save_for_backward(background)
+        radii = torch.from_numpy(rad)
+        ctx.mark_non_differentiable(radii)
+        return (
+            _torch(rgb, dt).reshape(h, w, 3),
+            _torch(depth, dt).reshape(h, w),
+            _torch(out[:, 4:], dt).reshape(h, w, D),
+            _torch(acc, dt).reshape(h, w),
+            radii,
+        )
+
+    @staticmethod
+    @_locked
+    def backward(ctx, g_rgb, g_depth, g_feat, g_alpha, _g_radii):
+        _set_threads()
+        (background,) = ctx.saved_tensors
+        o, N, D, dt = ctx.meta
+        ed, acc = ctx.out
+        n_pix = acc.shape[0]
+
+        def arr(g, shape):
+            return np.zeros(shape) if g is None else _np64(g).reshape(shape)
+
+        g_rgb, g_feat = arr(g_rgb, (n_pix, 3)), arr(g_feat, (n_pix, D))
+        g_depth, g_sum = arr(g_depth, (n_pix,)), arr(g_alpha, (n_pix,))
+        # depth = ed / max(acc, 1e-10): the clamp passes no gradient below its floor
+        safe = np.maximum(acc, 1e-10)
+        g_sum = g_sum - np.where(acc >= 1e-10, g_depth * ed / (safe * safe), 0.0)
+        g_bg = None
+        if background is not None:
+            bg = _np64(background)
+            g_sum = g_sum - g_rgb @ bg
+            if ctx.needs_input_grad[6]:
+                g_bg = _torch((1.0 - acc) @ g_rgb, dt)
+        g_full = np.zeros((N, 10 + D))  # means2d, conics, opacity, colour, depth, features
+        if ctx.comp is not None:
+            g_out = np.concatenate([g_rgb, (g_depth / safe)[:, None], g_feat], axis=1)
+            g_full[o] = _composite_grads(ctx.comp, g_out, g_sum)
+        gm, gq, gl = _project_grads(
+            ctx.proj, g_full[:, 0:2].copy(), g_full[:, 2:5].copy(), g_full[:, 9].copy()
+        )
+        g_features = _torch(g_full[:, 10:], dt) if ctx.needs_input_grad[5] else None
+        return (
+            _torch(gm, dt),
+            _torch(gq, dt),
+            _torch(gl, dt),
+            _torch(g_full[:, 5], dt),
+            _torch(g_full[:, 6:9], dt),
+            g_features,
+            g_bg,
+            *(None,) * 5,
+        )
+
+
+def render_numba(
+    means: Tensor,  # [N, 3]
+    quats: Tensor,  # [N, 4]
+    log_scales: Tensor,  # [N, 3]
+    opacities: Tensor,  # [N]
+    colors: Tensor,  # [N, 3]
+    features: Tensor | None,  # [N, D]
+    background: Tensor | None,  # [3]
+    K: Tensor,  # [3, 3]
+    T_cam_world: Tensor,  # [4, 4]
+    width: int,
+    height: int,
+    config: RasterConfig,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The whole numba render in one differentiable step (no camera gradients): rgb
+    [H, W, 3] over ``background``, depth [H, W] (expected z, 0 where alpha is), features
+    [H, W, D] (D = 0 if None), alpha [H, W], radii [N, 2]."""
+    return _Render.apply(
+        means,
+        quats,
+        log_scales,
+        opacities,
+        colors,
+        features,
+        background,
+        K,
+        T_cam_world,
         width,
         height,
         config,
