@@ -7,7 +7,8 @@ One entry point, :func:`rasterize`, with interchangeable backends:
   backward (``pairs.py``, ``composite.py``).
 - ``"gsplat"``: gsplat's CUDA kernels (imported lazily; needs CUDA tensors).
 - ``"numba"``: the torch backend's maths as compiled CPU kernels (``numba_backend.py``),
-  several times faster; the default on CPU when numba imports.
+  several times faster; the default on CPU when numba imports. Without camera gradients
+  the whole render is one step (``render_numba``).
 - ``"reference"``: brute force over every pixel and Gaussian, for tests on tiny images.
 
 All of them follow gsplat 1.5's semantics (pixel centres at +0.5, eps2d low-pass, alpha

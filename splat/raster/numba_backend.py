@@ -13,6 +13,11 @@ but each stage is one compiled loop instead of dozens of full-length tensor pass
   minus its running prefix), each thread accumulating per-Gaussian gradients into its own
   buffer, summed afterwards (no atomics, deterministic for a given thread count).
 
+``render_numba`` runs both, and the depth normalisation, as one autograd step with numpy
+between the kernels (no torch op on the way: each woke torch's thread pool, which on busy
+cores cost more than the kernels); with camera gradients, ``rasterize`` keeps autograd's
+projection and calls ``composite_numba``, on the same numpy cores.
+
 All arithmetic is float64 inside the kernels whatever the input dtype; results are cast
 back. Kernels are compiled on first use and cached on disk (``cache=True``).
 """

@@ -164,3 +164,50 @@ def test_numba_thread_counts_agree_and_auto_picks_it():
     for x, y in zip(ga, gb, strict=True):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
     assert _render(s, 8, 6, 10.0, "auto").backend == "numba"
+
+
+def test_numba_one_step_render_matches_its_camera_gradient_path():
+    # Without camera gradients the whole render is one step (render_numba); with them the
+    # projection is autograd's and compositing composite_numba: both hold the same maths.
+    s = {k: v.requires_grad_() for k, v in _scene(300, 11, log_scale=-2.4, d=16).items()}
+    bg = torch.tensor([0.4, 0.1, 0.7], dtype=DT, requires_grad=True)
+    K, T = _camera(48, 36, 30.0)  # wider than the scene: some pixels stay empty
+    results = []
+    for camera_grad in (False, True):
+        Tc = T.clone().requires_grad_(camera_grad)
+        out = rasterize(
+            *(s[k] for k in ("means", "quats", "log_scales", "opacities", "colors")),
+            K,
+            Tc,
+            48,
+            36,
+            features=s["features"],
+            backend="numba",
+            background=bg,
+        )
+        results.append((out, torch.autograd.grad(_loss(out), [*s.values(), bg])))
+    (a, ga), (b, gb) = results
+    alpha = a.alpha.detach()
+    assert 0.2 < float(alpha.mean()) < 0.99 and (alpha == 0).any()
+    for name in ("rgb", "depth", "features", "alpha"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name), rtol=1e-10, atol=1e-10)
+    for x, y in zip(ga, gb, strict=True):
+        assert y.abs().max() > 0
+        torch.testing.assert_close(x, y, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("used", ["rgb", "depth", "features", "alpha"])
+def test_numba_gradients_of_one_output_match_reference(used):
+    # The outputs a loss leaves out reach the backward as None.
+    s = {k: v.requires_grad_() for k, v in _scene(60, 12).items()}
+    grads = {}
+    for backend in ("reference", "numba"):
+        out = _render(s, 18, 14, 20.0, backend)
+        grads[backend] = torch.autograd.grad(
+            (getattr(out, used) ** 2).sum(), list(s.values()), allow_unused=True
+        )
+    for a, b in zip(grads["numba"], grads["reference"], strict=True):
+        if b is None or not b.abs().max() > 0:  # e.g. features under an rgb loss
+            assert a is None or not a.abs().max() > 0
+            continue
+        torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9)
