@@ -660,13 +660,22 @@ def _spatial_order(par: np.ndarray, width: int, height: int, tile: int = 8) -> n
     tw, th = -(-width // tile), -(-height // tile)
     kx = np.clip(np.floor(par[:, 0] / tile), 0, tw - 1).astype(np.int64)
     ky = np.clip(np.floor(par[:, 1] / tile), 0, th - 1).astype(np.int64)
-    return np.argsort(ky * tw + kx, kind="stable")
+    key = ky * tw + kx
+    # numpy's stable sort of 16-bit keys is a radix sort: ~10x its merge sort of int64s
+    return np.argsort(key.astype(np.uint16) if tw * th <= 1 << 16 else key, kind="stable")
 
 
 def _front_to_back(dep: np.ndarray, rad: np.ndarray) -> np.ndarray:
     # The visible Gaussians' indices by depth (stable, as the torch backend sorts).
     visible = np.flatnonzero(rad[:, 0] > 0)
-    return visible[np.argsort(dep[visible], kind="stable")]
+    d = dep[visible]
+    if d.dtype == np.float32 and d.shape[0] < 1 << 32 and bool((d > 0).all()):
+        # Positive floats sort as their bits; the index below them makes every key unique,
+        # so numpy's (vectorised, unstable) sort of them is a stable sort by depth.
+        key = d.view(np.uint32).astype(np.uint64) << np.uint64(32)
+        key |= np.arange(d.shape[0], dtype=np.uint64)
+        return visible[(np.sort(key) & np.uint64(0xFFFFFFFF)).astype(np.int64)]
+    return visible[np.argsort(d, kind="stable")]
 
 
 def _composite_arrays(ranked, rad, width, height, config):
@@ -748,7 +757,7 @@ class _Composite(torch.autograd.Function):
     ):
         o = order.numpy()
         cols = (means2d, conics, opacities[:, None], channels)
-        ranked = np.concatenate([_np(t)[o] for t in cols], axis=1).astype(np.float64)
+        ranked = np.concatenate([_np(t)[o] for t in cols], axis=1, dtype=np.float64)
         out, acc, ctx.state = _composite_arrays(ranked, radii.numpy()[o], width, height, config)
         ctx.meta = (o, means2d.shape[0])
         ctx.save_for_backward(background)
@@ -824,11 +833,9 @@ class _Render(torch.autograd.Function):
         N, D, n_pix = means.shape[0], 0 if features is None else features.shape[1], w * h
         ctx.meta = (o, N, D, dt)
         if o.shape[0]:
-            # Cast through the input dtype as the torch backend's tensors are, then ranked.
-            cols = [m2d, con, opacities[:, None], colors, dep[:, None]]
-            cols += [] if features is None else [features]
-            cols = [_torch(c, dt).numpy() if isinstance(c, np.ndarray) else _np(c) for c in cols]
-            ranked = np.concatenate([c[o] for c in cols], axis=1).astype(np.float64)
+            cols = [m2d, con, _np(opacities)[:, None], _np(colors), dep[:, None]]
+            cols += [] if features is None else [_np(features)]
+            ranked = np.concatenate([c[o] for c in cols], axis=1, dtype=np.float64)
             out, acc, ctx.comp = _composite_arrays(ranked, rad[o], w, h, cfg)
         else:
             out, acc, ctx.comp = np.zeros((n_pix, 4 + D)), np.zeros(n_pix), None

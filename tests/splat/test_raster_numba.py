@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -211,3 +212,16 @@ def test_numba_gradients_of_one_output_match_reference(used):
             assert a is None or not a.abs().max() > 0
             continue
         torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_front_to_back_is_a_stable_depth_sort_of_the_visible(dtype):
+    from splat.raster.numba_backend import _front_to_back
+
+    rng = np.random.default_rng(3)
+    depth = rng.choice(np.array([1.0, 1.5, 1.5000001, 2.0], dtype=dtype), 500)  # many ties
+    rad = rng.integers(0, 3, (500, 2)).astype(np.int32)
+    visible = np.flatnonzero(rad[:, 0] > 0)
+    expected = visible[np.argsort(depth[visible], kind="stable")]
+    np.testing.assert_array_equal(_front_to_back(depth, rad), expected)
+    assert _front_to_back(depth, np.zeros_like(rad)).shape == (0,)
