@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="backends to time, comma separated (numba, torch, gsplat)",
     )
     parser.add_argument("--features", type=int, default=0, help="feature channels D (0 = none)")
+    parser.add_argument(
+        "--background",
+        action="store_true",
+        help="render over a grey background that takes gradients, as the optimiser does",
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument(
         "--quick",
@@ -101,7 +106,7 @@ def make_scene(n: int, width: int, height: int, seed: int = 0) -> dict[str, torc
     }
 
 
-def _time_backend(scene, width, height, backend, features, repeats, device):
+def _time_backend(scene, width, height, backend, features, repeats, device, background=False):
     import torch
 
     from splat.raster import rasterize
@@ -109,6 +114,7 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
     params = {
         k: v.to(device).requires_grad_(k not in ("K", "T_cam_world")) for k, v in scene.items()
     }
+    bg = torch.full((3,), 0.5, device=device, requires_grad=True) if background else None
     feats = None
     if features:
         gen = torch.Generator().manual_seed(1)
@@ -132,6 +138,7 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
             height,
             features=feats,
             backend=backend,
+            background=bg,
         )
 
     def loss(out):
@@ -154,8 +161,9 @@ def _time_backend(scene, width, height, backend, features, repeats, device):
             both.append(t2 - t1)
         else:
             first = t2 - t0
-        for v in params.values():
-            v.grad = None
+        for v in (*params.values(), feats, bg):
+            if v is not None:
+                v.grad = None
     return {
         "forward_ms": 1e3 * statistics.median(fwd),
         "forward_backward_ms": 1e3 * statistics.median(both),
@@ -181,7 +189,10 @@ def run(args: argparse.Namespace) -> dict:
     backends = [b.strip() for b in args.backend.split(",") if b.strip()]
     rows = []
     header = f"{'size':>9} {'N':>7} {'backend':>8} {'fwd ms':>9} {'fwd+bwd ms':>11}  notes"
-    print(f"threads {args.threads}, load average {_loadavg()}")
+    print(
+        f"threads {args.threads}, features {args.features}, background {args.background}, "
+        f"load average {_loadavg()}"
+    )
     print(header)
     print("-" * len(header))
     for width, height in sizes:
@@ -200,7 +211,16 @@ def run(args: argparse.Namespace) -> dict:
                     print(f"{width}x{height:<5} {n:>7} {backend:>8} {'-':>9} {'-':>11}  {reason}")
                 else:
                     row.update(
-                        _time_backend(scene, width, height, backend, args.features, repeats, device)
+                        _time_backend(
+                            scene,
+                            width,
+                            height,
+                            backend,
+                            args.features,
+                            repeats,
+                            device,
+                            args.background,
+                        )
                     )
                     print(
                         f"{width}x{height:<5} {n:>7} {backend:>8} {row['forward_ms']:>9.1f} "
@@ -213,6 +233,7 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "threads": args.threads,
         "features": args.features,
+        "background": args.background,
         "repeats": repeats,
         "torch": torch.__version__,
         "loadavg": _loadavg(),
