@@ -112,19 +112,9 @@ def rasterize(
     D = 0 if features is None else features.shape[1]
     camera_grad = K.requires_grad or T_cam_world.requires_grad
     if backend == "numba" and not camera_grad and means.dtype in (torch.float32, torch.float64):
+        gaussians = (means, quats, log_scales, opacities, colors, features)
         rgb, depth, feats, alpha, radii = render_numba(
-            means,
-            quats,
-            log_scales,
-            opacities,
-            colors,
-            features,
-            background,
-            K,
-            T_cam_world,
-            width,
-            height,
-            config,
+            *gaussians, background, K, T_cam_world, width, height, config
         )
         return RenderOutput(
             rgb=rgb,
