@@ -81,7 +81,7 @@ def test_point_cloud_drops_robot_pixels_and_respects_budget() -> None:
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_demo_cli_serves_scans_and_exits() -> None:
+def test_demo_cli_serves_scans_and_exits(tmp_path) -> None:
     import subprocess
     import sys
 
@@ -90,7 +90,7 @@ def test_demo_cli_serves_scans_and_exits() -> None:
     cmd = [sys.executable, "-m", "app.cli", "demo", "--port", str(port), "--frames", "2"]
     fast = ["--features", "none", "--iterations", "20", "--max-gaussians", "2000"]
     r = subprocess.run(
-        [*cmd, *fast, "--no-browser-hint", "--exit-after", "0"],
+        [*cmd, *fast, "--no-browser-hint", "--exit-after", "0", "--runs-dir", str(tmp_path)],
         capture_output=True,
         text=True,
         # A hang guard, not a speed target: 32-38 s idle, 80 s was passed with 4-8 jobs on

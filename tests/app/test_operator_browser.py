@@ -193,7 +193,7 @@ def _plan_shown(page, kind: str, timeout_s: float = 60) -> str:
 @pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_operator_flow_in_two_browsers(built_tabletop) -> None:
+def test_operator_flow_in_two_browsers(built_tabletop, tmp_path) -> None:
     if chromium_path() is None:
         pytest.skip("no chromium on PATH (make test installs Debian's chromium)")
     sync_api = pytest.importorskip("playwright.sync_api")
@@ -204,6 +204,7 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
             f"--source=sim:{built_tabletop.spec}",
             *("--robot", "sim", "--load", str(built_tabletop.scene)),
             *("--port", str(port), "--passcode", PASSCODE, "--no-browser-hint"),
+            *("--runs-dir", str(tmp_path / "runs")),
         ]
     )
     try:
@@ -406,8 +407,24 @@ def test_operator_flow_in_two_browsers(built_tabletop) -> None:
                 )
                 assert "hand: empty" in text and "execution: failed" not in text, text[-600:]
                 phase("home")
+                # The History panel lists the approval that ran last, in the operator's role.
+                wait_text(
+                    op,
+                    lambda t: f"operator · approval done · plan {home_plan}" in t,
+                    60,
+                    "the home approval in the History panel",
+                )
+                phase("history")
             finally:
                 browser.close()
+        # The run's history log holds the three approvals, each once, the operator's.
+        (run,) = (tmp_path / "runs").iterdir()
+        log = [json.loads(ln) for ln in (run / "history.jsonl").read_text().splitlines()]
+        approvals = [e for e in log if e["what"] == "approval" and e["result"] == "done"]
+        assert [e["plan_hash"][:12] for e in approvals] == [grasp_plan, place_plan, home_plan]
+        assert {e["role"] for e in approvals} == {"operator"}, approvals
+        refused = [e for e in log if e["role"] == "viewer" and e["result"] == "refused"]
+        assert len(refused) >= 5, refused  # the viewer's presses, each one refused
         # The double press ran one grasp: the motions were the three the operator approved
         # (a second grasp, had it been queued, would have run before the place was planned).
         executed = server.holding(_EXECUTED)
