@@ -833,8 +833,10 @@ class _Render(torch.autograd.Function):
         N, D, n_pix = means.shape[0], 0 if features is None else features.shape[1], w * h
         ctx.meta = (o, N, D, dt)
         if o.shape[0]:
-            cols = [m2d, con, _np(opacities)[:, None], _np(colors), dep[:, None]]
-            cols += [] if features is None else [_np(features)]
+            # Cast through the input dtype as the torch backend's tensors are, then ranked.
+            cols = [m2d, con, opacities[:, None], colors, dep[:, None]]
+            cols += [] if features is None else [features]
+            cols = [_torch(c, dt).numpy() if isinstance(c, np.ndarray) else _np(c) for c in cols]
             ranked = np.concatenate([c[o] for c in cols], axis=1, dtype=np.float64)
             out, acc, ctx.comp = _composite_arrays(ranked, rad[o], w, h, cfg)
         else:
