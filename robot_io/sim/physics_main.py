@@ -29,9 +29,12 @@ from robot_io.sim.physics import (
 def config_from_json(d: dict):
     """The :class:`~robot_io.sim.world.SimConfig` that
     :func:`robot_io.sim.physics.config_to_json` wrote."""
+    from robot_io.sim.arm_mend import ArmMendConfig
     from robot_io.sim.world import BoardSpec, FixedCameraSpec, SimConfig
 
     d = dict(d)
+    if d.get("arm") is not None:
+        d["arm"] = ArmMendConfig(**d["arm"])
     d["wrist_offset_m"] = tuple(d["wrist_offset_m"])
     d["fixed_cameras"] = tuple(
         FixedCameraSpec(c["name"], tuple(c["eye_m"]), tuple(c["target_m"]))

@@ -26,6 +26,7 @@ import numpy as np
 
 from robot_io.frame import Frame, Labels
 from robot_io.geometry import look_at
+from robot_io.sim.arm_mend import ArmMendConfig, mend_arm
 from robot_io.sim.objects import GEOM_SEP, OBJECT_TYPES, parse_geom_name, sizes_of
 from robot_io.sim.spec import SceneSpec
 
@@ -37,6 +38,9 @@ WRIST_CAMERA = "wrist"
 # (between the fingertips). The hand body of franky-sim's MJCF already carries the -45°.
 HAND_TO_EE_M = 0.1034
 BOARD_GEOM = "calibration_board"
+# franky-sim steps its physics and its controller once per 1 ms tick (MujocoSimulator sets
+# opt.timestep = 0.001; SimulationServer.run_once is one tick) [s]
+FRANKY_SIM_STEP_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,10 @@ class SimConfig:
     # 3× the CPU share of a nice-0 process when the cores are contended; it sleeps most of
     # each 1 ms step, so it cannot starve the rest. Needs root; without it, it is ignored.
     physics_nice: int = -5
+    # franky-sim's arm mended where it behaves unlike the FR3 (robot_io.sim.arm_mend): the
+    # pose it reports and how closely it tracks its command; ArmMendConfig() mends both.
+    # None (the default until the tasks and tests are measured with it): franky-sim's own.
+    arm: ArmMendConfig | None = None
 
     def __post_init__(self) -> None:
         if self.depth_pass not in ("shared", "separate"):
@@ -301,6 +309,8 @@ class SimWorld:
         sim = _LockedSimulator()
         sim.init()
         robot = sim.add_robot(position=(0.0, 0.0, self.spec.table.height_m))
+        if self.config.arm is not None:
+            mend_arm(robot, FRANKY_SIM_STEP_S, self.config.arm)
         if self.config.finger_kp_n_per_m is not None:
             if not hasattr(robot, "_kp_hand"):
                 raise RuntimeError(
