@@ -410,16 +410,20 @@ def _row_drawer(eng, src, t: Trial, args) -> None:
 
 
 class _DrawerWatch:
-    """Listens to executions: the drawer's opening after each drawer plan (truth, judges
-    only)."""
+    """Listens to executions: the drawer's opening after each drawer plan, and the mug's
+    position and the fingers' contacts after every step (truth, judges only)."""
 
     def __init__(self, src):
-        self.src, self.openings = src, []
+        self.src, self.openings, self.mug = src, [], []
 
     def __call__(self, ev) -> None:
         res = ev.data.get("result") if ev.kind == "executed" else None
         if res is not None and res.kind == "drawer":
             self.openings.append(round(self.src.world.drawer_opening("drawer"), 4))
+        if res is not None:  # where the mug is after each step, and what the fingers touch
+            w = self.src.world
+            at = np.round(w.object_pose("mug")[:3, 3], 4).tolist()
+            self.mug.append({"step": res.kind, "mug_m": at, "fingers": sorted(w.finger_contacts())})
 
 
 def _row_chain(eng, src, t: Trial, args) -> None:
@@ -453,6 +457,7 @@ def _row_chain(eng, src, t: Trial, args) -> None:
         eng._listeners.remove(watch)
     w = src.world
     t.truth["openings_m"] = watch.openings  # after the pull, after the push
+    t.truth["mug_after_each"] = watch.mug
     t.truth["after_close_m"] = round(w.drawer_opening("drawer"), 4)
     t.truth["mug_rests"] = w.rests_on("mug", "drawer")
     if not res.ok:
