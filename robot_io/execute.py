@@ -29,6 +29,8 @@ from robot_io.plans import Close, Move, MoveJoints, Open, Plan, Wait
 from robot_io.progress import ProgressFn, no_progress
 from robot_io.reach import ReachChecker
 
+_CARRIES = ("place", "reset")  # plans that start with the object in the hand
+
 
 @dataclass(frozen=True)
 class ExecuteConfig:
@@ -147,6 +149,7 @@ class Executor:
         z0 = self._height(plan.target)
         expected_width = None
         last_move: Move | None = None
+        opened = False  # a carry's hand has let go (until then it holds the object)
         n = len(plan.steps)
         for i, step in enumerate(plan.steps):
             if self._abort.is_set():
@@ -165,6 +168,9 @@ class Executor:
                 expected_width = step.expected_width_m
             if isinstance(step, Move):
                 last_move = step
+                if failure is None and plan.kind in _CARRIES and not opened:
+                    failure = self._dropped_on_the_way(step)
+            opened = opened or isinstance(step, Open)
             if failure is not None:
                 res.error_kind, res.reason = failure
                 res.failed_step = step.label
@@ -181,6 +187,18 @@ class Executor:
             self._progress("execute", res.steps_done, n)
         res.seconds = time.perf_counter() - t0
         return res
+
+    def _dropped_on_the_way(self, move: Move) -> tuple[str, str] | None:
+        """A carry's hand that closed on nothing: the fingers (a grasp closes them to 0 mm
+        onto the object) shut within ``blocked_margin_m``. Found, the carry stops there:
+        the rest would put down and let go of nothing."""
+        w = self.robot.state().gripper_width_m
+        if w < self.config.blocked_margin_m:
+            return "drop", (
+                f"the object slipped out of the hand on the way (width {w * 1000:.1f} mm after "
+                f"{move.label}); nothing was put down"
+            )
+        return None
 
     def _back_off(self, before: list, blocked: Move, res: ExecutionResult) -> None:
         """Retrace the approved path to the pose before the ``blocked`` move (the pre-grasp),

@@ -445,6 +445,9 @@ def _row_chain(eng, src, t: Trial, args) -> None:
     c0, T0 = _centroid(eng, mask), src.world.object_pose("mug")
     watch = _DrawerWatch(src)
     eng.add_listener(watch)
+    t.truth["place_at"] = [  # where the chain's place was planned to put the mug
+        s.plan.meta["place_at"] for s in eng.chain.steps if "place_at" in s.plan.meta
+    ]
     t.stage = "chain"
     # A motion the simulated arm never finishes would stall the whole run (the pull's
     # retreat did, once): stopped, the chain fails with the step it was on.

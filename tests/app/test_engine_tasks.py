@@ -221,3 +221,37 @@ def test_spot_check_reasons_without_an_engine():
     assert re.search(r"stood 5\.\d cm above the table top", why)
     with pytest.raises(ValueError, match="margin_m must be >= 0"):
         PlaceConfig(margin_m=-1)
+
+
+class DroppingArm(FakeArm):
+    """The fake arm, whose hand can be made to lose what it holds on its next move (the
+    fingers shut on nothing, as a slipped-out object leaves them)."""
+
+    def __init__(self):
+        super().__init__()
+        self.drop_on_next_move = False
+
+    def move(self, T_base_ee, dynamics: float = 1.0) -> None:
+        super().move(T_base_ee, dynamics)
+        if self.drop_on_next_move:
+            self.width_m, self.drop_on_next_move = 0.0, False
+
+
+def test_an_object_lost_on_the_way_stops_the_place_before_it_lets_go():
+    """A carry whose hand closed on nothing after a move stops there as a drop: it neither
+    lowers nor opens the hand (the chain's mug fell out of its handle pinch on the way and
+    the place went on, 'placed' nothing, and the chain carried on)."""
+    src = FakeSource(robot=DroppingArm())
+    src.table = TABLE
+    cfg = AppConfig(features="none", plan=replace(PlanConfig(), hold_s=0.0, settle_s=0.0))
+    with Engine(src, cfg) as eng:
+        eng.scene, eng.mug_idx = _scene()
+        _select_and_grasp(eng, MUG_XY)
+        prepared = eng.plan_place(0.35, 0.15)
+        src.robot.drop_on_next_move = True
+        result = eng.execute(prepared.plan_hash)
+        assert not result.ok and result.error_kind == "drop", (result.reason, result.log)
+        assert result.failed_step == "above-place", result.failed_step
+        assert "slipped out of the hand on the way" in result.reason, result.reason
+        assert not any(line.startswith(("place:", "release")) for line in result.log)
+        assert eng.state().hand["holding"] is None
