@@ -38,20 +38,6 @@ class PictureConfig:
     queued: int = 8  # approvals waiting for their picture at most (more are left out)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:  # [3], [3] -> [4, 4]
-    """``T_world_cam`` (OpenCV: x right, y down, z forward) at ``eye`` looking at ``target``,
-    world +z up."""
-    z = np.asarray(target, np.float64) - np.asarray(eye, np.float64)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-6:  # looking straight down: any right will do
-        x = np.array([0.0, -1.0, 0.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, eye
-    return T
-
-
 def hand_poses(plan: Any, fk: Any = None) -> list[tuple[str, np.ndarray]]:
     """(label, ``T_world_ee`` [4, 4]) of each of the plan's moves in order; a joint move's
     pose by ``fk(q) -> T_base_ee`` when given, else left out. A pose where the hand closes
@@ -82,6 +68,7 @@ def plan_picture(
     import cv2
     import torch
 
+    from robot_io.geometry import look_at
     from splat.raster import rasterize
 
     w, h = config.width_px, config.height_px

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from app.dataset_args import nonnegative_float, nonnegative_int, positive_int
+from robot_io.files import write_file_atomic
 
 # Fixed so that a token printed by a dry run is recomputed by the approving run (another
 # process): the token proves the plan was seen, not who saw it (see robot_io.approval).
@@ -260,14 +261,6 @@ def _sim_spec(args: argparse.Namespace, scene_meta: dict | None):
     )
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 # ---------------------------------------------------------------------------- command
 def run(args: argparse.Namespace) -> int:
     # The simulated world's spec lives in a folder of its own for the run, removed after it.
@@ -374,7 +367,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
             for p in chain:
                 print(p.description)
             print(f"plan hash {joined[:16]}, scene {scene_id}")
-            _write_atomic(
+            args.plan_file.parent.mkdir(parents=True, exist_ok=True)
+            write_file_atomic(
                 args.plan_file,
                 json.dumps(
                     {
@@ -383,7 +377,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
                         "scene_id": scene_id,
                     },
                     indent=1,
-                ),
+                ).encode(),
             )
             what = "plan" if len(plans) == 1 else f"{len(plans)} plans"
             if not sys.stdin.isatty():

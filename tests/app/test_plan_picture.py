@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.plan_picture import PictureConfig, PlanPictures, hand_poses, look_at
+from app.plan_picture import PictureConfig, PlanPictures, hand_poses
+from robot_io.geometry import look_at
 from tests.app.test_engine_chains import chain_engine
 
 
