@@ -38,7 +38,7 @@ from grasp.frames import (
 from grasp.gripper import BOX_NAMES, box_bounds, box_corners, closing_region, gripper_boxes
 from grasp.kernels import closing_tier, pair_starts, push_tier, tier_entries
 from grasp.normals import compute_normals, orient_normals
-from grasp.types import STAGES, Grasp, GraspResult
+from grasp.types import SCORE_TERMS, STAGES, Grasp, GraspResult
 from robot_io.geometry import unit, voxel_groups, voxel_means
 from robot_io.suggestion import round_down, round_up
 
@@ -843,6 +843,10 @@ def evaluate(
     T_out = T.copy()
     if config.recentre and kept:
         T_out[kept] = _recentre(pb, T[kept], y_mid[kept], table_plane, config)
+    weights = dict(zip(SCORE_TERMS, (float(v) for v in w), strict=True))
+    contact_deg = np.degrees(np.arccos(np.clip(worst, -1.0, 1.0)))
+    approach_deg = np.degrees(np.arccos(np.clip(T[:, :3, 2] @ down, -1.0, 1.0)))
+    pads_on_part = np.minimum(st.part_left, st.part_right)
     grasps = [
         Grasp(
             T_world_grasp=T_out[i],
@@ -851,6 +855,14 @@ def evaluate(
             contacts=np.stack([st.c_left[i], st.c_right[i]]),
             antipodal=bool(antipodal[i]),
             n_part_points=int(st.n_part[i]),
+            terms=dict(zip(SCORE_TERMS, (float(v) for v in parts[i]), strict=True)),
+            weights=weights,
+            geometry={
+                "contact_deg": float(contact_deg[i]),
+                "approach_deg": float(approach_deg[i]),
+                "width_margin_m": float(g.max_opening_m - width[i]),
+                "pads_on_part": float(pads_on_part[i]),
+            },
         )
         for i in kept
     ]

@@ -500,7 +500,15 @@ def _rescore_by_pad_sweep(
     w = surface.pad_sweep_weight
     scores = [(g.score * w_hand + w * c) / (w_hand + w) for g, c in zip(grasps, clear, strict=True)]
     order = sorted(range(len(grasps)), key=lambda i: -scores[i])  # stable: ties keep rank
-    return [replace(grasps[i], score=float(scores[i])) for i in order]
+    return [
+        replace(
+            grasps[i],
+            score=float(scores[i]),
+            terms={**grasps[i].terms, "clearance": float(clear[i])},
+            weights={**grasps[i].weights, "clearance": float(w)},
+        )
+        for i in order
+    ]
 
 
 def _np(t) -> np.ndarray:

@@ -19,6 +19,15 @@ class Grasp:
     contacts: np.ndarray  # [2, 3] world contact points (left = +y finger, right = -y finger)
     antipodal: bool = True  # both contact normals lie within the friction cone
     n_part_points: int = 0  # part points between the pads
+    # What the score is made of (the operator's grasp card): each term in [0, 1] and its
+    # weight, score = Σ weight·term / Σ weight (``SCORE_TERMS`` names them); empty for
+    # grasps not ranked by terms (``grasp.bar``).
+    terms: dict[str, float] = field(default_factory=dict)
+    weights: dict[str, float] = field(default_factory=dict)
+    # Geometry behind the terms, in the operator's units: the worse contact normal's angle
+    # off the closing line [deg], the approach's angle off straight down [deg], the opening
+    # left beside the object [m], the smaller pad's share of contact points on the part.
+    geometry: dict[str, float] = field(default_factory=dict)
 
     @property
     def approach(self) -> np.ndarray:  # [3]
@@ -43,7 +52,14 @@ class Grasp:
             "contacts": np.round(self.contacts, 6).tolist(),
             "antipodal": bool(self.antipodal),
             "n_part_points": int(self.n_part_points),
+            "terms": {k: round(float(v), 6) for k, v in self.terms.items()},
+            "weights": {k: round(float(v), 6) for k, v in self.weights.items()},
+            "geometry": {k: round(float(v), 6) for k, v in self.geometry.items()},
         }
+
+
+# The score's terms, in the order of GraspConfig.score_weights(), then the pad sweep's.
+SCORE_TERMS: tuple[str, ...] = ("antipodal", "support", "centring", "vertical", "purity")
 
 
 # Stage names of ``GraspResult.counts``, in pipeline order.

@@ -282,9 +282,17 @@ def _pick(eng, t: Trial, obj: str, part: str, then: list, ranks: int = 5, before
     refusals = []
     for r in range(min(ranks, len(g.grasps))):
         try:
-            return qr, eng.plan_chain([*before, ("plan_grasp", {"index": r}), *then])
+            chain = eng.plan_chain([*before, ("plan_grasp", {"index": r}), *then])
         except VerbRefusedError as e:
             refusals.append(f"grasp {r}: {e}")
+            continue
+        gr = g.grasps[r]  # which grasp ran, for the reader of a failure
+        t.truth.setdefault("grasps", []).append({
+            "rank": r, "antipodal": gr.antipodal, "width_m": round(gr.width_m, 4),
+            "score": round(gr.score, 4), "n_part_points": gr.n_part_points,
+            "contacts_m": np.round(gr.contacts, 4).tolist(),
+        })  # fmt: skip
+        return qr, chain
     raise _TrialFailedError("; ".join(refusals[:2]))
 
 
@@ -327,7 +335,7 @@ def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dic
     t.landing.append(_landing(prepared.plan, watch, T1, target))
     t.follow.append(_follow(eng, name, c0, T0, T1, mask))
     _execute(eng, t, eng.plan_home(), "home")
-    t.truth = truth.report([chain[0].plan, prepared.plan], eng.config.execute)
+    t.truth.update(truth.report([chain[0].plan, prepared.plan], eng.config.execute))
     if verb == "plan_place":  # the scan's centre of the object, moved as the object truly was
         c1 = _truly_moved(c0, T0, T1)
         asked = np.array([kwargs["x_m"], kwargs["y_m"]])
@@ -410,11 +418,14 @@ def _row_drawer(eng, src, t: Trial, args) -> None:
 
 
 class _DrawerWatch:
-    """Listens to executions: the drawer's opening after each drawer plan, and the mug's
-    position and the fingers' contacts after every step (truth, judges only)."""
+    """Listens to executions: the drawer's opening after each drawer plan, the mug's
+    position and the fingers' contacts after every step (truth, judges only), and after the
+    place, where the mug's Gaussians are against where the mug truly went (``follow``)."""
 
-    def __init__(self, src):
+    def __init__(self, src, eng=None, mask=None, c0=None, T0=None):
         self.src, self.openings, self.mug = src, [], []
+        self.eng, self.mask, self.c0, self.T0 = eng, mask, c0, T0
+        self.after_place_m: float | None = None
 
     def __call__(self, ev) -> None:
         res = ev.data.get("result") if ev.kind == "executed" else None
@@ -424,6 +435,11 @@ class _DrawerWatch:
             w = self.src.world
             at = np.round(w.object_pose("mug")[:3, 3], 4).tolist()
             self.mug.append({"step": res.kind, "mug_m": at, "fingers": sorted(w.finger_contacts())})
+        if res is not None and res.kind == "place" and res.ok and self.eng is not None:
+            # The engine has applied the place to its scene before it says "executed".
+            truth = _truly_moved(self.c0, self.T0, self.src.world.object_pose("mug"))
+            err = float(np.linalg.norm(_centroid(self.eng, self.mask) - truth))
+            self.after_place_m = round(err, 4)
 
 
 def _row_chain(eng, src, t: Trial, args) -> None:
@@ -443,7 +459,7 @@ def _row_chain(eng, src, t: Trial, args) -> None:
     t.seconds["plan_chain"] = round(time.perf_counter() - t0, 2)
     mask = qr.object.mask(len(eng.scene))
     c0, T0 = _centroid(eng, mask), src.world.object_pose("mug")
-    watch = _DrawerWatch(src)
+    watch = _DrawerWatch(src, eng, mask, c0, T0)
     eng.add_listener(watch)
     t.truth["place_at"] = [  # where the chain's place was planned to put the mug
         s.plan.meta["place_at"] for s in eng.chain.steps if "place_at" in s.plan.meta
@@ -466,7 +482,14 @@ def _row_chain(eng, src, t: Trial, args) -> None:
     if not res.ok:
         t.truth["failed_log"] = res.results[-1].log if res.results else None
         raise _TrialFailedError(f"chain: {res.reason}")
-    t.follow.append(_follow(eng, "mug", c0, T0, w.object_pose("mug"), mask))
+    # The row's figure is taken after the place, as for the other rows; the push then
+    # slides the mug's Gaussians with the drawer's, which the after-push figure measures.
+    after_push = _follow(eng, "mug", c0, T0, w.object_pose("mug"), mask)
+    t.follow.append({
+        **after_push,
+        "centroid_error_m": watch.after_place_m,
+        "after_push_centroid_error_m": after_push["centroid_error_m"],
+    })  # fmt: skip
     t.stage = "done"
     opened = watch.openings[0] if watch.openings else 0.0
     if opened < 0.8 * args.chain_open_m:
@@ -528,13 +551,17 @@ def summary(trials: list[Trial], rows: tuple[str, ...]) -> dict[str, Any]:
         out[row]["infrastructure_failures"] = len(ts) - len(clean)
         out[row]["without_infrastructure"] = rep.rate(sum(t.success for t in clean), len(clean))
     follows = [f for t in trials for f in t.follow]
-    cents = [f["centroid_error_m"] for f in follows]
+    cents = [f["centroid_error_m"] for f in follows if f["centroid_error_m"] is not None]
+    pushed = [
+        f["after_push_centroid_error_m"] for f in follows if "after_push_centroid_error_m" in f
+    ]
     ious = [f["iou"] for f in follows if f["iou"] is not None]
     out["follow_centroid"] = {
         **rep.rate(sum(c <= FOLLOW_TARGET_M for c in cents), len(cents)),
         "target_m": FOLLOW_TARGET_M,
         "error_m": rep.spread(cents),
     }
+    out["follow_after_push"] = {"error_m": rep.spread(pushed), "target_m": FOLLOW_TARGET_M}
     out["follow_iou"] = {
         **rep.rate(sum(i >= IOU_TARGET for i in ious), len(ious)),
         "target": IOU_TARGET,
@@ -570,6 +597,10 @@ def table_rows(sm: dict, rows: tuple[str, ...], place_part: str = "") -> list[li
     out.append(
         [f"scene follows: centroid <= 1 cm ({med})", rep.fmt_rate(fc), fc["trials"], "<= 1 cm", ""]
     )
+    e = sm["follow_after_push"]["error_m"]
+    if e["n"]:  # the chain's mug, slid shut in the drawer: not a place, reported beside it
+        med = f"median {e['median'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm"
+        out.append([f"  … the chain's mug after the push ({med})", "", e["n"], "", ""])
     i = fi["iou"]
     med = "–" if not i["n"] else f"median {i['median']:.2f}, min {i['min']:.2f}"
     out.append(
@@ -659,6 +690,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "load_end": load1,
         "rows": {r: sm[r] for r in rows},
         "follow_centroid": sm["follow_centroid"],
+        "follow_after_push": sm["follow_after_push"],
         "follow_iou": sm["follow_iou"],
         "plan_place_s": sm["plan_place_s"],
         "builds": builds,

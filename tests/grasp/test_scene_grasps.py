@@ -244,3 +244,21 @@ def test_the_table_plane_takes_the_light_the_gaussians_leave():
     # A plane behind the camera takes nothing.
     a2, d2 = _over_table(alpha, depth, K, T, np.array([0.0, 0.0, 1.0, -1.0]))
     assert np.array_equal(a2, alpha) and d2[8, 8] == pytest.approx(0.30)
+
+
+def test_on_a_gaussian_scene_the_pad_sweep_clearance_is_a_term_of_the_score(mug):
+    from grasp.types import SCORE_TERMS
+
+    scene, g, _ = mug
+    part = np.flatnonzero(g.labels == HANDLE)
+    res = propose_on_scene(
+        scene, part, camera_positions=CAMS, table_plane=np.array([0.0, 0.0, 1.0, 0.0])
+    )
+    assert res.grasps, res.reason
+    for gr in res.grasps:  # the card's terms and weights give the score it was ranked by
+        assert tuple(gr.terms) == (*SCORE_TERMS, "clearance")
+        w = sum(gr.weights.values())
+        total = sum(gr.weights[k] * gr.terms[k] for k in gr.terms) / w
+        assert total == pytest.approx(gr.score, abs=1e-9)
+    scores = [gr.score for gr in res.grasps]
+    assert scores == sorted(scores, reverse=True)
