@@ -748,9 +748,14 @@ class Engine:
             if every and stage == "optimise" and done % every == 0 and "scene" in live:
                 self._emit("scene", "build", f"preview {done}/{total}", preview=live["scene"])
 
+        splat = self.config.splat
+        if len(frames) == 1 and splat.heldout_every:
+            # One view cannot be both trained on and held out; the operator wants the scene,
+            # so it trains on it unevaluated (the report's held-out views are 0).
+            splat = replace(splat, heldout_every=0)
         result = build_scene(
             frames,
-            self.config.splat,
+            splat,
             device=self.config.device,
             seed=self.config.seed,
             progress=progress,

@@ -212,6 +212,59 @@ def fit_plane_ransac(
     return best_n, best_d
 
 
+def level_pose(
+    points_cam: np.ndarray,  # [M, 3] one view's points in its camera frame
+    distance_m: float = 0.01,
+    iterations: int = 500,
+    seed: int = 0,
+) -> np.ndarray:  # T_world_cam [4, 4]
+    """A world frame (+z up, z = 0 on the support) for a view that has no pose: +z is the
+    normal of the dominant plane (:func:`fit_plane_ransac`) on the camera's side, the origin
+    is where the optical axis meets that plane (the foot of the camera's perpendicular when
+    the axis runs nearly along it), and +x is the image's right laid onto the plane."""
+    pts = np.asarray(points_cam, dtype=np.float64)
+    if len(pts) < 3:
+        raise ValueError(f"level_pose: need at least 3 points to fit a plane, got {len(pts)}")
+    rng = np.random.default_rng(seed)
+    n, d = fit_plane_ransac(pts, distance_m, iterations, rng, draw="batch", fallback=(0, -1, 0))
+    if d < 0:  # the camera (the origin) must be on the +z side: its height n·0 + d > 0
+        n, d = -n, -d
+    along = float(n[2])  # n · optical axis
+    origin = -d * n if abs(along) < 0.1 else np.array([0.0, 0.0, -d / along])
+    x = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    if np.linalg.norm(x) < 1e-6:  # the image's x is the normal: lay its y onto the plane
+        x = np.array([0.0, 1.0, 0.0]) - n[1] * n
+    x = unit(x)
+    R_cam_world = np.stack([x, np.cross(n, x), n], axis=1)  # world axes in camera coordinates
+    T = np.eye(4)
+    T[:3, :3] = R_cam_world.T
+    T[:3, 3] = -R_cam_world.T @ origin
+    return T
+
+
+def over_footprint(
+    points: np.ndarray,  # [M, 3]
+    support: np.ndarray,  # [K, 3] points on a plane (a table's inliers)
+    normal: np.ndarray,  # [3] the plane's unit normal
+) -> np.ndarray:  # [M] bool
+    """Points whose projection along ``normal`` falls inside the convex hull of the
+    ``support`` points' projection: what stands over the visible extent of a table (all
+    False when the support spans no area)."""
+    from scipy.spatial import ConvexHull, Delaunay, QhullError  # lazy, as in pca_normals
+
+    n = unit(np.asarray(normal, dtype=np.float64))
+    a = unit(np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
+    b = np.cross(n, a)
+    flat = np.stack([a, b], axis=1)  # [3, 2] the plane's in-plane axes
+    try:
+        xy = np.asarray(support, dtype=np.float64) @ flat  # [K, 2]
+        # Triangulating the hull's corners only: a few dozen points instead of K.
+        hull = Delaunay(xy[ConvexHull(xy).vertices])
+    except (QhullError, ValueError):  # fewer than 3 points, or all on a line
+        return np.zeros(len(points), dtype=bool)
+    return hull.find_simplex(np.asarray(points, dtype=np.float64) @ flat) >= 0
+
+
 def pca_normals(
     points: np.ndarray,  # [M, 3]
     radius_m: float,

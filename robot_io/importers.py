@@ -31,7 +31,7 @@ from robot_io.dataset import (
     select_indices,
 )
 from robot_io.frame import Frame
-from robot_io.geometry import reproject_depth
+from robot_io.geometry import backproject, level_pose, reproject_depth
 from robot_io.progress import ProgressFn, no_progress
 from robot_io.validate import (
     DatasetError,
@@ -45,6 +45,8 @@ from robot_io.validate import (
 _7SCENES_POSE = re.compile(r"^frame-(\d+)\.pose\.txt$")
 _7SCENES_INVALID = 65535  # Kinect "no reading" value, besides 0
 _7SCENES_DEPTH_SCALE = 0.001  # millimetres
+
+_LEVEL_POINTS = 10_000  # depth points a single frame's support plane is fitted on
 
 # Files that may hold a single frame's intrinsics, in the order load_any tries them.
 _INTRINSICS_FILES = ("meta.mat", "intrinsics.json", "camera.json", "camera-intrinsics.txt", "K.txt")
@@ -187,7 +189,10 @@ def import_rgbd_frame(
     Intrinsics come from ``K`` (a 3x3 array, or a path to a ``.json``/``.txt``/``.mat``
     file) or from ``meta_mat`` (GraspNet ``meta.mat``: ``intrinsic_matrix`` and
     ``factor_depth``, depth units per metre). ``depth_scale`` [m per unit] overrides the
-    file's; without either it is 0.001 (millimetres). ``T_world_cam`` defaults to identity.
+    file's; without either it is 0.001 (millimetres). Without ``T_world_cam`` the frame is
+    levelled (:func:`~robot_io.geometry.level_pose`): the world's +z is the normal of the
+    dominant plane in the depth (the table), towards the camera, and z = 0 lies on it, as
+    the project's world is.
     """
     color, depth = Path(color), Path(depth)
     file_scale = None
@@ -207,8 +212,8 @@ def import_rgbd_frame(
     if depth_scale is None:
         depth_scale = 0.001 if file_scale is None else file_scale
     depth_scale = check_depth_scale(depth_scale, f"{depth} (depth_scale)")
-    T = np.eye(4) if T_world_cam is None else T_world_cam
-    T = check_pose(T, f"{color} T_world_cam")
+    if T_world_cam is not None:
+        T_world_cam = check_pose(T_world_cam, f"{color} T_world_cam")
 
     rgb = read_color(color, "import_rgbd_frame")
     units = read_depth_units(depth, "import_rgbd_frame")
@@ -220,12 +225,23 @@ def import_rgbd_frame(
     depth_m = _units_to_metres(units, depth_scale, (), depth_trunc_m)
     med = valid_depth_median(depth_m)
     check_depth_plausible([] if med is None else [med], depth_scale, f"{depth} (depth_scale)", 1)
-    frame = Frame(rgb=rgb, depth=depth_m, K=K, T_world_cam=T, stamp=float(stamp), camera=camera)
+    levelled = T_world_cam is None
+    if levelled:
+        # ~10k points fit the plane as well as all of them, in a fraction of the time.
+        stride = max(1, round(np.sqrt(depth_m.size / _LEVEL_POINTS)))
+        pts, _ = backproject(depth_m, K, stride=stride)
+        if len(pts) < 3:
+            raise DatasetError(f"{depth}: fewer than 3 valid depth pixels; nothing to build on.")
+        T_world_cam = level_pose(pts)
+    frame = Frame(
+        rgb=rgb, depth=depth_m, K=K, T_world_cam=T_world_cam, stamp=float(stamp), camera=camera
+    )
     meta = {
         "source": "rgbd_frame",
         "color": str(color),
         "depth": str(depth),
         "intrinsics": str(meta_mat if meta_mat is not None else "given"),
+        "pose": "levelled on the dominant plane" if levelled else "given",
     }
     return Dataset(frames=(frame,), depth_scale=depth_scale, meta=meta, path=color.parent)
 

@@ -1,8 +1,9 @@
 """Geometric object proposals: clusters of Gaussians standing on the support plane.
 
-No language model: the table is the dominant RANSAC plane, what stands on it is clustered
-by DBSCAN, and each cluster is offered as a :class:`~splat.query.Selection` the operator
-can pick by clicking (scenes built without features, or when no word fits).
+No language model: the table is the dominant RANSAC plane, what stands on it (above the
+plane, over the table's visible extent) is clustered by DBSCAN, and each cluster is offered
+as a :class:`~splat.query.Selection` the operator can pick by clicking (scenes built without
+features, or when no word fits).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from robot_io.geometry import fit_plane_ransac, median_spacing
+from robot_io.geometry import fit_plane_ransac, median_spacing, over_footprint
 from splat.query import Selection
 from splat.scene import GaussianScene
 
@@ -30,8 +31,15 @@ class ProposalConfig:
     """Gaussians at least this far above the plane can belong to an object."""
     max_height_m: float = 0.5
     """...and at most this far (shelves, the robot's upper links are cut off)."""
-    eps_m: float = 0.02
-    """DBSCAN radius; raised to 2.5 x the median spacing of the points above the plane."""
+    over_table_only: bool = True
+    """Only what stands over the table counts: above the plane and inside the convex hull of
+    its inliers (a robot's base, a shelf or the floor beside the table is no object on it)."""
+    eps_m: float = 0.015
+    """DBSCAN radius (the released code's object radius, as ``QueryConfig.object_eps_m``);
+    raised to ``eps_spacing`` times the median spacing of the points above the plane."""
+    eps_spacing: float = 3.5
+    """Smallest DBSCAN radius in units of that spacing: a sparse scene's objects hold
+    together, a dense one's neighbours stay apart."""
     min_samples: int = 10
     """DBSCAN core size."""
     min_gaussians: int = 30
@@ -66,12 +74,15 @@ def propose_objects(
     )
     height = pts_all[cand] @ n + d
     above = cand[(height >= config.min_height_m) & (height <= config.max_height_m)]
+    if config.over_table_only and len(above):
+        table = cand[np.abs(height) < config.plane_distance_m]
+        above = above[over_footprint(pts_all[above], pts_all[table], n)]
     if len(above) == 0:
         return []
     pts = pts_all[above]
     from sklearn.cluster import DBSCAN
 
-    eps = max(config.eps_m, 2.5 * median_spacing(pts))
+    eps = max(config.eps_m, config.eps_spacing * median_spacing(pts))
     labels = DBSCAN(eps=eps, min_samples=config.min_samples).fit_predict(pts)
     out = []
     for lab in np.unique(labels[labels >= 0]):

@@ -285,9 +285,12 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
             if st.gaussians:
                 rep = engine.build_report or {}
                 psnr = (rep.get("heldout") or {}).get("psnr")
+                quality = f", held-out PSNR {psnr:.1f} dB" if psnr else ""
+                if rep and not psnr:
+                    quality = ", no view held out to evaluate it"
                 print(
-                    f"ready: {st.gaussians} Gaussians from {st.frames} frames"
-                    + (f", held-out PSNR {psnr:.1f} dB" if psnr else ""),
+                    f"ready: {st.gaussians} Gaussians from {st.frames} "
+                    f"frame{'s' if st.frames != 1 else ''}{quality}",
                     flush=True,
                 )
         except Exception as e:  # shown in the page too; keep serving so it can be read

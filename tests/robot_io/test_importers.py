@@ -112,7 +112,12 @@ def test_graspnet_frame_from_meta_mat() -> None:
     assert d.depth_scale == pytest.approx(0.001)  # factor_depth = 1000
     np.testing.assert_allclose(f.K, GRASPNET_K, atol=1e-3)
     assert f.rgb.shape == (720, 1280, 3) and f.depth.shape == (720, 1280)
-    assert np.array_equal(f.T_world_cam, np.eye(4))
+    # No pose in the data: the frame is levelled, +z up from the table, z = 0 on it.
+    assert d.meta["pose"] == "levelled on the dominant plane" and is_rigid(f.T_world_cam)
+    p_world, _ = backproject(f.depth, f.K, f.T_world_cam, stride=8)
+    assert abs(np.median(p_world[:, 2])) < 0.01  # most of the view is the table
+    assert 0.35 < f.T_world_cam[2, 3] < 0.55  # the camera ~0.45 m above it, looking down
+    assert f.T_world_cam[:3, 2] @ [0, 0, 1] < -0.9
     valid = f.depth[f.depth > 0]
     assert 0.3 < np.median(valid) < 1.5
     bgr = cv2.imread(str(root / "color.png"))

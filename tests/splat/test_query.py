@@ -214,6 +214,23 @@ def test_geometric_proposals_two_blobs_on_a_plane() -> None:
     assert torch.equal(scene.means, before)
 
 
+def test_proposals_leave_out_what_stands_beside_the_table() -> None:
+    # A real frame's robot base is a plate 4 cm above the table, beside its edge, with an
+    # object leaning on it (GraspNet example): the plate is no object, the box is.
+    rng = np.random.default_rng(2)
+    table = np.c_[rng.uniform(-0.4, 0.4, (3000, 2)), np.zeros(3000)]
+    plate = np.c_[rng.uniform([0.41, -0.2], [0.6, 0.2], (1500, 2)), np.full(1500, 0.04)]
+    box = blob([0.34, 0.0, 0.06], 300, rng, r=0.05)
+    pts = torch.tensor(np.concatenate([table, plate, box]), dtype=torch.float32)
+    scene = GaussianScene(pts, opacity_logits=torch.full((len(pts),), 2.0))
+    (prop,) = propose_objects(scene)
+    got = set(prop.indices.tolist())
+    assert got <= set(range(4500, 4800)) and len(got) > 0.7 * 300
+    # Counting everything above the plane, the plate is proposed too.
+    everything = propose_objects(scene, ProposalConfig(over_table_only=False))
+    assert any(len(set(p.indices.tolist()) & set(range(3000, 4500))) > 1000 for p in everything)
+
+
 def test_ground_truth_round_trip_and_iou(toy) -> None:
     scene, seg, _ = toy
     gt = GroundTruth(
