@@ -113,7 +113,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--source",
         default="sim",
-        help="sim | sim:SEED | sim:SPEC.json | a data-set folder | realsense (default sim)",
+        help="sim | sim:SEED | sim:SPEC.json | a data-set folder (a recording, or one RGB-D "
+        "frame: color.png + depth.png + intrinsics) | realsense (default sim)",
     )
     p.add_argument(
         "--robot",
