@@ -85,6 +85,7 @@ def test_serve_auto_on_the_graspnet_frame(graspnet: Path, tmp_path: Path, capsys
     assert "from 1 frame, no view held out" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # a 100-iteration build: 13 s at load 3 after warm-up, 32 s alone at load 7
 def test_proposals_on_the_graspnet_frame_are_its_objects(graspnet: Path) -> None:
     """Nine objects lie on the table (meta.mat's poses); the robot's base beside it is none.
     Before the frame was levelled, proposals looked "up" into the table and found 2-3
