@@ -224,14 +224,19 @@ def run_app(args: argparse.Namespace, source_factory, *, auto: bool) -> int:
     from app.ui import OperatorUI, UIConfig
     from app.viewer import make_server, server_url
 
-    run_dir = new_run_folder(args.runs_dir)
-    history = HistoryLog(run_dir / HISTORY_NAME)
     print("starting the engine...", file=sys.stderr, flush=True)
+    source = source_factory()  # first: a source that cannot open leaves no run folder behind
     try:
-        source = source_factory()
+        run_dir = new_run_folder(args.runs_dir)
+        history = HistoryLog(run_dir / HISTORY_NAME)
+    except BaseException:
+        _close_source(source)
+        raise
+    try:
         engine = Engine(source, app_config(args), listeners=[EventHistory(history)])
     except BaseException:
         history.close()
+        _close_source(source)
         raise
     pictures = None if args.no_plan_pictures else PlanPictures(engine, run_dir / "plans")
     if pictures is not None:
@@ -359,3 +364,11 @@ class _TaskTruth:
 
 def run(args: argparse.Namespace) -> int:
     return run_app(args, lambda: make_source(args), auto=args.auto)
+
+
+def _close_source(source) -> None:
+    """Close ``source`` on a failed start (its own error is the one to report)."""
+    try:
+        source.close()
+    except Exception as e:  # the start's error is the one the user needs
+        print(f"warning: closing the source failed too: {e}", file=sys.stderr)

@@ -67,6 +67,8 @@ def test_serve_names_a_source_that_is_not_there(tmp_path: Path, capsys) -> None:
     assert _serve(empty, tmp_path, "--auto") == 1
     err = capsys.readouterr().err
     assert f"{empty}: not a recognised data set" in err and "Traceback" not in err
+    runs = tmp_path / "runs"  # a start that failed leaves no run folder behind
+    assert not runs.exists() or not any(runs.iterdir()), sorted(runs.iterdir())
 
 
 # --- the real frame ---------------------------------------------------------------------
