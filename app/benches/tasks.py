@@ -300,14 +300,39 @@ class _TrialFailedError(Exception):
     """A trial's failure with its reason (not the run's)."""
 
 
-def _execute(eng, t: Trial, prepared, stage: str):
+def _execute(eng, t: Trial, prepared, stage: str, src=None):
+    """Execute ``prepared``; a failure keeps its plan and log and, with the simulated
+    ``src``, what touched the arm as each step began (where a blocked hand met what)."""
     t.stage = stage
-    res = eng.execute(prepared.plan_hash)
+    touched = _Touched(src)
+    if src is not None:
+        eng.add_listener(touched)
+    try:
+        res = eng.execute(prepared.plan_hash)
+    finally:
+        if src is not None:
+            eng._listeners.remove(touched)
     if not res.ok:
         t.truth["failed_plan"] = prepared.description  # what ran, for the reader
         t.truth["failed_log"] = res.log
+        if touched.steps:
+            t.truth["failed_touched"] = touched.steps
         raise _TrialFailedError(f"{stage}: {res.reason}")
     return res
+
+
+class _Touched:
+    """Listens to an execution's step events: what touches the arm as each step begins
+    (ground truth, for the reader of a failure)."""
+
+    def __init__(self, src):
+        self.src, self.steps = src, []
+
+    def __call__(self, ev) -> None:
+        if ev.kind == "progress" and ev.verb == "execute" and self.src is not None:
+            contacts = self.src.world.robot_contacts()
+            if contacts:
+                self.steps.append({"before_step": ev.data["done"], "contacts": contacts})
 
 
 def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dict], judge):
@@ -319,7 +344,7 @@ def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dic
     mask = qr.object.mask(len(eng.scene))
     c0, T0 = _centroid(eng, mask), src.world.object_pose(name)
     truth = _Truth(src)
-    _execute(eng, t, chain[0], "grasp")
+    _execute(eng, t, chain[0], "grasp", src)
     t.stage = "plan place"
     t0 = time.perf_counter()
     verb, kwargs = place
@@ -327,7 +352,7 @@ def _carry_and_home(eng, src, t: Trial, picked, name: str, place: tuple[str, dic
     t.plan_place_s.append(round(time.perf_counter() - t0, 4))
     watch = _Watch(src, name)
     eng.add_listener(watch)
-    _execute(eng, t, prepared, "place")
+    _execute(eng, t, prepared, "place", src)
     eng._listeners.remove(watch)
     T1 = src.world.object_pose(name)
     M = np.asarray(prepared.plan.meta["T_world_object_motion"])

@@ -837,6 +837,27 @@ class SimWorld:
                         out.add(t.part_names[t.geom_part[b]])
         return out
 
+    def robot_contacts(self) -> dict[str, list[str]]:
+        """What touches the arm right now: each robot body (``"hand"``, ``"left_finger"``,
+        ``"link7"``) with the part names it touches (``"table/top"``), for a reader of a
+        blocked motion (judges and benches only)."""
+        import mujoco
+
+        self._require_started()
+        m, t = self.model, self._tables
+        robot = t.part_names.index("robot/arm")
+        out: dict[str, set[str]] = {}
+        with self._lock:
+            d = self._data()
+            for c in d.contact[: d.ncon]:
+                g1, g2 = int(c.geom1), int(c.geom2)
+                for a, b in ((g1, g2), (g2, g1)):
+                    if t.geom_part[a] == robot and t.geom_part[b] not in (0, robot):
+                        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[a])
+                        body = (name or "?").removeprefix(ROBOT_PREFIX)
+                        out.setdefault(body, set()).add(t.part_names[t.geom_part[b]])
+        return {k: sorted(v) for k, v in sorted(out.items())}
+
     @property
     def reflexes(self) -> list[tuple[float, float]]:
         """Every contact reflex so far: (simulated time [s], force [N]); ground truth."""
