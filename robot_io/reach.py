@@ -90,6 +90,8 @@ class ReachReport:
     q_path: np.ndarray  # [K, 7] joints at every IK sample (the last is the plan's end)
     min_margin_rad: float  # smallest distance to any joint limit along the plan [rad]
     samples: int
+    # Index into q_path of each motion's (Move, MoveJoints) last sample, in plan order
+    motion_ends: tuple[int, ...] = ()
 
 
 class ReachChecker:
@@ -171,7 +173,7 @@ class ReachChecker:
                     kind="workspace",
                 )
         T_prev = self.fk(q) if T_base_ee_start is None else np.asarray(T_base_ee_start)
-        path = [q]
+        path, ends = [q], []
         margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
         motions = [s for s in plan.steps if isinstance(s, Move | MoveJoints)]
         for i, m in enumerate(motions):
@@ -183,8 +185,9 @@ class ReachChecker:
                 q = q_new
                 path.append(q)
                 margin = min(margin, float(np.min(np.minimum(q - self.lower, self.upper - q))))
+            ends.append(len(path) - 1)
             T_prev = self.fk(q) if isinstance(m, MoveJoints) else m.T_base_ee
-        return ReachReport(np.stack(path), margin, len(path))
+        return ReachReport(np.stack(path), margin, len(path), tuple(ends))
 
     def _cartesian_path(self, plan: Plan, i: int, m: Move, T_prev: np.ndarray, q: np.ndarray):
         """Joints along the straight move ``m`` from ``T_prev``, seeded from ``q``."""

@@ -38,8 +38,14 @@ def test_ik_reaches_a_table_pose_within_the_limits(reach):
 
 
 def test_a_reachable_plan_passes(reach):
-    report = reach.check_plan(grasp_plan(_down((0.5, 0.1, 0.05)), 0.02, np.eye(4)), Q_HOME)
+    plan = grasp_plan(_down((0.5, 0.1, 0.05)), 0.02, np.eye(4))
+    report = reach.check_plan(plan, Q_HOME)
     assert report.samples > 10 and report.min_margin_rad > 0.05
+    # Where each move ends on the path: the last sample is the last move's end.
+    ends = report.motion_ends
+    assert len(ends) == len(plan.moves) and ends[-1] == report.samples - 1
+    for i, m in zip(ends, plan.moves, strict=True):
+        np.testing.assert_allclose(reach.fk(report.q_path[i]), m.T_base_ee, atol=2e-3)
 
 
 def test_a_plan_out_of_the_workspace_is_refused_with_where(reach):
