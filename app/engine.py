@@ -53,6 +53,7 @@ import numpy as np
 
 from app.drawer_spot import DrawerSpotConfig
 from app.follow import FollowConfig
+from app.motion_preview import PreviewConfig
 from app.place import PlaceConfig
 from grasp import SCENE_GRASP_CONFIG, GraspConfig, GraspResult
 from robot_io.camera import NoFrameError
@@ -110,6 +111,8 @@ class AppConfig:
     drawer_spot: DrawerSpotConfig = field(default_factory=DrawerSpotConfig)
     # Held Gaussians ride with the hand, a drawer's slide, a put-down object is looked at
     follow: FollowConfig = field(default_factory=FollowConfig)
+    # Each plan shown is posed step by step; steps nearer other Gaussians than its margin
+    preview: PreviewConfig = field(default_factory=PreviewConfig)
 
 
 def feature_config(config: AppConfig) -> Any:
@@ -201,6 +204,8 @@ class PreparedPlan:
     grasp_index: int
     scene_version: str
     description: str
+    preview: Any = None  # app.motion_preview.MotionPreview from the arm's joints when planned
+    preview_note: str = ""  # why there is no preview ("" when there is one)
 
 
 def chain_hash(plan_hashes: Sequence[str]) -> str:
@@ -999,14 +1004,67 @@ class Engine:
 
     def _prepare(self, verb: str, plan: Plan, index: int = -1) -> PreparedPlan:
         """Make ``plan`` the one shown and the only one ``execute`` runs."""
+        preview, note = self._preview(plan)
         prepared = PreparedPlan(
-            plan, plan.content_hash(), index, self.scene_version, plan.describe()
+            plan, plan.content_hash(), index, self.scene_version, plan.describe(), preview, note
         )
         with self._lock:
             self.prepared = prepared
             self._stale_plan = None
         self._emit("plan", verb, f"plan {prepared.plan_hash[:12]}", prepared=prepared)
         return prepared
+
+    def _preview(self, plan: Plan) -> tuple[Any, str]:
+        """``plan`` posed step by step from the arm's joints now (app.motion_preview), with
+        its clearance to the scene's Gaussians; or None and why not."""
+        from app.motion_preview import motion_preview
+
+        robot = self.source.robot
+        if robot is None:
+            return None, "no robot: nothing to preview"
+        t0 = time.perf_counter()
+        try:
+            st = robot.state()
+            preview = motion_preview(
+                plan,
+                st.q,
+                self._executor_for(robot).reach,
+                self._obstacles(plan),
+                self.config.preview,
+                T_base_ee_start=st.T_base_ee,
+                width_start_m=st.gripper_width_m,
+            )
+        except ValueError as e:  # a plan the arm cannot follow: the message says where
+            return None, f"no preview: {e}"
+        return replace(preview, seconds=time.perf_counter() - t0), ""
+
+    def _obstacles(self, plan: Plan) -> Any:
+        """What the hand of ``plan`` must keep clear of: the scene's Gaussians but those it
+        grasps, holds or slides, named by the scene's object list; and the table top."""
+        from app.motion_preview import NO_OBSTACLES, scene_obstacles
+
+        scene, t = self.scene, self.table
+        table = None if t is None else (t.height_m, t.center_xy_m, t.size_xy_m)
+        if scene is None:
+            return (
+                NO_OBSTACLES
+                if table is None
+                else scene_obstacles(np.zeros((0, 3)), [], table=table)
+            )
+        masks = [self._grasped_mask(plan), self._slide_masks.get(plan.content_hash())]
+        if self.held is not None:
+            masks.append(self.held.mask)
+        with self.scene_lock:
+            # Copies: the tracker moves the Gaussians in place once the lock is let go.
+            means = np.array(scene.means.detach().cpu(), dtype=np.float64)
+            opacities = np.array(scene.opacities.detach().cpu(), dtype=np.float64)
+            objects = [(o.id, o.indices) for o in scene.objects]
+        exclude = np.zeros(len(means), dtype=bool)
+        for m in masks:
+            m = None if m is None else np.asarray(m.cpu() if hasattr(m, "cpu") else m, bool)
+            if m is not None and m.shape == exclude.shape:
+                exclude |= m
+        return scene_obstacles(means, opacities, objects, exclude, table, self.config.preview)
 
     def _do_adopt_plan(self, plan: Plan) -> PreparedPlan:
         """Make an already-shown plan (e.g. one a CLI dry run saved) the prepared plan,

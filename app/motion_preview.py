@@ -125,6 +125,11 @@ class KeyPose:
     nearest: str  # what that is ("" when nothing is within reach_m)
     flagged: bool  # closer than the margin
 
+    def hand(self) -> str:
+        """ "open 80 mm", "closed on 30 mm"."""
+        mm = self.width_m * 1000
+        return f"closed on {mm:.0f} mm" if self.closed else f"open {mm:.0f} mm"
+
     def describe(self, margin_m: float) -> str:
         """ "approach: 4 mm from the table (margin 10 mm)"."""
         if not math.isfinite(self.clearance_m):
@@ -285,22 +290,17 @@ def preview_md(preview: MotionPreview) -> str:
     """The preview's steps for the panel, the flagged ones marked and named."""
     lines = []
     for k, p in enumerate(preview.poses):
-        hand = (
-            f"closed on {p.width_m * 1000:.0f} mm"
-            if p.closed
-            else f"open {p.width_m * 1000:.0f} mm"
-        )
         text = p.describe(preview.margin_m)
-        mark = "🔴 **" + text + "**" if p.flagged else text
-        lines.append(f"{k}. {mark} · hand {hand}")
-    return "\n".join(f"- {line}" for line in lines)
+        lines.append(f"- {k}. {'🔴 **' + text + '**' if p.flagged else text} · hand {p.hand()}")
+    return "\n".join(lines)
 
 
-def flagged_words(preview: MotionPreview) -> str:
-    """ "2 steps closer than 10 mm: approach (4 mm from the table), lift (...)" or ""."""
+def preview_words(preview: MotionPreview) -> str:
+    """The preview in a line: the flagged steps, or that every step is clear."""
     bad = preview.flagged
+    margin = f"{preview.margin_m * 1000:.0f} mm"
     if not bad:
-        return ""
+        return f"every step keeps {margin} from the other Gaussians and the table"
     what = ", ".join(p.describe(preview.margin_m).split(" (margin")[0] for p in bad)
     n = len(bad)
-    return f"{n} step{'s' if n > 1 else ''} closer than {preview.margin_m * 1000:.0f} mm: {what}"
+    return f"{n} step{'s' if n > 1 else ''} closer than {margin}: {what}"

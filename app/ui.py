@@ -40,6 +40,7 @@ from app.command_lock import CommandLock
 from app.engine import Engine, Event, VerbRefusedError
 from app.gui_guard import NOT_YOURS, guard_gui_updates, send_value
 from app.history import HistoryLog, RefusalBudget, history_md
+from app.motion_preview import preview_words
 from app.operator_words import (
     count_words,
     plan_duration_s,
@@ -51,6 +52,7 @@ from app.operator_words import (
     verb_running,
 )
 from app.passcode import UnlockLimitConfig, UnlockLimiter, passcode_matches
+from app.plan_ghost import PlanGhosts
 from app.scene_store import DEFAULT_ROOT, SceneNameError, SceneStore
 from app.viewer import (
     LiveJoints,
@@ -445,6 +447,10 @@ class OperatorUI:
                 )
                 self.export_button.on_click(self._on_export)
         self._history_lock = threading.Lock()  # the panel shows the log's latest state last
+        # Each client's own motion preview, after the Grasps folder and before Approve.
+        self.ghosts = PlanGhosts(
+            server, order=(self.grasps_folder.order + self.task_folder.order) / 2
+        )
 
         self._wire()
         # Shared inputs are the operator's: a viewer's change never reaches viser.
@@ -515,6 +521,7 @@ class OperatorUI:
         )
         if self.config.passcode is not None:
             self._add_unlock(client)
+        self.ghosts.client_joined(client.client_id)
         self._refresh_approval(client, self.engine.prepared)
         self._refresh_chain_button(client)
 
@@ -584,6 +591,7 @@ class OperatorUI:
             self._approve_folders.pop(client.client_id, None)
         with self._press_lock:
             self._query_presses.pop(client.client_id, None)
+        self.ghosts.client_left(client.client_id)
 
     def _client(self, client_id: int) -> viser.ClientHandle | None:
         return self.server.get_clients().get(client_id)
@@ -686,6 +694,13 @@ class OperatorUI:
         for client in list(self.server.get_clients().values()):
             self._refresh_approval(client, prepared)
         self._refresh_chain()
+        shown = self.ghosts.shown
+        if shown is not None and (prepared is None or prepared.plan_hash != shown):
+            self._clear_preview("the plan it showed is no longer the plan")
+
+    def _clear_preview(self, why: str) -> None:
+        if self.ghosts.clear():
+            self._overlay_note(f"the motion preview was cleared: {why}")
 
     def _refresh_chain(self) -> None:
         """The chain panel and every client's Approve chain button, as the chain is now."""
@@ -1163,9 +1178,15 @@ class OperatorUI:
             if chain is not None and getattr(chain.next_step, "plan_hash", None) == p.plan_hash:
                 what = f"chain step {chain.done + 1}/{len(chain.steps)}: {what}"
             headline = self._plan_headline(p)
+            if p.preview is not None:
+                self.ghosts.show(p.preview, p.plan.T_world_base)
+                seen = f"{preview_words(p.preview)}; scrub it or play it in Motion preview"
+            else:
+                self._clear_preview(p.preview_note)
+                seen = p.preview_note
             self.plan_md.content = (
                 f"**{headline}.** Check the steps, then approve plan `{p.plan_hash[:12]}` "
-                f"({what}):\n\n{_steps_md(p)}"
+                f"({what}):\n\n{_steps_md(p)}\n\nMotion preview: {seen}"
             )
             self.status.set(f"{headline}: check it, then approve")
             self._refresh_approvals()
@@ -1179,6 +1200,8 @@ class OperatorUI:
             ):
                 for c in self.server.get_clients().values():
                     self._notify(c, "chain stopped", ev.message)
+        elif kind == "approved":
+            self._clear_preview("the plan was approved: the robot runs it")
         elif kind == "executed":
             r = ev.data["result"]
             self.execution_md.content = (
@@ -1659,6 +1682,7 @@ class OperatorUI:
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
         self._closed = True
+        self.ghosts.close()
         if self.joints is not None:
             self.joints.stop()
 

@@ -17,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
@@ -139,24 +140,55 @@ class RobotHandle:
         self.base.remove()
 
 
+def load_fr3_urdf(urdf_path: Path | None = None, *, hulls: bool = False) -> Any:
+    """The FR3's yourdfpy URDF (franky-sim's unless ``urdf_path``) with its visual meshes
+    (185k vertices, ~1 s), or with its collision hulls only (``hulls``: 1.3k, 0.1 s)."""
+    import yourdfpy
+
+    path = Path(urdf_path) if urdf_path is not None else fr3_urdf_path()
+    if not hulls:
+        return yourdfpy.URDF.load(str(path), mesh_dir=str(path.parent))
+    return yourdfpy.URDF.load(
+        str(path),
+        mesh_dir=str(path.parent),
+        load_meshes=False,
+        build_scene_graph=False,
+        load_collision_meshes=True,
+        build_collision_scene_graph=True,
+    )
+
+
 def add_robot(
-    server: viser.ViserServer,
+    server: viser.ViserServer | viser.ClientHandle,
     urdf_path: Path | None = None,
     *,
     name: str = "/world/robot",
     T_world_base: np.ndarray | None = None,
     q: np.ndarray | None = None,
+    urdf: Any = None,  # a loaded load_fr3_urdf() to draw, instead of loading one
+    hulls: bool = False,  # draw the collision hulls (``urdf`` loaded with them), not the meshes
+    color: tuple[float, ...] | None = None,  # RGB or RGBA in [0, 1] for every mesh (None: theirs)
 ) -> RobotHandle:
-    """Draw the FR3 (franky-sim's URDF unless ``urdf_path``) with its base at ``T_world_base``."""
-    import yourdfpy
+    """Draw the FR3 (franky-sim's URDF unless ``urdf_path``) with its base at ``T_world_base``,
+    for every client (a server) or for one (a client handle)."""
     from viser.extras import ViserUrdf
 
-    path = Path(urdf_path) if urdf_path is not None else fr3_urdf_path()
-    urdf = yourdfpy.URDF.load(str(path), mesh_dir=str(path.parent))
+    urdf = load_fr3_urdf(urdf_path, hulls=hulls) if urdf is None else urdf
     base = server.scene.add_frame(
         name, show_axes=False, **_pose_kwargs(np.eye(4) if T_world_base is None else T_world_base)
     )
-    handle = RobotHandle(base, ViserUrdf(server, urdf, root_node_name=name))
+    if hulls:
+        drawn = ViserUrdf(
+            server,
+            urdf,
+            root_node_name=name,
+            load_meshes=False,
+            load_collision_meshes=True,
+            collision_mesh_color_override=color,
+        )
+    else:
+        drawn = ViserUrdf(server, urdf, root_node_name=name, mesh_color_override=color)
+    handle = RobotHandle(base, drawn)
     if q is not None:
         handle.update(q)
     return handle

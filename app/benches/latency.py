@@ -3,10 +3,12 @@
 Runs nothing itself: it reads the JSON that ``graspsplats bench static`` and ``bench
 dynamic`` wrote (``--static`` / ``--dynamic``), pools their per-trial verb timings (build =
 features + optimisation per fresh build, segment = object [+ part] query, grasp sampling,
-query-to-grasp, plan, and the tracker's rate from the dynamic trials), and prints one table of
-median and p10–p90 with the trial counts and each run's device and load average. Writes
+query-to-grasp, plan, the plan's motion preview, and the tracker's rate from the dynamic
+trials), and prints one table of median and p10–p90 with the trial counts and each run's
+device and load average. Writes
 ``latency.md`` and ``latency.png`` into ``--report``. Target (issue 9): query-to-grasp
-<= 0.2 s on the 2-core CPU (paper 1.3 s on an RTX 4090).
+<= 0.2 s on the 2-core CPU (paper 1.3 s on an RTX 4090); the motion preview <= 0.3 s
+(issue 25).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from app import bench_report as rep
 from app.benches.static import QUERY_TO_GRASP_TARGET_S, latency_rows, unique_builds
 
 PAPER_S = {"build_total": 60.0, "query": 0.8, "grasp": 0.5, "query_to_grasp": 1.3}
-STAGES = ("query", "grasp", "query_to_grasp", "plan")
+STAGES = ("query", "grasp", "query_to_grasp", "plan", "preview")
+PREVIEW_TARGET_S = 0.3  # a plan's motion preview (issue 25)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -79,6 +82,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ok = q["median"] <= QUERY_TO_GRASP_TARGET_S
         lines.append(
             f"\nquery-to-grasp median {q['median']:.3f} s, target <= {QUERY_TO_GRASP_TARGET_S} s:"
+            f" {'met' if ok else 'NOT met'}\n"
+        )
+    pv = lat["preview"]
+    if pv["n"]:
+        ok = pv["median"] <= PREVIEW_TARGET_S
+        lines.append(
+            f"\nmotion preview median {pv['median']:.3f} s, target <= {PREVIEW_TARGET_S} s:"
             f" {'met' if ok else 'NOT met'}\n"
         )
     md = "".join(lines)

@@ -425,6 +425,8 @@ def _trial_body(t: Trial, ss: SeedScene, s: Settings, config, before_grasp) -> N
             try:
                 plan = eng.plan_grasp(i)
                 t.grasp_index = i
+                if plan.preview is not None:  # the motion preview, within the plan's time
+                    t.seconds["preview"] = round(plan.preview.seconds, 4)
                 break
             except (VerbRefusedError, ValueError, RuntimeError) as e:
                 errors.append(f"grasp {i}: {e}")
@@ -566,7 +568,7 @@ def latency_summary(trials: Sequence[Trial], builds: Sequence[dict]) -> dict[str
     fresh = unique_builds(builds)
     for k in ("total", "features", "optimise"):
         out[f"build_{k}"] = rep.spread([b["seconds"][k] for b in fresh if k in b["seconds"]])
-    for k in ("query", "grasp", "query_to_grasp", "plan", "execute"):
+    for k in ("query", "grasp", "query_to_grasp", "plan", "preview", "execute"):
         out[k] = rep.spread([t.seconds[k] for t in trials if k in t.seconds])
     return out
 
@@ -579,7 +581,8 @@ def latency_rows(lat: dict[str, Any]) -> list[list[str]]:
         "query": "segment (object [+ part] query)",
         "grasp": "grasp sampling",
         "query_to_grasp": "query-to-grasp",
-        "plan": "plan (reach check)",
+        "plan": "plan (reach check, motion preview)",
+        "preview": "motion preview (of the plan)",
         "execute": "execute (simulated)",
         "track_rate_hz": "track rate [Hz]",
     }

@@ -121,7 +121,9 @@ def test_latency_pools_trials_and_each_build_once() -> None:
     runs = {
         "static": {
             "builds": [build, {"seconds": {"total": 50.0}, "key": "seed1", "cached": True}],
-            "trials": [{"seconds": {"query": 0.1, "grasp": 0.2, "query_to_grasp": 0.3}}],
+            "trials": [
+                {"seconds": {"query": 0.1, "grasp": 0.2, "query_to_grasp": 0.3, "preview": 0.05}}
+            ],
         },
         "dynamic": {
             "builds": [{**build, "cached": True}],  # the same scene, reused by this run
@@ -132,6 +134,7 @@ def test_latency_pools_trials_and_each_build_once() -> None:
     assert samples["build_total"] == [70.0, 50.0]
     assert lat["query"]["n"] == 2 and lat["query"]["median"] == pytest.approx(0.2)
     assert lat["track_rate_hz"]["median"] == 12.0 and lat["plan"]["n"] == 0
+    assert lat["preview"]["n"] == 1 and lat["preview"]["median"] == 0.05
 
 
 def test_a_trial_that_raises_is_a_failure_with_the_reason(monkeypatch) -> None:

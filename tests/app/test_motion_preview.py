@@ -13,9 +13,9 @@ from app.motion_preview import (
     Obstacles,
     PreviewConfig,
     _box_distance,
-    flagged_words,
     motion_preview,
     preview_md,
+    preview_words,
     scene_obstacles,
 )
 from grasp.gripper import gripper_boxes
@@ -102,7 +102,7 @@ def test_a_step_near_an_object_is_flagged_and_named(checker):
     palm_c, palm_h = gripper_boxes()[0]
     p_hand = palm_c + np.array([palm_h[0] + 0.004, 0.0, 0.0])
     tip = (pre @ np.append(p_hand, 1.0))[:3]
-    pts = np.array([tip, tip + [0.0, 0.3, 0.0]])  # and a point far beside the path
+    pts = np.array([tip, tip + np.array([0.0, 0.3, 0.0])])  # and a point far beside the path
     obs = scene_obstacles(pts, np.ones(2), [("screwdriver", np.array([0, 1]))])
     pv = motion_preview(plan, Q_HOME, checker, obs)
     flagged = {p.label: p for p in pv.flagged}
@@ -113,11 +113,12 @@ def test_a_step_near_an_object_is_flagged_and_named(checker):
     assert flagged["pre-grasp"].clearance_m == pytest.approx(0.004, abs=5e-4)
     close = next(p for p in pv.poses if p.label == "close")
     assert math.isinf(close.clearance_m) and close.nearest == ""
-    assert "pre-grasp: 4 mm from screwdriver" in flagged_words(pv)
+    assert "pre-grasp: 4 mm from screwdriver" in preview_words(pv)
     assert "🔴 **pre-grasp: 4 mm from screwdriver (margin 10 mm)**" in preview_md(pv)
     # The margin is the config's: at 3 mm nothing is flagged.
     loose = motion_preview(plan, Q_HOME, checker, obs, PreviewConfig(margin_m=0.003))
-    assert not loose.flagged and flagged_words(loose) == ""
+    assert not loose.flagged
+    assert preview_words(loose) == "every step keeps 3 mm from the other Gaussians and the table"
 
 
 def test_a_grasp_low_over_the_table_is_flagged_at_the_table(checker):
@@ -134,7 +135,7 @@ def test_a_grasp_low_over_the_table_is_flagged_at_the_table(checker):
     assert approach.flagged and approach.nearest == TABLE
     # The top stands 5 mm (table_band_m) over the table: 3 mm is in it.
     assert approach.clearance_m == 0.0
-    assert "approach: touches the table" in flagged_words(pv)
+    assert "approach: touches the table" in preview_words(pv)
     high = motion_preview(_grasp((0.45, 0.1, 0.08)), Q_HOME, checker, obs)
     assert not high.flagged
 
