@@ -52,6 +52,14 @@ def pooled(runs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, l
     return lat, samples
 
 
+def _target_line(name: str, spread: dict[str, Any], target_s: float) -> str:
+    """ "query-to-grasp median 0.150 s, target <= 0.2 s: met" ("" with no samples)."""
+    if not spread["n"]:
+        return ""
+    met = "met" if spread["median"] <= target_s else "NOT met"
+    return f"\n{name} median {spread['median']:.3f} s, target <= {target_s} s: {met}\n"
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     runs = {}
     for name, path in (("static", args.static), ("dynamic", args.dynamic)):
@@ -77,20 +85,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
     lines.append("\n")
     lines.append(rep.markdown_table(["stage", "median [p10–p90]", "n", "paper (GPU)"], rows))
-    q = lat["query_to_grasp"]
-    if q["n"]:
-        ok = q["median"] <= QUERY_TO_GRASP_TARGET_S
-        lines.append(
-            f"\nquery-to-grasp median {q['median']:.3f} s, target <= {QUERY_TO_GRASP_TARGET_S} s:"
-            f" {'met' if ok else 'NOT met'}\n"
-        )
-    pv = lat["preview"]
-    if pv["n"]:
-        ok = pv["median"] <= PREVIEW_TARGET_S
-        lines.append(
-            f"\nmotion preview median {pv['median']:.3f} s, target <= {PREVIEW_TARGET_S} s:"
-            f" {'met' if ok else 'NOT met'}\n"
-        )
+    lines.append(_target_line("query-to-grasp", lat["query_to_grasp"], QUERY_TO_GRASP_TARGET_S))
+    lines.append(_target_line("motion preview", lat["preview"], PREVIEW_TARGET_S))
     md = "".join(lines)
     rep.write_markdown(args.report / "latency.md", md)
     rep.plot_latency_boxes(args.report / "latency.png", samples, "per-stage latency (pooled)")
