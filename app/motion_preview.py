@@ -33,8 +33,8 @@ class PreviewConfig:
     """How the preview measures a plan's clearance."""
 
     # A step whose hand comes closer than this to another Gaussian or the table is flagged:
-    # the arm trails its target by up to ~6 mm on a transit move (the mended franky-sim
-    # arm; robot_io.sim) and a rendered surface lies ~3 mm off the true one. [m]
+    # a rendered surface lies ~3 mm off the true one, and the arm ends a transit move up to
+    # ~6 mm off its target (franky-sim's mended arm, robot_io.sim). [m]
     margin_m: float = 0.01
     # Distances beyond this are not measured (the step is clear by more than it) [m]
     reach_m: float = 0.05
@@ -50,7 +50,7 @@ class Obstacles:
 
     points_world: np.ndarray  # [M, 3] Gaussian centres
     group: np.ndarray  # [M] int: index into names
-    names: tuple[str, ...]  # what each group is ("mug-1", "the table", "other Gaussians")
+    names: tuple[str, ...]  # what each group is ("mug-1", "other Gaussians")
     table_height_m: float | None = None  # the table top's z (None: no table known)
     table_min_xy_m: tuple[float, float] = (-math.inf, -math.inf)  # its extent [m]
     table_max_xy_m: tuple[float, float] = (math.inf, math.inf)

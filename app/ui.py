@@ -3,10 +3,12 @@
 Everything a browser shows lives in one scene tree (``/world/robot``, ``/world/cameras``,
 ``/world/splats``, ``/world/objects/<name>/splats`` while tracked, ``/world/selection/...``,
 ``/world/grasps/<k>``) and one shared panel, so that every client sees the same state.
-Two pieces are each client's own: the operator unlock (the passcode field, checked here on
+Three pieces are each client's own: the operator unlock (the passcode field, checked here on
 the server, with a back-off after wrong ones; one client holds the controls at a time,
-:mod:`app.command_lock`) and the Approve buttons, made anew for every plan (and for every
-chain and the step it would start from) so that a press names what its page showed. The
+:mod:`app.command_lock`), the Approve buttons, made anew for every plan (and for every
+chain and the step it would start from) so that a press names what its page showed, and
+the motion preview of the plan shown (``/world/preview``, :mod:`app.plan_ghost`), which
+each client scrubs and plays on its own. The
 task chain's queue is the operator's, kept here; planning and running it are the engine's
 verbs (``plan_chain``, ``execute_chain``). A client that has not unlocked is a
 viewer: every shared control but Stop robot refuses it, and :mod:`app.gui_guard` drops its
