@@ -54,7 +54,7 @@ class Obstacles:
     table_height_m: float | None = None  # the table top's z (None: no table known)
     table_min_xy_m: tuple[float, float] = (-math.inf, -math.inf)  # its extent [m]
     table_max_xy_m: tuple[float, float] = (math.inf, math.inf)
-    cell_m: float = 0.02  # the points are searched cell by cell, cells this big [m]
+    cell_m: float = 0.01  # the points are searched cell by cell, cells this big [m]
 
     def __post_init__(self) -> None:
         # The points sorted by cell: cell k holds points[starts[k]:starts[k + 1]].
@@ -247,6 +247,8 @@ def _clearance(
         cc = obs.cell_centres
         cells = cells[np.all((cc >= tcp.min(0) - reach) & (cc <= tcp.max(0) + reach), axis=1)]
     for T in Ts_world_ee:
+        if best == 0.0:  # touching: nothing comes nearer
+            break
         R, t = T[:3, :3], T[:3, 3]
         if len(cells):
             d = _box_distance((obs.cell_centres[cells] - t) @ R, centres, halves)  # [K]
