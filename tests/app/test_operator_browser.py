@@ -63,6 +63,11 @@ CLICK_TOLERANCE_M = 0.01
 
 
 _EXECUTED = "executed {"  # serve's line after each motion (JSON)
+# The motion preview at its last step (the slider's end: "step n/n"), and the plan's moves.
+_PREVIEW_END = re.compile(r"step (\d+)/\1: .*?at x ([+-][\d.]+), y ([+-][\d.]+), z ([+-][\d.]+) m")
+_PLAN_MOVE = re.compile(r"move to [^:]+: x ([+-][\d.]+), y ([+-][\d.]+), z ([+-][\d.]+) m")
+# Both print mm; the preview's pose is the reach check's IK (0.5 mm) of the plan's.
+PREVIEW_ATOL_M = 0.002
 
 
 def _free_port() -> int:
@@ -287,6 +292,13 @@ def test_operator_flow_in_two_browsers(built_tabletop, tmp_path) -> None:
                 grasp_plan = _plan_shown(op, "grasp #0")
                 approve = f"Approve & execute plan {grasp_plan}"  # the button names the plan
                 phase("propose and plan the grasp")
+                # The operator's own motion preview ends where the plan's last move does.
+                text = wait_text(op, lambda t: _PREVIEW_END.search(t), 60, "the motion preview")
+                end = [float(v) for v in _PREVIEW_END.search(text).groups()[1:]]
+                last = [float(v) for v in _PLAN_MOVE.findall(text)[-1]]
+                assert "Preview step" in text and "Play the plan" in text, text[-800:]
+                assert max(abs(a - b) for a, b in zip(end, last)) <= PREVIEW_ATOL_M, (end, last)
+                phase("the motion preview")
                 screenshot(op, ARTIFACTS / "operator_plan.png")
                 phase("screenshot of the plan")
 
