@@ -3,10 +3,12 @@
 Runs nothing itself: it reads the JSON that ``graspsplats bench static`` and ``bench
 dynamic`` wrote (``--static`` / ``--dynamic``), pools their per-trial verb timings (build =
 features + optimisation per fresh build, segment = object [+ part] query, grasp sampling,
-query-to-grasp, plan, and the tracker's rate from the dynamic trials), and prints one table of
-median and p10–p90 with the trial counts and each run's device and load average. Writes
+query-to-grasp, plan, the plan's motion preview, and the tracker's rate from the dynamic
+trials), and prints one table of median and p10–p90 with the trial counts and each run's
+device and load average. Writes
 ``latency.md`` and ``latency.png`` into ``--report``. Target (issue 9): query-to-grasp
-<= 0.2 s on the 2-core CPU (paper 1.3 s on an RTX 4090).
+<= 0.2 s on the 2-core CPU (paper 1.3 s on an RTX 4090); the motion preview <= 0.3 s
+(issue 25).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from app import bench_report as rep
 from app.benches.static import QUERY_TO_GRASP_TARGET_S, latency_rows, unique_builds
 
 PAPER_S = {"build_total": 60.0, "query": 0.8, "grasp": 0.5, "query_to_grasp": 1.3}
-STAGES = ("query", "grasp", "query_to_grasp", "plan")
+STAGES = ("query", "grasp", "query_to_grasp", "plan", "preview")
+PREVIEW_TARGET_S = 0.3  # a plan's motion preview (issue 25)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,6 +52,14 @@ def pooled(runs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, l
     return lat, samples
 
 
+def _target_line(name: str, spread: dict[str, Any], target_s: float) -> str:
+    """ "query-to-grasp median 0.150 s, target <= 0.2 s: met" ("" with no samples)."""
+    if not spread["n"]:
+        return ""
+    met = "met" if spread["median"] <= target_s else "NOT met"
+    return f"\n{name} median {spread['median']:.3f} s, target <= {target_s} s: {met}\n"
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     runs = {}
     for name, path in (("static", args.static), ("dynamic", args.dynamic)):
@@ -74,13 +85,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
     lines.append("\n")
     lines.append(rep.markdown_table(["stage", "median [p10–p90]", "n", "paper (GPU)"], rows))
-    q = lat["query_to_grasp"]
-    if q["n"]:
-        ok = q["median"] <= QUERY_TO_GRASP_TARGET_S
-        lines.append(
-            f"\nquery-to-grasp median {q['median']:.3f} s, target <= {QUERY_TO_GRASP_TARGET_S} s:"
-            f" {'met' if ok else 'NOT met'}\n"
-        )
+    lines.append(_target_line("query-to-grasp", lat["query_to_grasp"], QUERY_TO_GRASP_TARGET_S))
+    lines.append(_target_line("motion preview", lat["preview"], PREVIEW_TARGET_S))
     md = "".join(lines)
     rep.write_markdown(args.report / "latency.md", md)
     rep.plot_latency_boxes(args.report / "latency.png", samples, "per-stage latency (pooled)")
