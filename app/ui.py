@@ -388,6 +388,7 @@ class OperatorUI:
         with self.grasps_folder:
             self.propose_button = gui.add_button("Propose grasps", icon=viser.Icon.HAND_GRAB)
             self.grasp_choice = gui.add_dropdown("Grasp", ["(none)"], initial_value="(none)")
+            self.card_md = gui.add_markdown("")  # the chosen grasp's card (app.grasp_card)
             self.plan_md = gui.add_markdown("plan: none")
             self.stop_button = gui.add_button("Stop robot", icon=viser.Icon.HAND_STOP)
             self.execution_md = gui.add_markdown("execution: none")
@@ -1527,6 +1528,7 @@ class OperatorUI:
         for h in self._grasp_nodes:
             h.remove()
         self._grasp_nodes = []
+        self.card_md.content = ""
         self.plan_md.content = "plan: none"
         if result is None or not result.grasps:
             self.grasp_choice.options = ["(none)"]
@@ -1568,7 +1570,11 @@ class OperatorUI:
         self._plan_choice(event, options[k + 1])
 
     def _highlight_grasp(self, k: int) -> None:
+        from app.grasp_card import grasp_card_md
+
         g = self.engine.grasps
+        if g is not None and 0 <= k < len(g.grasps):
+            self.card_md.content = grasp_card_md(g.grasps[k], k)
         for i, node in enumerate(self._grasp_nodes):
             node.opacity = 0.95 if i == k else 0.2
             if i == k:

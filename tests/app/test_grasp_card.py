@@ -25,3 +25,26 @@ def test_the_card_lists_each_term_with_its_value_and_weight_and_the_geometry():
     assert f"approach {g.geometry['approach_deg']:.1f}° off straight down" in md
     assert f"contacts {g.geometry['contact_deg']:.1f}° off the closing line" in md
     assert f"{g.geometry['width_margin_m'] * 1000:.1f} mm of opening left" in md
+
+
+def test_choosing_a_grasp_on_the_page_shows_its_card(tmp_path):
+    from tests.app.hostile_client import settle
+    from tests.app.test_engine_chains import MUG_XY, chain_engine
+    from tests.app.test_ui_roles import _unlock, open_page
+
+    pts, nrm = synthetic_box((0.05, 0.04, 0.05))
+    pts = pts + np.array([*MUG_XY, 0.0])
+    res = propose_grasps(pts, np.ones(len(pts), bool), normals=nrm, config=GraspConfig())
+    eng = chain_engine()
+    eng.grasps = res
+    with open_page(tmp_path, eng) as ui:
+        op = ui.connect()
+        assert _unlock(ui, op) == "operator controls unlocked"
+        ui._draw_grasps(res)
+        assert ui.card_md.content == ""  # none chosen yet
+        option = ui.grasp_choice.options[2]  # "#1 score ...": not the top one
+        op.update(ui.grasp_choice, {"value": option})
+        settle(lambda: ui.card_md.content.startswith("**grasp #1**"), what="the card")
+        assert ui.card_md.content == grasp_card_md(res.grasps[1], 1)
+        ui._draw_grasps(None, "a test cleared them")
+        assert ui.card_md.content == ""  # the card goes with its grippers
