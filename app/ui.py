@@ -69,6 +69,14 @@ log = logging.getLogger(__name__)
 
 OBJECT_TINT = np.array([0.15, 0.55, 1.0])  # selected object's Gaussians, blended in
 PART_TINT = np.array([1.0, 0.35, 0.05])  # the selected part
+CHOSEN_GRASP_COLOR = (40, 120, 255)
+# What each colour in the 3-D view means (the Scene folder's legend).
+LEGEND_MD = (
+    "**colours**: selected object: blue points; its part: orange points; grippers: green "
+    "(best score) to red, with their rank, the chosen one blue; object proposals: cyan boxes; "
+    "the motion preview: a grey ghost arm, red marks where it comes near something; scan "
+    "cameras: blue (wrist), orange (fixed)"
+)
 
 
 @dataclass(frozen=True)
@@ -78,7 +86,13 @@ class UIConfig:
     # The operator passcode; None = every client is an operator (only sensible on loopback).
     passcode: str | None = None
     title: str = "GraspSplats"
-    max_grasps_drawn: int = 10  # grasps drawn as grippers (best first)
+    # Grasps drawn as grippers, best first, each with its rank (the best solid, the rest
+    # faint): 28 drawn at once overlapped in one blob over the mug.
+    max_grasps_drawn: int = 5
+    # Gaussians outside the arm's workspace box (robot_io.reach.WorkspaceBox, base frame)
+    # grown by this margin are hidden until "Show everything" is ticked: the scan's floaters
+    # behind the table filled half of the demo's view. With no robot, nothing is hidden [m]
+    view_margin_m: float = 0.1
     splat_opacity_min: float = 0.02  # Gaussians fainter than this are not sent
     joint_rate_hz: float = 15.0  # robot pose updates [Hz]
     track_draw_hz: float = 10.0  # most pose updates of a tracked object [Hz]
@@ -333,6 +347,7 @@ class OperatorUI:
         self._selection: Any = None  # the selection drawn (app.engine.QueryResult)
         self._selection_nodes: list[Any] = []
         self._grasp_nodes: list[Any] = []
+        self._grasp_labels: list[Any] = []  # each drawn gripper's rank, "#k"
         self._frusta: list[Any] = []
         self._proposal_nodes: list[Any] = []
         self._last_track_draw = 0.0
@@ -358,7 +373,14 @@ class OperatorUI:
             self.build_button = gui.add_button("Build Gaussians", icon=viser.Icon.CUBE)
             self.cancel_button = gui.add_button("Cancel", icon=viser.Icon.X)
             self.show_splats = gui.add_checkbox("Show Gaussians", True)
+            self.show_all = gui.add_checkbox(
+                "Show everything",
+                False,
+                hint="also the Gaussians outside the arm's workspace (floaters, the floor)",
+            )
+            self.show_frusta = gui.add_checkbox("Show scan cameras", False)
             self.pca_view = gui.add_checkbox("PCA feature view", False)
+            self.legend_md = gui.add_markdown(LEGEND_MD)
             self.save_name = gui.add_text(
                 "Save as", "scene", hint=f"a name; scenes are saved in {self.store.root}"
             )
@@ -912,6 +934,8 @@ class OperatorUI:
         self.refine_button.on_click(lambda e: self._submit(e, "refine"))
         self.pca_view.on_update(lambda e: self._redraw_splats())
         self.show_splats.on_update(self._on_show_splats)
+        self.show_all.on_update(lambda e: self._redraw_splats())
+        self.show_frusta.on_update(self._on_show_frusta)
         self.place_button.on_click(self._on_place)
         self.place_on_button.on_click(self._on_place_on)
         self.put_back_button.on_click(lambda e: self._submit(e, "plan_put_back"))
@@ -1119,6 +1143,10 @@ class OperatorUI:
 
     def _on_move(self, event: Any) -> None:
         self._submit(event, "move_object", name=self.move_object.value)
+
+    def _on_show_frusta(self, _event: Any) -> None:
+        for h in self._frusta:
+            h.visible = bool(self.show_frusta.value)
 
     def _on_show_splats(self, _event: Any) -> None:
         if self._splats is not None:
@@ -1344,6 +1372,8 @@ class OperatorUI:
         for h in self._frusta:
             h.remove()
         self._frusta = add_camera_frusta(self.server, self.engine.frames, thumbnail_width=96)
+        for h in self._frusta:  # they cover the table: shown on request
+            h.visible = bool(self.show_frusta.value)
 
     def _colors(self, scene: Any) -> np.ndarray | None:
         if not self.pca_view.value or scene.decoder is None:
@@ -1352,7 +1382,24 @@ class OperatorUI:
 
         return pca_colors(decode_features(scene, "object")).numpy()
 
+    def _view_mask(self, scene: Any) -> np.ndarray | None:  # [N] bool, None: all shown
+        """The Gaussians inside the arm's workspace box grown by ``view_margin_m`` (None
+        when "Show everything" is ticked, or with no robot to have a workspace)."""
+        if self.show_all.value or self.engine.source.robot is None:
+            return None
+        from robot_io.reach import WorkspaceBox
+
+        box, m = WorkspaceBox(), self.config.view_margin_m
+        T_base_world = np.linalg.inv(np.asarray(self.engine.source.T_world_base, np.float64))
+        p = scene.means.detach().cpu().numpy().astype(np.float64)
+        p = p @ T_base_world[:3, :3].T + T_base_world[:3, 3]
+        lo, hi = np.asarray(box.min_m) - m, np.asarray(box.max_m) + m
+        return np.all((p >= lo) & (p <= hi), axis=1)
+
     def _draw_splats(self, scene: Any, *, mask: np.ndarray | None = None) -> None:
+        shown = self._view_mask(scene)
+        if shown is not None:
+            mask = shown if mask is None else np.asarray(mask, bool) & shown
         a = splat_arrays(
             scene, mask=mask, colors=self._colors(scene), min_opacity=self.config.splat_opacity_min
         )
@@ -1525,9 +1572,9 @@ class OperatorUI:
         if self._grasp_nodes and result is None:
             n = len(self._grasp_nodes)
             self._overlay_note(f"the {n} grippers drawn were cleared" + (f": {why}" if why else ""))
-        for h in self._grasp_nodes:
+        for h in (*self._grasp_nodes, *self._grasp_labels):
             h.remove()
-        self._grasp_nodes = []
+        self._grasp_nodes, self._grasp_labels = [], []
         self.card_md.content = ""
         self.plan_md.content = "plan: none"
         if result is None or not result.grasps:
@@ -1545,12 +1592,17 @@ class OperatorUI:
                 v,
                 f,
                 color=score_color(g.score),
-                opacity=0.8,
+                opacity=0.9 if k == 0 else 0.35,  # the best solid, the rest faint
                 cast_shadow=False,
                 receive_shadow=False,
             )
             node.on_click(lambda e, k=k: self._pick_grasp(e, k))
             self._grasp_nodes.append(node)
+            # The rank, above the hand (its -z, away from the fingers' approach).
+            above = g.T_world_grasp[:3, 3] - 0.12 * g.T_world_grasp[:3, 2]
+            self._grasp_labels.append(
+                self.server.scene.add_label(f"/world/grasp_ranks/{k}", f"#{k}", position=above)
+            )
             options.append(f"#{k} score {g.score:.2f} width {1000 * g.width_m:.0f} mm")
         self.grasp_choice.options = options
         self.grasp_choice.value = "(none)"
@@ -1578,7 +1630,7 @@ class OperatorUI:
         for i, node in enumerate(self._grasp_nodes):
             node.opacity = 0.95 if i == k else 0.2
             if i == k:
-                node.color = (40, 120, 255)
+                node.color = CHOSEN_GRASP_COLOR
             elif g is not None and i < len(g.grasps):
                 node.color = score_color(g.grasps[i].score)
 

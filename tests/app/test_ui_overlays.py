@@ -142,3 +142,55 @@ def test_proposals_and_grippers_go_with_what_they_were_drawn_for_and_the_page_sa
     eng.load(path)
     assert ui._proposal_nodes == [] and ui._split is None and ui._selection_nodes == []
     assert "selection: none (a scene was loaded: query again)" in ui.selection_md.content
+
+
+def test_the_view_hides_what_lies_outside_the_workspace_until_asked(page):
+    ui, eng = page
+    from robot_io.reach import WorkspaceBox
+
+    # A floater 1.5 m behind the table: outside the arm's box grown by the margin.
+    with eng.scene_lock:
+        means = eng.scene.means.detach().clone()
+        means[0] = torch_tensor([2.5, 0.0, 0.1])
+        eng.scene.means.data.copy_(means)
+    ui.sends.clear()
+    ui._redraw_splats()
+    (centers,) = [c for name, c in ui.sends if name == "/world/splats"]
+    box = WorkspaceBox()
+    T = np.linalg.inv(np.asarray(eng.source.T_world_base))
+    p = centers @ T[:3, :3].T + T[:3, 3]
+    m = ui.config.view_margin_m
+    assert np.all(p >= np.asarray(box.min_m) - m - 1e-6) and np.all(p <= np.asarray(box.max_m) + m)
+    assert not np.any(np.all(np.isclose(centers, [2.5, 0.0, 0.1]), axis=1))
+    # Ticked, "Show everything" sends it too.
+    ui.show_all.value = True
+    ui.sends.clear()
+    ui._redraw_splats()
+    (centers,) = [c for name, c in ui.sends if name == "/world/splats"]
+    assert np.any(np.all(np.isclose(centers, [2.5, 0.0, 0.1], atol=1e-3), axis=1))
+
+
+def test_at_most_five_grippers_are_drawn_with_their_ranks_the_best_solid(page):
+    ui, eng = page
+    g = eng.grasps.grasps[0]
+    from dataclasses import replace as dc_replace
+
+    from grasp.types import GraspResult
+
+    many = GraspResult([dc_replace(g, score=1.0 - 0.01 * k) for k in range(8)])
+    ui._draw_grasps(many)
+    assert len(ui._grasp_nodes) == 5 and [h.text for h in ui._grasp_labels] == [
+        f"#{k}" for k in range(5)
+    ]
+    assert ui._grasp_nodes[0].opacity > 0.8 and all(n.opacity < 0.5 for n in ui._grasp_nodes[1:])
+    assert "5 of 8 grasps" in ui.plan_md.content or "top 5 of 8" in ui.plan_md.content, (
+        ui.plan_md.content
+    )
+    ui._draw_grasps(None, "a test cleared them")
+    assert ui._grasp_nodes == [] and ui._grasp_labels == []
+
+
+def torch_tensor(v):
+    import torch
+
+    return torch.tensor(v, dtype=torch.float32)
