@@ -398,7 +398,11 @@ class OperatorUI:
             self.object_threshold = gui.add_slider(
                 "Object threshold", 0.0, 1.0, 0.01, q.object_threshold
             )
+            # Each slider's histogram of the last query's scores, the threshold marked
+            # (app.score_histogram); moving the slider recounts what it keeps.
+            self.object_histogram = gui.add_html("")
             self.part_threshold = gui.add_slider("Part threshold", 0.0, 1.0, 0.01, q.part_threshold)
+            self.part_histogram = gui.add_html("")
             self.instance_number = gui.add_number(
                 "Instance", -1, min=-1, step=1, hint="-1: ask when the object matches several"
             )
@@ -934,6 +938,8 @@ class OperatorUI:
         self.refine_button.on_click(lambda e: self._submit(e, "refine"))
         self.pca_view.on_update(lambda e: self._redraw_splats())
         self.show_splats.on_update(self._on_show_splats)
+        self.object_threshold.on_update(lambda e: self._draw_histograms())
+        self.part_threshold.on_update(lambda e: self._draw_histograms())
         self.show_all.on_update(lambda e: self._redraw_splats())
         self.show_frusta.on_update(self._on_show_frusta)
         self.place_button.on_click(self._on_place)
@@ -1431,9 +1437,23 @@ class OperatorUI:
             self._draw_splats(scene, mask=None if split is None else ~split.mask)
         self._draw_selection_nodes()
 
+    def _draw_histograms(self) -> None:
+        """Each threshold slider's histogram of the last query's scores, at the slider's
+        value now (light: 100 bars, redrawn as the slider moves)."""
+        from app.score_histogram import histogram_svg
+
+        result = self._selection
+        for sel, slider, html in (
+            (getattr(result, "object", None), self.object_threshold, self.object_histogram),
+            (getattr(result, "part", None), self.part_threshold, self.part_histogram),
+        ):
+            counts = None if sel is None else sel.info.get("histogram")
+            html.content = "" if counts is None else histogram_svg(counts, float(slider.value))
+
     def _draw_selection(self, result: Any, verb: str | None = None) -> None:
         """The selection's line, and its highlight (:meth:`_draw_selection_nodes`)."""
         self._selection = result
+        self._draw_histograms()
         self._clear_proposals("a new selection" if result is not None else "the scene changed")
         if result is None:
             why = {

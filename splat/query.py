@@ -463,6 +463,18 @@ def similarity_floors(scene: GaussianScene, config: QueryConfig) -> dict[str, fl
     }
 
 
+# Bins of the score histogram a selection carries (info["histogram"]), over [0, 1]: one per
+# step of the page's threshold sliders (0.01).
+SCORE_BINS = 100
+
+
+def above_threshold(histogram: Sequence[int], threshold: float) -> int:
+    """How many of a selection's scored Gaussians a ``threshold`` keeps (score > it), from
+    its ``info["histogram"]``: exact at multiples of the bin width."""
+    k = round(float(threshold) * len(histogram))
+    return int(sum(histogram[max(0, min(k, len(histogram))) :]))
+
+
 def _clean_text(text: str, what: str) -> str:
     t = " ".join(str(text).split())
     if not t:
@@ -588,7 +600,12 @@ class SceneQuery:
         best_cos = float(cos[:, 0].max()) if len(p) else -1.0
         names = _SETTINGS[head]
         an = "an" if head == "object" else "a"
+        # The threshold slider's histogram: the score of every candidate that resembles the
+        # word, in bins as wide as the slider's step (so a count above any slider value is
+        # exact): how many Gaussians a threshold keeps, before the clustering.
+        hist = torch.histc(p[similar].float(), bins=SCORE_BINS, min=0.0, max=1.0)
         numbers = {
+            "histogram": [int(v) for v in hist.tolist()],
             "candidates": len(idx),
             "above_threshold": int(beats.sum()),
             "above_floor": int(similar.sum()),
@@ -725,6 +742,7 @@ class SceneQuery:
             for k in keep_k
         )
         info = {
+            "histogram": numbers["histogram"],
             "candidates": len(idx),
             "above_threshold": int(keep.sum()),
             "eps_m": eps,

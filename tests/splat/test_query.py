@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -379,3 +380,23 @@ def test_dbscan_keep_modes() -> None:
         dbscan_keep(pts, 0.05, 5, "similar")
     with pytest.raises(ValueError, match="keep must be"):
         dbscan_keep(pts, 0.05, 5, "best")
+
+
+def test_a_selection_carries_the_histogram_its_threshold_counts_from(toy) -> None:
+    from splat.query import SCORE_BINS, above_threshold
+
+    scene, _seg, enc = toy
+    cfg = QueryConfig(temperature=0.1)
+    q = SceneQuery(scene, enc, cfg)
+    mug = q.object("mug")
+    hist = mug.info["histogram"]
+    assert len(hist) == SCORE_BINS and sum(hist) > 0
+    # At the threshold the query ran with, the count is the Gaussians it kept before
+    # clustering; a stricter threshold keeps no more.
+    assert above_threshold(hist, cfg.object_threshold) == mug.info["above_threshold"]
+    assert above_threshold(hist, 0.95) <= above_threshold(hist, cfg.object_threshold)
+    assert above_threshold(hist, 0.0) == sum(hist)
+    # Recomputed at another threshold, the query keeps what the histogram said it would.
+    again = SceneQuery(scene, enc, replace(cfg, object_threshold=0.8)).object("mug")
+    if again.reason is None:
+        assert again.info["above_threshold"] == above_threshold(hist, 0.8)
