@@ -272,6 +272,7 @@ def test_operator_flow_in_two_browsers(built_tabletop, tmp_path) -> None:
                 m = re.search(r"selection: (\d+) Gaussians of 'mug', (\d+) of part", text)
                 assert m and int(m.group(1)) > int(m.group(2)) > 0, text[-800:]
                 phase("query of the part")
+                screenshot(op, ARTIFACTS / "operator_query.png", 15)  # the README's picture
                 # The mug is grasped whole for the place: held by its handle the pinch moves
                 # in the hand (the CLI's pick → place test failed 3 of 6 runs so).
                 whole = re.compile(r"selection: (\d+) Gaussians of 'mug'(?!, \d+ of part)")
@@ -427,6 +428,7 @@ def test_operator_flow_in_two_browsers(built_tabletop, tmp_path) -> None:
                     "the home approval in the History panel",
                 )
                 phase("history")
+                screenshot(op, ARTIFACTS / "operator_history.png", 15)  # the README's picture
             finally:
                 browser.close()
         # The run's history log holds the three approvals, each once, the operator's.
