@@ -18,6 +18,7 @@ phase (operator_browser_phases.json).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -428,7 +429,13 @@ def test_operator_flow_in_two_browsers(built_tabletop, tmp_path) -> None:
                     "the home approval in the History panel",
                 )
                 phase("history")
-                screenshot(op, ARTIFACTS / "operator_history.png", 15)  # the README's picture
+                # The README's picture, the panel scrolled to the History folder (a picture
+                # is an artefact, not an assertion).
+                with contextlib.suppress(Exception):
+                    op.get_by_text("History", exact=True).first.scroll_into_view_if_needed(
+                        timeout=5000
+                    )
+                screenshot(op, ARTIFACTS / "operator_history.png", 15)
             finally:
                 browser.close()
         # The run's history log holds the three approvals, each once, the operator's.
