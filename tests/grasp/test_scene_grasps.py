@@ -64,13 +64,19 @@ def test_rendered_surface_lies_on_the_object_with_its_normals(mug):
     assert np.mean(outward > 0) > 0.9
 
 
-def test_top_grasps_come_from_the_rendered_part(mug):
-    # That they close on the handle's true geometry: tests/app/test_sim_check.py.
+@pytest.fixture(scope="module")
+def handle_grasps(mug):
+    """The handle's grasps on the fixture, seen by its cameras, on its z = 0 table."""
     scene, g, _ = mug
     part = np.flatnonzero(g.labels == HANDLE)
-    res = propose_on_scene(
+    return propose_on_scene(
         scene, part, camera_positions=CAMS, table_plane=np.array([0.0, 0.0, 1.0, 0.0])
     )
+
+
+def test_top_grasps_come_from_the_rendered_part(handle_grasps):
+    # That they close on the handle's true geometry: tests/app/test_sim_check.py.
+    res = handle_grasps
     assert res.grasps, res.reason
     assert res.counts["surface_part_points"] > 0
     for k in ("surface_render", "collision", "total"):
@@ -246,14 +252,10 @@ def test_the_table_plane_takes_the_light_the_gaussians_leave():
     assert np.array_equal(a2, alpha) and d2[8, 8] == pytest.approx(0.30)
 
 
-def test_on_a_gaussian_scene_the_pad_sweep_clearance_is_a_term_of_the_score(mug):
+def test_on_a_gaussian_scene_the_pad_sweep_clearance_is_a_term_of_the_score(handle_grasps):
     from grasp.types import SCORE_TERMS
 
-    scene, g, _ = mug
-    part = np.flatnonzero(g.labels == HANDLE)
-    res = propose_on_scene(
-        scene, part, camera_positions=CAMS, table_plane=np.array([0.0, 0.0, 1.0, 0.0])
-    )
+    res = handle_grasps
     assert res.grasps, res.reason
     for gr in res.grasps:  # the card's terms and weights give the score it was ranked by
         assert tuple(gr.terms) == (*SCORE_TERMS, "clearance")
