@@ -191,3 +191,24 @@ def test_at_most_five_grippers_are_drawn_with_their_ranks_the_best_solid(page):
     )
     ui._draw_grasps(None, "a test cleared them")
     assert ui._grasp_nodes == [] and ui._grasp_labels == []
+
+
+def test_the_threshold_sliders_show_the_querys_histogram_and_recount_as_they_move(page):
+    from dataclasses import replace as dc_replace
+
+    from tests.app.hostile_client import settle
+    from tests.app.test_ui_roles import _unlock
+
+    ui, eng = page
+    counts = [0] * 100
+    counts[30], counts[65], counts[90] = 400, 20, 5
+    qr = eng.query_result
+    qr = dc_replace(qr, object=dc_replace(qr.object, info={"histogram": counts}))
+    ui.object_threshold.value = 0.6
+    ui._draw_selection(qr, "query")
+    assert 'data-kept="25"' in ui.object_histogram.content
+    assert ui.part_histogram.content == ""  # no part was asked
+    op = ui.connect()
+    assert _unlock(ui, op) == "operator controls unlocked"
+    op.update(ui.object_threshold, {"value": 0.2})  # the operator drags the slider down
+    settle(lambda: 'data-kept="425"' in ui.object_histogram.content, what="the recount")
